@@ -1,0 +1,1 @@
+"""Assistive controllers (scripted and trained), evaluation and plotting for impenv."""

@@ -1,0 +1,38 @@
+"""impenv: Gymnasium environments and online estimators for physical human-robot interaction.
+
+Importing the package registers the environments with Gymnasium:
+
+- ``impenv/AdmittanceHandle-v0``: a 2-DoF admittance-controlled handle grasped by a simulated
+  human (impedance or two-link neuromechanical arm) tracking a latent desired path.
+- ``impenv/SlidingProbe-v0``: a PD-driven probe slid over a rigid or soft, horizontal or
+  inclined surface with Coulomb friction (the impedance-perception experiment).
+- ``impenv/SurfaceForce-v0``: a polishing-style normal-force regulation task on a random surface.
+"""
+
+from gymnasium.envs.registration import register
+
+__version__ = "0.1.0"
+
+ENV_IDS = (
+    "impenv/AdmittanceHandle-v0",
+    "impenv/SlidingProbe-v0",
+    "impenv/SurfaceForce-v0",
+)
+
+register(
+    id="impenv/AdmittanceHandle-v0",
+    entry_point="impenv.envs.admittance_handle:AdmittanceHandleEnv",
+    max_episode_steps=2880,  # three repetitions of the paper's 9.6 s path at 100 Hz
+)
+register(
+    id="impenv/SlidingProbe-v0",
+    entry_point="impenv.envs.sliding_probe:SlidingProbeEnv",
+    max_episode_steps=400,  # 4 s at 10 ms agent steps: one semicircular stroke
+)
+register(
+    id="impenv/SurfaceForce-v0",
+    entry_point="impenv.envs.sliding_probe:SurfaceForceEnv",
+    max_episode_steps=500,  # 5 s at 10 ms agent steps
+)
+
+__all__ = ["ENV_IDS", "__version__"]

@@ -1,0 +1,1 @@
+"""Environments and their physical building blocks (humans, paths, surfaces, sensors)."""

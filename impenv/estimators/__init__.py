@@ -1,0 +1,1 @@
+"""Online estimators in pure numpy/scipy (no gymnasium, no pymunk): ``gp`` and ``perception``."""

@@ -1,0 +1,1 @@
+"""Gymnasium observation wrappers that append estimator outputs to observations."""
