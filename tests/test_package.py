@@ -1,0 +1,47 @@
+"""Package-level contracts: registration, layering (estimators never see gymnasium/pymunk)."""
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import pytest
+
+import impenv
+
+
+def _modules_after_import(module: str) -> set[str]:
+    code = f"import sys, {module}; print('\\n'.join(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return set(out.stdout.split())
+
+
+@pytest.mark.parametrize("env_id", impenv.ENV_IDS)
+def test_envs_are_registered(env_id):
+    assert env_id in gym.registry
+
+
+def test_make_without_import_uses_module_prefix():
+    code = (
+        "import gymnasium as gym; env = gym.make('impenv:impenv/AdmittanceHandle-v0');"
+        "env.reset(seed=0); print(env.spec.id)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "impenv/AdmittanceHandle-v0"
+
+
+@pytest.mark.parametrize(
+    "module", ["impenv.estimators.gp", "impenv.estimators.perception"]
+)
+def test_estimators_import_neither_gymnasium_nor_pymunk(module):
+    loaded = _modules_after_import(module)
+    assert "gymnasium" not in loaded
+    assert "pymunk" not in loaded
+
+
+@pytest.mark.parametrize(
+    "module", ["impenv.envs.admittance_handle", "impenv.envs.sliding_probe"]
+)
+def test_envs_do_not_import_estimators(module):
+    loaded = _modules_after_import(module)
+    assert not any(m.startswith("impenv.estimators") for m in loaded)
+    assert "torch" not in loaded
