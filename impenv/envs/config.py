@@ -19,9 +19,7 @@ def merge_config(defaults: Mapping[str, Any], overrides: Mapping[str, Any] | Non
         return cfg
     unknown = sorted(set(overrides) - set(defaults))
     if unknown:
-        raise ValueError(
-            f"unknown config key(s) {unknown}; allowed keys are {sorted(defaults)}"
-        )
+        raise ValueError(f"unknown config key(s) {unknown}; allowed keys are {sorted(defaults)}")
     cfg.update(overrides)
     return cfg
 

@@ -56,11 +56,11 @@ class Canvas:
     def px(self, p: Sequence[float]) -> tuple[int, int]:
         """World point (m) to pixel coordinates."""
         x0, _, _, y1 = self.bounds
-        return (int(round((p[0] - x0) * self._scale)), int(round((y1 - p[1]) * self._scale)))
+        return (round((p[0] - x0) * self._scale), round((y1 - p[1]) * self._scale))
 
     def length(self, metres: float) -> int:
         """World length (m) to pixels, at least 1."""
-        return max(1, int(round(metres * self._scale)))
+        return max(1, round(metres * self._scale))
 
     def clear(self, color: Color = (255, 255, 255)) -> None:
         self.surface.fill(color)

@@ -1,0 +1,22 @@
+"""Impedance perception (Kikuuwe et al.): online stiffness matrix through a virtual soft finger,
+discontinuity detection, and surface normal / stiffness / friction with uncertainty bounds.
+
+Pure numpy/scipy; no gymnasium or pymunk import.
+"""
+
+from impenv.estimators.perception.detector import DetectorConfig, DiscontinuityDetector
+from impenv.estimators.perception.perception import DetectedEvent, ImpedancePerception
+from impenv.estimators.perception.rls import ImpedanceFit, solve_sums
+from impenv.estimators.perception.surface import SearchResult, SurfaceEstimate, search_surface
+
+__all__ = [
+    "DetectedEvent",
+    "DetectorConfig",
+    "DiscontinuityDetector",
+    "ImpedanceFit",
+    "ImpedancePerception",
+    "SearchResult",
+    "SurfaceEstimate",
+    "search_surface",
+    "solve_sums",
+]

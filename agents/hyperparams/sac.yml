@@ -1,0 +1,30 @@
+# rl-zoo3 hyperparameters for impenv (mirror of agents.train.DEFAULT_HYPERPARAMS["sac"]).
+#   python -m rl_zoo3.train --algo sac --env impenv/AdmittanceHandle-v0 --gym-packages impenv \
+#       --conf-file agents/hyperparams/sac.yml
+impenv/AdmittanceHandle-v0:
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+  normalize: true
+  learning_rate: !!float 3e-4
+  buffer_size: 300000
+  batch_size: 256
+  gamma: 0.98
+  tau: 0.02
+  learning_starts: 2000
+  train_freq: 4
+  gradient_steps: 2
+  policy_kwargs: "dict(net_arch=[64, 64])"
+
+impenv/SurfaceForce-v0:
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+  normalize: true
+  learning_rate: !!float 3e-4
+  buffer_size: 300000
+  batch_size: 256
+  gamma: 0.98
+  tau: 0.02
+  learning_starts: 2000
+  train_freq: 4
+  gradient_steps: 2
+  policy_kwargs: "dict(net_arch=[64, 64])"

@@ -1,0 +1,149 @@
+"""Episode metrics for assistive controllers (pure numpy, SI units).
+
+AdmittanceHandle metrics are computed over every physics-rate sensor sample of an episode, using
+the simulator's ground truth (noise-free interaction force ``u_int`` and true desired position
+``x_d``). Sign conventions as in the env: ``u_int`` is the force the human applies to the handle,
+``u_assist`` the assistive force added to the admittance dynamics.
+
+SurfaceForce metrics use the ground-truth normal force ``f_n = -f . n`` (N, the force the probe
+presses into the surface; ``f`` is the force applied by the probe on the surface and ``n`` the
+outward normal) and the signed tangential velocity ``v . t`` (m/s, along the env's tangent).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+#: Metric key -> (label, unit) for tables; the order is the table order.
+HANDLE_METRICS: dict[str, tuple[str, str]] = {
+    "human_effort": ("human effort mean |u_int|", "N"),
+    "human_power": ("human power mean |u_int . xdot|", "W"),
+    "deviation": ("deviation mean |x - x_d|", "m"),
+    "assistive_work": ("assistive work int u_assist . xdot dt", "J"),
+    "jerk": ("jerk RMS |d^3x/dt^3|", "m/s^3"),
+    "return": ("episode return", "-"),
+}
+SURFACE_METRICS: dict[str, tuple[str, str]] = {
+    "normal_force_rms_error": ("normal-force RMS error (in contact)", "N"),
+    "speed_error": ("tangential-speed RMS error (in contact)", "m/s"),
+    "contact_fraction": ("fraction of steps in contact", "-"),
+    "mean_normal_force": ("mean normal force (in contact)", "N"),
+    "return": ("episode return", "-"),
+}
+
+
+def human_effort(force: np.ndarray) -> float:
+    """Mean Euclidean norm of the interaction force, ``force`` (n, d) N -> N."""
+    return float(np.mean(np.linalg.norm(force, axis=1)))
+
+
+def human_power(force: np.ndarray, velocity: np.ndarray) -> float:
+    """Mean magnitude of the human's mechanical power ``|u_int . xdot|`` (W)."""
+    return float(np.mean(np.abs(np.sum(force * velocity, axis=1))))
+
+
+def deviation(position: np.ndarray, desired: np.ndarray) -> float:
+    """Mean distance of the handle from the desired position (m)."""
+    return float(np.mean(np.linalg.norm(position - desired, axis=1)))
+
+
+def work(force: np.ndarray, velocity: np.ndarray, dt: np.ndarray) -> float:
+    """Work ``sum_k (f_k . v_k) dt_k`` (J) done by ``force`` (n, d) N on a body moving at
+    ``velocity`` (n, d) m/s, sample durations ``dt`` (n,) s (rectangle rule)."""
+    return float(np.sum(np.sum(force * velocity, axis=1) * dt))
+
+
+def rms_jerk(acceleration: np.ndarray, t: np.ndarray) -> float:
+    """RMS norm of the jerk, the backward difference of ``acceleration`` (n, d) over ``t`` (n,)."""
+    if len(t) < 2:
+        return 0.0
+    jerk = np.diff(acceleration, axis=0) / np.diff(t)[:, None]
+    return float(np.sqrt(np.mean(np.sum(jerk**2, axis=1))))
+
+
+def sample_durations(t: np.ndarray) -> np.ndarray:
+    """Duration (s) each sample stands for: the gap to the previous sample (first: the next)."""
+    if len(t) < 2:
+        return np.zeros(len(t))
+    gaps = np.diff(t)
+    return np.concatenate([gaps[:1], gaps])
+
+
+def handle_metrics(
+    t: np.ndarray,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    acceleration: np.ndarray,
+    force: np.ndarray,
+    desired: np.ndarray,
+    assist: np.ndarray,
+    episode_return: float,
+) -> dict[str, float]:
+    """All AdmittanceHandle metrics of one episode from per-sample arrays (see the keys of
+    :data:`HANDLE_METRICS`). ``force`` is the true u_int, ``assist`` the applied u_assist (N)."""
+    return {
+        "human_effort": human_effort(force),
+        "human_power": human_power(force, velocity),
+        "deviation": deviation(position, desired),
+        "assistive_work": work(assist, velocity, sample_durations(t)),
+        "jerk": rms_jerk(acceleration, t),
+        "return": float(episode_return),
+    }
+
+
+def surface_metrics(
+    t: np.ndarray,
+    normal_force: np.ndarray,
+    tangential_speed: np.ndarray,
+    in_contact: np.ndarray,
+    force_setpoint: float,
+    speed_setpoint: float,
+    episode_return: float,
+    settle_time: float = 0.0,
+) -> dict[str, float]:
+    """SurfaceForce metrics over the steps in contact, from ``settle_time`` (s) after the first
+    contact on (the approach and the impact transient are the controller's to choose, the
+    regulation while sliding is what is scored). Errors are NaN if the probe never touched."""
+    in_contact = np.asarray(in_contact, dtype=bool)
+    scored = np.zeros_like(in_contact)
+    if in_contact.any():
+        t_first = t[np.argmax(in_contact)]
+        scored = in_contact & (t >= t_first + settle_time)
+    if scored.any():
+        f_err = normal_force[scored] - force_setpoint
+        v_err = tangential_speed[scored] - speed_setpoint
+        rms_f = float(np.sqrt(np.mean(f_err**2)))
+        rms_v = float(np.sqrt(np.mean(v_err**2)))
+        mean_f = float(np.mean(normal_force[scored]))
+    else:
+        rms_f = rms_v = mean_f = float("nan")
+    return {
+        "normal_force_rms_error": rms_f,
+        "speed_error": rms_v,
+        "contact_fraction": float(np.mean(in_contact)) if len(in_contact) else 0.0,
+        "mean_normal_force": mean_f,
+        "return": float(episode_return),
+    }
+
+
+def summarize(records: Sequence[Mapping[str, float]]) -> dict[str, dict[str, float]]:
+    """Per metric: mean and (population) std over episodes, NaN-aware; keys of the first record."""
+    if not records:
+        return {}
+    out = {}
+    for key in records[0]:
+        values = np.array([float(r[key]) for r in records], dtype=float)
+        finite = values[np.isfinite(values)]
+        out[key] = {
+            "mean": float(np.mean(finite)) if finite.size else float("nan"),
+            "std": float(np.std(finite)) if finite.size else float("nan"),
+            "n": int(finite.size),
+        }
+    return out
+
+
+def relative_reduction(value: float, baseline: float) -> float:
+    """Fractional reduction ``1 - value / baseline`` (0.4 = 40 % lower than the baseline)."""
+    return float(1.0 - value / baseline)

@@ -1,0 +1,466 @@
+"""``IntentionEstimator``: one facade over the impedance / naive GPs, exact or local sparse online.
+
+Signals (SI units, one row per sample, one column per Cartesian axis, ``dim`` axes):
+``x`` handle position (m), ``xdot`` velocity (m/s), ``xddot`` acceleration (m/s²), ``u`` the
+force the human applies to the handle (N; positive accelerates the handle along +axis).
+
+What each model sees (NOTES.md, "admittance leak": under admittance control
+``u = M_r ẍ + D_r ẋ`` exactly, so a black box given ẍ predicts the force without learning the
+human):
+
+=========================== ================================ ====================================
+model, theta                covariance inputs                desired trajectory
+=========================== ================================ ====================================
+impedance, ``"state"``      x, ẋ (θ = [x, ẋ], θ̇ = [ẋ, 0],    x_d(θ), equilibrium prior (eq. 18)
+                            θ̈ = 0: the paper's approximation)
+impedance, ``"position"``   x, ẋ, ẍ (θ = x, θ̇ = ẋ, θ̈ = ẍ     x_d(x), equilibrium prior
+                            through the mass term)
+naive                       ξ = [x, ẋ] (never ẍ)             none (``predict_desired`` raises)
+=========================== ================================ ====================================
+
+Each axis i has its own single-output model (``ImpedanceModel(axis=i)`` / ``NaiveModel``);
+axes with identical covariance share one local sparse GP (and its Σ). ``sparse=True`` uses
+:class:`~impenv.estimators.gp.sparse.LocalSparseGP` on a grid of local models (O(B²) per sample);
+``sparse=False`` uses :class:`~impenv.estimators.gp.regression.ExactGP` on the most recent
+``max_points`` samples, refitted lazily before the next prediction (O(n³)).
+
+Defaults are sized for the paper's 4 cm paths (NOTES.md): k_xd variance 1e-4 m² (|x_d − x| of
+about 1 cm) with length scales 0.02 m (position) and 0.1 m/s (velocity), standard SE convention
+``exp(−Σ (z − z')² / (2 l²))``; force noise 1e-2 N²; no k_îint term (it can absorb the signal
+and leave x_d unidentified).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from impenv.estimators.gp.impedance import ImpedanceModel
+from impenv.estimators.gp.kernels import GPInputs, SquaredExponential
+from impenv.estimators.gp.learning import fit_impedance_hyperparameters
+from impenv.estimators.gp.naive import NaiveModel
+from impenv.estimators.gp.regression import ExactGP
+from impenv.estimators.gp.sparse import LocalSparseGP, columns_to_inputs, make_local_grid
+
+__all__ = ["MODELS", "THETAS", "AxisParameters", "IntentionEstimator"]
+
+MODELS = ("impedance", "naive")
+THETAS = ("state", "position")
+
+
+@dataclass(frozen=True)
+class AxisParameters:
+    """Hyperparameters of one axis' model (natural units; NaN where the model has none)."""
+
+    mu_m: float  # kg
+    mu_d: float  # Ns/m
+    mu_k: float  # N/m
+    xd_variance: float  # m²
+    length_scale: tuple[float, ...]  # k_xd (impedance) or naive SE length scales, SI units
+    signal_variance: float  # naive SE variance, N² (NaN for impedance)
+    noise_variance: float  # N²
+
+
+def _per_axis(name: str, value: float | Sequence[float], dim: int) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (dim,)).copy() if np.ndim(value) == 0 \
+        else np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (dim,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ValueError(f"{name} must be a finite value >= 0 or {dim} such values, got {value!r}")
+    return arr
+
+
+def _positive(name: str, value: float) -> float:
+    v = float(value)
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a finite value > 0, got {value!r}")
+    return v
+
+
+@dataclass
+class _Group:
+    """Axes sharing one covariance, with their sparse GP (or exact GPs)."""
+
+    axes: np.ndarray
+    sparse: LocalSparseGP | None
+
+
+class IntentionEstimator:
+    """Online estimate of the human's interaction force and desired trajectory.
+
+    Args:
+        dim: number of Cartesian axes.
+        model: ``"impedance"`` (Medina et al. eqs. 9-18, deterministic impedance, equilibrium
+            prior) or ``"naive"`` (GP(0, SE) on [x, ẋ]).
+        theta: ``"state"`` (θ = [x, ẋ], default, the paper's local sparse setting) or
+            ``"position"`` (θ = x).
+        sparse: local sparse online GP (default) or exact GP.
+        mu_m, mu_d, mu_k: expected human mass (kg), damping (Ns/m), stiffness (N/m); a scalar or
+            one value per axis.
+        xd_variance: k_xd signal variance (m²).
+        xd_length_scale: k_xd length scales (standard convention): (position m, velocity m/s).
+        noise_variance: force noise σ_τ² (N²).
+        residual_variance: variance of k_îint (N², SE with ``naive_length_scale``); 0 = absent.
+        naive_variance, naive_length_scale: initial naive SE hyperparameters (N²; m, m/s).
+        n_centres: local models per axis (grid over ``workspace``, m).
+        n_position, n_velocity: inducing grid per local model, per axis (B = n_position^dim ·
+            n_velocity^dim); velocities over ``velocity_range`` (m/s).
+        weight_lengthscale: λ_w of the local weights (m); default half the centre spacing.
+        threshold: relative weight below which a local model is not touched.
+        forgetting: KRLS-T forgetting factor λ in (0, 1] (1 = none).
+        max_points: exact GP: number of most recent samples kept.
+        optimize_points: samples (evenly spaced) used to learn hyperparameters in ``fit``.
+        n_restarts: random restarts of the hyperparameter search.
+        seed: seed of those restarts.
+
+    Attributes:
+        n_samples: samples absorbed; n_skipped: non-finite samples skipped.
+        valid: True once at least one sample was absorbed.
+    """
+
+    def __init__(
+        self,
+        dim: int = 2,
+        model: str = "impedance",
+        theta: str = "state",
+        sparse: bool = True,
+        mu_m: float | Sequence[float] = 3.0,
+        mu_d: float | Sequence[float] = 15.0,
+        mu_k: float | Sequence[float] = 300.0,
+        xd_variance: float = 1e-4,
+        xd_length_scale: tuple[float, float] = (0.02, 0.1),
+        noise_variance: float = 1e-2,
+        residual_variance: float = 0.0,
+        naive_variance: float = 1.0,
+        naive_length_scale: tuple[float, float] = (0.02, 0.1),
+        n_centres: int = 5,
+        workspace: tuple[float, float] = (-0.15, 0.15),
+        n_position: int = 3,
+        n_velocity: int = 3,
+        velocity_range: tuple[float, float] = (-0.12, 0.12),
+        weight_lengthscale: float | None = None,
+        threshold: float = 0.2,
+        forgetting: float = 1.0,
+        max_points: int = 2000,
+        optimize_points: int = 400,
+        n_restarts: int = 2,
+        seed: int = 0,
+    ) -> None:
+        if not (isinstance(dim, int | np.integer) and dim >= 1):
+            raise ValueError(f"dim must be a positive integer, got {dim!r}")
+        if model not in MODELS:
+            raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+        if theta not in THETAS:
+            raise ValueError(f"theta must be one of {THETAS}, got {theta!r}")
+        self.dim = int(dim)
+        self.model = model
+        self.theta = theta
+        self.sparse = bool(sparse)
+        self.mu_m = _per_axis("mu_m", mu_m, self.dim)
+        self.mu_d = _per_axis("mu_d", mu_d, self.dim)
+        self.mu_k = _per_axis("mu_k", mu_k, self.dim)
+        self.xd_variance = _positive("xd_variance", xd_variance)
+        self.xd_length_scale = tuple(_positive("xd_length_scale", v) for v in xd_length_scale)
+        self.noise_variance = _positive("noise_variance", noise_variance)
+        self.residual_variance = float(residual_variance)
+        if not (np.isfinite(self.residual_variance) and self.residual_variance >= 0):
+            raise ValueError(f"residual_variance must be >= 0, got {residual_variance!r}")
+        self.naive_variance = _positive("naive_variance", naive_variance)
+        self.naive_length_scale = tuple(
+            _positive("naive_length_scale", v) for v in naive_length_scale
+        )
+        if len(self.xd_length_scale) != 2 or len(self.naive_length_scale) != 2:
+            raise ValueError("xd_length_scale and naive_length_scale are (position, velocity)")
+        lo, hi = (float(v) for v in workspace)
+        vlo, vhi = (float(v) for v in velocity_range)
+        if not lo < hi:
+            raise ValueError(f"workspace must be (low, high) with low < high, got {workspace!r}")
+        if not vlo < vhi:
+            raise ValueError(f"velocity_range must be (low, high), low < high: {velocity_range!r}")
+        for name, v in (("n_centres", n_centres), ("n_position", n_position)):
+            if not (isinstance(v, int | np.integer) and v >= 1):
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not (isinstance(n_velocity, int | np.integer) and n_velocity >= 1):
+            raise ValueError(f"n_velocity must be a positive integer, got {n_velocity!r}")
+        self._grid = make_local_grid(
+            (n_centres,) * self.dim,
+            ((lo, hi),) * self.dim,
+            (n_position,) * self.dim,
+            (n_velocity,) * self.dim,
+            ((vlo, vhi),) * self.dim,
+        )
+        self.weight_lengthscale = (
+            0.5 * float(self._grid.spacing[0])
+            if weight_lengthscale is None
+            else _positive("weight_lengthscale", weight_lengthscale)
+        )
+        if not 0 <= threshold <= 1:
+            raise ValueError(f"threshold must be in [0, 1], got {threshold!r}")
+        if not 0 < forgetting <= 1:
+            raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
+        self.threshold = float(threshold)
+        self.forgetting = float(forgetting)
+        if int(max_points) < 1 or int(optimize_points) < 2:
+            raise ValueError("max_points must be >= 1 and optimize_points >= 2")
+        self.max_points = int(max_points)
+        self.optimize_points = int(optimize_points)
+        self.n_restarts = int(n_restarts)
+        self.seed = int(seed)
+        self.uses_acceleration = self.model == "impedance" and self.theta == "position"
+        self._ncols = (3 if self.uses_acceleration else 2) * self.dim
+        self._to_inputs = columns_to_inputs(self.dim)
+        self.models = self._default_models()
+        self._build()
+
+    # ------------------------------------------------------------------ construction
+    def _default_models(self) -> list:
+        d = self.dim
+        if self.model == "naive":
+            ls = np.concatenate([np.full(d, self.naive_length_scale[0]),
+                                 np.full(d, self.naive_length_scale[1])])
+            kernel = SquaredExponential(self.naive_variance, ls, length_scale_bounds=(1e-3, 1e2))
+            return [NaiveModel(d, kernel, self.noise_variance) for _ in range(d)]
+        if self.theta == "state":
+            ls = np.concatenate([np.full(d, self.xd_length_scale[0]),
+                                 np.full(d, self.xd_length_scale[1])])
+        else:
+            ls = np.full(d, self.xd_length_scale[0])
+        k_hat = None
+        if self.residual_variance > 0:
+            nls = np.concatenate([np.full(d, self.naive_length_scale[0]),
+                                  np.full(d, self.naive_length_scale[1])])
+            k_hat = SquaredExponential(self.residual_variance, nls)
+        return [
+            ImpedanceModel(
+                dim=d,
+                axis=i,
+                theta=self.theta,
+                mu_m=self.mu_m[i],
+                mu_d=self.mu_d[i],
+                mu_k=self.mu_k[i],
+                k_xd=SquaredExponential(self.xd_variance, ls.copy()),
+                k_hat=k_hat,
+                noise_variance=self.noise_variance,
+                zero_higher=self.theta == "state",
+            )
+            for i in range(d)
+        ]
+
+    @staticmethod
+    def _cov_key(m) -> tuple:
+        if isinstance(m, NaiveModel):
+            return ("naive", tuple(np.round(m.theta, 12)), m.noise_variance)
+        kh = None if m.k_hat is None else tuple(np.round(m.k_hat.theta, 12))
+        return (m.mu_m, m.mu_d, m.mu_k, m.k_xd.variance,
+                tuple(np.atleast_1d(m.k_xd.length_scale)), kh, m.noise_variance)
+
+    def _build(self) -> None:
+        """Group axes by covariance and build their (empty) sparse GPs; reset the data."""
+        keys: dict[tuple, list[int]] = {}
+        for i, m in enumerate(self.models):
+            keys.setdefault(self._cov_key(m), []).append(i)
+        inducing = self._grid.inducing
+        if self.uses_acceleration:  # inducing inputs carry ẍ = 0
+            L, B, _ = inducing.shape
+            inducing = np.concatenate([inducing, np.zeros((L, B, self.dim))], axis=-1)
+        self._groups = []
+        for axes in keys.values():
+            sp = None
+            if self.sparse:
+                sp = LocalSparseGP(
+                    [self.models[i] for i in axes],
+                    self._grid.centres,
+                    inducing,
+                    noise_var=self.models[axes[0]].noise_variance,
+                    to_inputs=self._to_inputs,
+                    weight_lengthscale=self.weight_lengthscale,
+                    threshold=self.threshold,
+                    forgetting=self.forgetting,
+                )
+            self._groups.append(_Group(np.array(axes), sp))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all data (hyperparameters are kept)."""
+        for g in self._groups:
+            if g.sparse is not None:
+                g.sparse.reset()
+        self._Z = np.empty((0, self._ncols))
+        self._U = np.empty((0, self.dim))
+        self._exact: list[ExactGP] | None = None
+        self.n_samples = 0
+        self.n_skipped = 0
+
+    @property
+    def valid(self) -> bool:
+        """Whether any sample has been absorbed (predictions are the prior before that)."""
+        return self.n_samples > 0
+
+    @property
+    def has_intention(self) -> bool:
+        """Whether the model has a desired trajectory (the impedance model)."""
+        return self.model == "impedance"
+
+    def parameters(self) -> list[AxisParameters]:
+        """Current hyperparameters, one entry per axis."""
+        out = []
+        for m in self.models:
+            if isinstance(m, NaiveModel):
+                k = m.kernel
+                out.append(AxisParameters(np.nan, np.nan, np.nan, np.nan,
+                                          tuple(np.atleast_1d(k.length_scale)), k.variance,
+                                          m.noise_variance))
+            else:
+                out.append(AxisParameters(m.mu_m, m.mu_d, m.mu_k, m.k_xd.variance,
+                                          tuple(np.atleast_1d(m.k_xd.length_scale)), np.nan,
+                                          m.noise_variance))
+        return out
+
+    # ------------------------------------------------------------------ inputs
+    def _rows(self, x, xdot, xddot) -> np.ndarray:
+        x = np.asarray(x, dtype=float).reshape(-1, self.dim)
+        xdot = np.asarray(xdot, dtype=float).reshape(-1, self.dim)
+        if x.shape != xdot.shape:
+            raise ValueError(f"x and xdot must have the same shape, got {x.shape}, {xdot.shape}")
+        if not self.uses_acceleration:
+            return np.hstack([x, xdot])
+        xdd = np.zeros_like(x) if xddot is None else np.asarray(xddot, float).reshape(-1, self.dim)
+        if xdd.shape != x.shape:
+            raise ValueError(f"xddot must have shape {x.shape}, got {xdd.shape}")
+        return np.hstack([x, xdot, xdd])
+
+    # ------------------------------------------------------------------ data
+    def fit(self, x, xdot, xddot, u, optimize: bool = False) -> IntentionEstimator:
+        """Forget previous data and absorb a batch (n, dim) of samples in order.
+
+        With ``optimize=True`` the hyperparameters are first learned by the log marginal
+        likelihood on ``optimize_points`` evenly spaced samples: the naive SE per axis, or for
+        the impedance model μ_m, μ_d, μ_k, the k_xd length scales and the noise (the k_xd
+        variance stays fixed: the likelihood depends on μ·σ_xd only). Non-finite rows are
+        skipped and counted.
+        """
+        Z = self._rows(x, xdot, xddot)
+        U = np.asarray(u, dtype=float).reshape(-1, self.dim)
+        if U.shape[0] != Z.shape[0]:
+            raise ValueError(f"u has {U.shape[0]} rows, expected {Z.shape[0]}")
+        ok = np.isfinite(Z).all(1) & np.isfinite(U).all(1)
+        Z, U = Z[ok], U[ok]
+        if optimize and Z.shape[0] >= 2:
+            self._learn(Z, U)
+        else:
+            self.reset()
+        self.n_skipped = int(np.count_nonzero(~ok))
+        self._absorb(Z, U)
+        return self
+
+    def _learn(self, Z: np.ndarray, U: np.ndarray) -> None:
+        idx = np.linspace(0, Z.shape[0] - 1, min(self.optimize_points, Z.shape[0]))
+        idx = np.unique(idx.round().astype(int))
+        A = self._to_inputs(Z[idx])
+        rng = np.random.default_rng(self.seed)
+        for i, m in enumerate(self.models):
+            try:
+                if isinstance(m, NaiveModel):
+                    m.fit_hyperparameters(A, U[idx, i], n_restarts=self.n_restarts,
+                                          random_state=rng, max_points=self.optimize_points)
+                else:
+                    fit_impedance_hyperparameters(m, A, U[idx, i], n_restarts=self.n_restarts,
+                                                  random_state=rng,
+                                                  max_points=self.optimize_points)
+            except (ValueError, np.linalg.LinAlgError):
+                pass  # uninformative data: keep the current hyperparameters
+        self._build()
+
+    def _absorb(self, Z: np.ndarray, U: np.ndarray) -> None:
+        if Z.shape[0] == 0:
+            return
+        self.n_samples += Z.shape[0]
+        if self.sparse:
+            for g in self._groups:
+                g.sparse.update_batch(Z, U[:, g.axes])
+        else:
+            self._Z = np.vstack([self._Z, Z])[-self.max_points :]
+            self._U = np.vstack([self._U, U])[-self.max_points :]
+            self._exact = None
+
+    def update(self, x, xdot, xddot, u) -> bool:
+        """Absorb one sample (each (dim,)); returns False (and counts it) if it is not finite."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        xdot = np.asarray(xdot, dtype=float).reshape(-1)
+        u = np.asarray(u, dtype=float).reshape(-1)
+        if self.uses_acceleration:
+            xdd = np.asarray(xddot, dtype=float).reshape(-1)
+            z = np.concatenate([x, xdot, xdd])
+        else:
+            z = np.concatenate([x, xdot])
+        if z.shape[0] != self._ncols or u.shape[0] != self.dim:
+            raise ValueError(f"update expects (dim,) = ({self.dim},) arrays")
+        if not (np.isfinite(z).all() and np.isfinite(u).all()):
+            self.n_skipped += 1
+            return False
+        self.n_samples += 1
+        if self.sparse:
+            for g in self._groups:
+                g.sparse.update(z, u[g.axes])
+        else:
+            self._Z = np.vstack([self._Z[-self.max_points + 1 :], z])
+            self._U = np.vstack([self._U[-self.max_points + 1 :], u])
+            self._exact = None
+        return True
+
+    # ------------------------------------------------------------------ prediction
+    def _exact_gps(self) -> list[ExactGP]:
+        if self._exact is None:
+            A = self._to_inputs(self._Z)
+            self._exact = [ExactGP(m).fit(A, self._U[:, i]) for i, m in enumerate(self.models)]
+        return self._exact
+
+    def _predict(self, Z: np.ndarray, desired: bool, include_noise: bool):
+        n = Z.shape[0]
+        mean = np.full((n, self.dim), np.nan)
+        var = np.full((n, self.dim), np.nan)
+        ok = np.isfinite(Z).all(1)
+        if not ok.any():
+            return mean, var
+        Zo = Z[ok]
+        if self.sparse:
+            for g in self._groups:
+                f = g.sparse.predict_desired if desired else g.sparse.predict
+                m, v = f(Zo)
+                mean[np.ix_(ok, g.axes)] = m
+                var[np.ix_(ok, g.axes)] = v
+        else:
+            S = self._to_inputs(Zo)
+            for i, m in enumerate(self.models):
+                if self.n_samples == 0 or self._Z.shape[0] == 0:
+                    mu = m.prior_mean_xd(S) if desired else m.mean(S)
+                    v = m.prior_var_xd(S) if desired else m.diag(S)
+                else:
+                    gp = self._exact_gps()[i]
+                    mu, sd = gp.predict_desired(S) if desired else gp.predict(S, return_std=True)
+                    v = sd**2
+                mean[ok, i] = mu
+                var[ok, i] = v
+        if include_noise and not desired:
+            var[ok] += np.array([m.noise_variance for m in self.models])
+        return mean, var
+
+    def predict_force(self, x, xdot, xddot=None, include_noise: bool = False):
+        """Posterior of u_int at (n, dim) states: mean (n, dim) N, variance (n, dim) N².
+
+        ``xddot`` is used only by the impedance model with ``theta="position"``. With
+        ``include_noise`` the variance is that of a measured force (as MSLL needs). Rows with
+        non-finite inputs give NaN.
+        """
+        return self._predict(self._rows(x, xdot, xddot), False, include_noise)
+
+    def predict_desired(self, x, xdot):
+        """Posterior of the desired position x_d at (n, dim) states: mean (n, dim) m, var m².
+
+        Only for the impedance model (``has_intention``); rows with non-finite inputs give NaN.
+        """
+        if not self.has_intention:
+            raise ValueError("model='naive' has no desired trajectory; use model='impedance'")
+        x = np.asarray(x, dtype=float).reshape(-1, self.dim)
+        return self._predict(self._rows(x, xdot, np.zeros_like(x)), True, False)

@@ -1,0 +1,290 @@
+"""Impedance-based GP prior of the interaction force for one Cartesian axis (Medina et al. IV).
+
+Model (eqs. 8-10, one axis i, sign convention of the project: u_int is the force the human
+applies to the handle, positive along +x_i)::
+
+    u_int = m e_dd + d(xi) e_d + k(xi) e + u_hat(xi) + eps,    e = x_d(theta) - x_i
+    m ~ N(mu_m, sigma_m2),  d ~ GP(mu_d, k_d),  k ~ GP(mu_k, k_k),  x_d ~ GP(mu_xd, k_xd),
+    u_hat ~ GP(0, k_hat),   eps ~ N(0, noise_variance)
+
+with xi = [x, xdot] (all axes; no acceleration, see NOTES "admittance leak") and theta built by
+``kernels.theta_path`` ("time", "position" or "state"). The covariance is the exact second
+moment for independent coefficients and signals (Cov[aX, bY] = Cov[a,b]Cov[X,Y] +
+Cov[a,b] E[X]E[Y] + E[a]E[b]Cov[X,Y]); it reproduces eqs. 13-14 and is checked against Monte Carlo
+in the tests. ``sigma_m2 = 0`` and ``k_d = k_k = None`` give the deterministic-impedance case.
+
+Prior of x_d (``xd_prior``): ``"equilibrium"`` (eq. 18: mu_xd = x_i at the sample, so
+E[e] = E[e_d] = E[e_dd] = 0 and E[u_int] = 0), or a float c (constant mu_xd = c m, so
+E[e] = c - x_i, E[e_d] = -xdot_i, E[e_dd] = -xddot_i).
+The mean is eq. 11 with the stiffness coefficient restored (NOTES erratum):
+E[u_imp] = mu_m E[e_dd] + mu_d E[e_d] + mu_k E[e].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from impenv.estimators.gp.kernels import (
+    THETA_MODES,
+    GPInputs,
+    Kernel,
+    SquaredExponential,
+    ThetaPath,
+    theta_dim,
+    theta_path,
+)
+
+
+def default_xd_kernel(theta: str, dim: int) -> SquaredExponential:
+    """Default k_xd: variance 1e-4 m^2 (|x_d - x| ~ 1 cm), standard-convention length scales
+    0.02 m per position axis, 0.1 m/s per velocity axis (state), 0.2 s (time).
+
+    Sized for the paper's 4 cm paths (NOTES: the paper's 0.2 m is far too smooth)."""
+    if theta == "time":
+        ls = np.array([0.2])
+    elif theta == "position":
+        ls = np.full(dim, 0.02)
+    else:
+        ls = np.concatenate([np.full(dim, 0.02), np.full(dim, 0.1)])
+    return SquaredExponential(variance=1e-4, length_scale=ls)
+
+
+def _check_finite_nonneg(name: str, value: float) -> float:
+    v = float(value)
+    if not np.isfinite(v) or v < 0:
+        raise ValueError(f"{name} must be a finite value >= 0, got {value!r}")
+    return v
+
+
+class ImpedanceModel:
+    """Prior mean and covariance of u_int on one axis, and its cross-covariance with x_d.
+
+    Parameters (SI units)
+    ---------------------
+    dim: number of Cartesian axes D of the inputs (default 2).
+    axis: the output axis i this model describes (0 <= axis < dim).
+    theta: "position" (theta = x, default), "state" (theta = [x, xdot]) or "time" (theta = t).
+    mu_m, mu_d, mu_k: expected mass (kg), damping (Ns/m) and stiffness (N/m).
+    sigma_m2: variance of the mass (kg^2); 0 = deterministic mass.
+    k_xd: kernel of x_d on theta (default ``default_xd_kernel``), m^2.
+    k_d, k_k: kernels of d(xi), k(xi) on xi = [x, xdot] ((Ns/m)^2, (N/m)^2); None = deterministic.
+    k_hat: kernel of u_hat(xi) on xi (N^2), None = absent (NOTES: it can absorb the signal).
+    noise_variance: sigma_tau^2 (N^2), white noise of u_int on the diagonal.
+    xd_prior: "equilibrium" (eq. 18) or a constant mu_xd (m).
+    zero_higher: for theta="state", set acceleration and jerk in theta_dot, theta_ddot to 0.
+    block_size: rows per block when building large covariance matrices (bounds memory).
+    """
+
+    def __init__(
+        self,
+        dim: int = 2,
+        axis: int = 0,
+        theta: str = "position",
+        mu_m: float = 3.0,
+        mu_d: float = 15.0,
+        mu_k: float = 300.0,
+        sigma_m2: float = 0.0,
+        k_xd: SquaredExponential | None = None,
+        k_d: Kernel | None = None,
+        k_k: Kernel | None = None,
+        k_hat: Kernel | None = None,
+        noise_variance: float = 1e-2,
+        xd_prior: str | float = "equilibrium",
+        zero_higher: bool = False,
+        block_size: int = 512,
+    ) -> None:
+        if theta not in THETA_MODES:
+            raise ValueError(f"theta must be one of {THETA_MODES}, got {theta!r}")
+        if not (isinstance(dim, int | np.integer) and dim >= 1):
+            raise ValueError(f"dim must be a positive integer, got {dim!r}")
+        if not (0 <= int(axis) < dim):
+            raise ValueError(f"axis must be in [0, {dim}), got {axis!r}")
+        if not (xd_prior == "equilibrium" or np.isscalar(xd_prior) and np.isfinite(float(xd_prior))):
+            raise ValueError(f"xd_prior must be 'equilibrium' or a finite float, got {xd_prior!r}")
+        self.dim = int(dim)
+        self.axis = int(axis)
+        self.theta = theta
+        self.mu_m = _check_finite_nonneg("mu_m", mu_m)
+        self.mu_d = _check_finite_nonneg("mu_d", mu_d)
+        self.mu_k = _check_finite_nonneg("mu_k", mu_k)
+        self.sigma_m2 = _check_finite_nonneg("sigma_m2", sigma_m2)
+        self.noise_variance = _check_finite_nonneg("noise_variance", noise_variance)
+        self.k_xd = default_xd_kernel(theta, self.dim) if k_xd is None else k_xd
+        if not isinstance(self.k_xd, SquaredExponential):
+            raise ValueError("k_xd must be a SquaredExponential (its time derivatives are needed)")
+        self.k_xd.weights(theta_dim(theta, self.dim))  # validates the length-scale size
+        self.k_d = k_d
+        self.k_k = k_k
+        self.k_hat = k_hat
+        self.xd_prior = xd_prior
+        self.zero_higher = bool(zero_higher)
+        if int(block_size) < 1:
+            raise ValueError(f"block_size must be >= 1, got {block_size!r}")
+        self.block_size = int(block_size)
+
+    # ------------------------------------------------------------------ structure helpers
+    @property
+    def mass_active(self) -> bool:
+        """Whether the mass term (order-2 time derivatives, theta_ddot) enters the model."""
+        return self.mu_m != 0.0 or self.sigma_m2 != 0.0
+
+    def coefficients(self) -> list[tuple[int, float]]:
+        """(time-derivative order of e, expected coefficient): e -> mu_k, e_d -> mu_d, e_dd -> mu_m."""
+        out = [(0, self.mu_k), (1, self.mu_d)]
+        if self.mass_active:
+            out.append((2, self.mu_m))
+        return out
+
+    def path(self, A: GPInputs, dtheta: bool = True, ddtheta: bool | None = None) -> ThetaPath:
+        """theta path of inputs A for this model (ddtheta only when the mass term is active)."""
+        self._check_dim(A)
+        dd = self.mass_active if ddtheta is None else ddtheta
+        return theta_path(A, self.theta, self.zero_higher, need_dtheta=dtheta, need_ddtheta=dd)
+
+    def _check_dim(self, A: GPInputs) -> None:
+        if A.dim != self.dim:
+            raise ValueError(f"inputs have {A.dim} axes, the model was built for dim={self.dim}")
+
+    def error_means(self, A: GPInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(E[e], E[e_d], E[e_dd]) at A, each (n,), in m, m/s, m/s^2."""
+        self._check_dim(A)
+        n = A.n
+        if self.xd_prior == "equilibrium":
+            z = np.zeros(n)
+            return z, z, z
+        i = self.axis
+        e0 = float(self.xd_prior) - A.x[:, i]
+        e1 = -A.xdot[:, i]
+        if self.mass_active:
+            if A.xddot is None:
+                raise ValueError("inputs.xddot is required for a constant xd_prior with a mass term")
+            e2 = -A.xddot[:, i]
+        else:
+            e2 = np.zeros(n)
+        return e0, e1, e2
+
+    def mean(self, A: GPInputs) -> np.ndarray:
+        """E[u_int] at A (n,) in N: eq. 11 with mu_k (zero under the equilibrium prior)."""
+        e0, e1, e2 = self.error_means(A)
+        return self.mu_k * e0 + self.mu_d * e1 + self.mu_m * e2
+
+    # ------------------------------------------------------------------ covariances
+    def _orders(self) -> list[tuple[int, int]]:
+        idx = [o for o, _ in self.coefficients()]
+        return [(i, j) for i in idx for j in idx]
+
+    def _assemble(
+        self,
+        D: dict[tuple[int, int], np.ndarray],
+        A: GPInputs,
+        B: GPInputs,
+        diagonal: bool,
+    ) -> np.ndarray:
+        """Combine the k_xd time derivatives D into k_imp + k_hat (``diagonal``: A = B, (n,))."""
+        coef = self.coefficients()
+        K = 0.0
+        for oi, mi in coef:
+            for oj, mj in coef:
+                if mi != 0.0 and mj != 0.0:
+                    K = K + (mi * mj) * D[(oi, oj)]
+        K = K + np.zeros_like(D[(0, 0)])
+        if self.sigma_m2 or self.k_d is not None or self.k_k is not None:
+            eA, eB = self.error_means(A), self.error_means(B)
+
+            def outer(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+                return u * v if diagonal else np.outer(u, v)
+
+            def kern(k: Kernel) -> np.ndarray:
+                return k.diag(A.xi) if diagonal else k(A.xi, B.xi)
+
+            if self.sigma_m2:
+                K = K + self.sigma_m2 * (D[(2, 2)] + outer(eA[2], eB[2]))
+            if self.k_d is not None:
+                K = K + kern(self.k_d) * (D[(1, 1)] + outer(eA[1], eB[1]))
+            if self.k_k is not None:
+                K = K + kern(self.k_k) * (D[(0, 0)] + outer(eA[0], eB[0]))
+        if self.k_hat is not None:
+            K = K + (self.k_hat.diag(A.xi) if diagonal else self.k_hat(A.xi, B.xi))
+        return K
+
+    def _cov_block(self, A: GPInputs, B: GPInputs, PA: ThetaPath, PB: ThetaPath) -> np.ndarray:
+        D = self.k_xd.time_derivatives(PA, PB, self._orders())
+        return self._assemble(D, A, B, diagonal=False)
+
+    def cov(self, A: GPInputs, B: GPInputs | None = None, noise: bool = False) -> np.ndarray:
+        """Prior covariance Cov[u_int(A), u_int(B)] (n, m) in N^2: k_imp + k_hat.
+
+        With ``B=None`` (B = A) and ``noise=True`` sigma_tau^2 is added on the diagonal.
+        """
+        same = B is None
+        B = A if same else B
+        PA, PB = self.path(A), self.path(B)
+        bs = self.block_size
+        if A.n <= bs:
+            K = self._cov_block(A, B, PA, PB)
+        else:
+            K = np.empty((A.n, B.n))
+            for s in range(0, A.n, bs):
+                sl = slice(s, min(s + bs, A.n))
+                K[sl] = self._cov_block(A.subset(sl), B, PA.subset(sl), PB)
+        if same:
+            K = 0.5 * (K + K.T)
+            if noise:
+                K[np.diag_indices_from(K)] += self.noise_variance
+        return K
+
+    def diag(self, A: GPInputs, noise: bool = False) -> np.ndarray:
+        """Prior variance Var[u_int(A)] (n,) in N^2 (+ sigma_tau^2 with ``noise``)."""
+        P = self.path(A)
+        D = self.k_xd.time_derivatives(P, P, self._orders(), diagonal=True)
+        d = self._assemble(D, A, A, diagonal=True)
+        return d + self.noise_variance if noise else d
+
+    def cross_xd(self, A: GPInputs, S: GPInputs) -> np.ndarray:
+        """Cov[u_int(A), x_d(theta(S))] (n, m) in N m (NOTES erratum to the text below eq. 16):
+        mu_k k_xd + mu_d dk_xd/dt + mu_m d^2k_xd/dt^2, derivatives w.r.t. the time of A."""
+        return self._cross(A, S, 0)
+
+    def cross_xd_dot(self, A: GPInputs, S: GPInputs) -> np.ndarray:
+        """Cov[u_int(A), xdot_d(theta(S))] (n, m) in N m/s (needs theta_dot of S)."""
+        return self._cross(A, S, 1)
+
+    def _cross(self, A: GPInputs, S: GPInputs, j: int) -> np.ndarray:
+        PA = self.path(A)
+        PS = self.path(S, dtheta=j >= 1, ddtheta=False)
+        orders = [(o, j) for o, _ in self.coefficients()]
+        out = np.empty((A.n, S.n))
+        bs = self.block_size
+        for s in range(0, A.n, bs) if A.n else []:
+            sl = slice(s, min(s + bs, A.n))
+            D = self.k_xd.time_derivatives(PA.subset(sl), PS, orders)
+            blk = 0.0
+            for o, mu in self.coefficients():
+                blk = blk + mu * D[(o, j)]
+            out[sl] = blk
+        return out
+
+    def prior_mean_xd(self, S: GPInputs) -> np.ndarray:
+        """Prior mean of x_d(theta(S)) (m,) in m: x_i (equilibrium) or the constant."""
+        self._check_dim(S)
+        if self.xd_prior == "equilibrium":
+            return S.x[:, self.axis].copy()
+        return np.full(S.n, float(self.xd_prior))
+
+    def prior_var_xd(self, S: GPInputs) -> np.ndarray:
+        """Prior variance k_xd(theta*, theta*) (m,) in m^2."""
+        self._check_dim(S)
+        return np.full(S.n, self.k_xd.variance)
+
+    def prior_mean_xd_dot(self, S: GPInputs) -> np.ndarray:
+        """Prior mean of d/dt x_d(theta(S)) (m,) in m/s: xdot_i (equilibrium) or 0."""
+        self._check_dim(S)
+        if self.xd_prior == "equilibrium":
+            return S.xdot[:, self.axis].copy()
+        return np.zeros(S.n)
+
+    def prior_var_xd_dot(self, S: GPInputs) -> np.ndarray:
+        """Prior variance of d/dt x_d(theta(S)) (m,) in (m/s)^2: d^2k/dt dt' at coincident points."""
+        P = self.path(S, ddtheta=False)
+        return self.k_xd.time_derivatives(P, P, [(1, 1)], diagonal=True)[(1, 1)]
+

@@ -1,0 +1,155 @@
+"""Online contact/separation (discontinuity) detector for impedance perception.
+
+The paper resets its sums at discontinuities found by a method we do not have (its ref. [13]).
+This detector is designed here and uses the data alone:
+
+1. A recursive least-squares (RLS) copy of the impedance regression y_k = Θᵀ x_k (same
+   regressor as the weighted sums, but a slower forgetting: the weights halve after
+   ``halving_distance`` of travel or ``halving_time``, so the reference model does not track
+   a change of slope within the detection delay) gives, before each sample is used, the
+   a-priori residual e_k = y_k − Θ̂ᵀ_{k-1} x_k and its variance factor r_k = 1 + x_kᵀ P_{k-1} x_k.
+2. The normalised residual z_k = Σ_i e_{k,i}² / (σ̂_i² r_k d) is ≈ 1 on average while the
+   linear impedance model holds; σ̂_i² is a forgetting average of e²/r (each sample's
+   contribution clipped at ``clip`` σ̂², so an event does not inflate it), floored at
+   ``noise_floor``.
+3. A one-sided CUSUM g_k = max(0, g_{k-1} + z_k − ``drift``) accumulates evidence for a change
+   of the model; an alarm is raised when g_k > ``threshold``. The drift and threshold are set
+   high because the low-pass filtered noise makes consecutive residuals correlated.
+4. The detector is armed only after ``arm_samples`` samples of the current segment (the
+   a-priori residual of an unfitted model is meaningless). The caller resets it after an
+   alarm and holds it off while the filtered impact transient passes.
+
+An alarm is labelled "contact" when the measured force is larger than the predicted one
+(|y| > |ŷ|) and "separation" otherwise. No np.linalg call: the inverse is propagated with
+Sherman-Morrison rank-one updates; its trace is capped (no forgetting once trace P exceeds
+``p_cap``) so an unexcited direction cannot wind up over long motionless periods.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg.blas import dger as _dger
+
+NO_EVENT = 0
+CONTACT = 1
+SEPARATION = -1
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Detector tuning (dimensionless unless stated).
+
+    Attributes:
+        halving_distance: travel (m) after which the RLS weights halve; halving_time: s.
+        drift: CUSUM drift ν subtracted per sample from z_k (mean of z_k is ≈ 1 under no change).
+        threshold: CUSUM alarm level h.
+        arm_samples: samples of the current segment before the test is armed.
+        p_initial: initial P = p_initial · I of the RLS (regressors are scaled to O(1)).
+        p_cap: trace of P above which forgetting is suspended (anti wind-up).
+        variance_forgetting: per-sample forgetting of the residual variance average.
+        clip: cap of one sample's contribution to σ̂², in units of the current σ̂².
+    """
+
+    halving_distance: float = 1e-2
+    halving_time: float = 1.0
+    drift: float = 6.0
+    threshold: float = 60.0
+    arm_samples: int = 15
+    p_initial: float = 1e3
+    p_cap: float = 1e6
+    variance_forgetting: float = 0.99
+    clip: float = 9.0
+
+
+class DiscontinuityDetector:
+    """RLS-residual CUSUM test (see module docstring) for ``m`` regressors and ``d`` outputs."""
+
+    def __init__(self, m: int, d: int, noise_floor: float, config: DetectorConfig) -> None:
+        self.m = m
+        self.d = d
+        self.noise_floor = float(noise_floor)
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the model: start a new segment."""
+        cfg = self.config
+        m = self.m
+        # [P | Θ] in one Fortran-ordered block: one mat-vec gives xᵀP and ŷ = Θᵀx, and BLAS
+        # dger updates both in place.
+        self._block = np.zeros((m, m + self.d), order="F")
+        self._block[:, :m] = np.eye(m) * cfg.p_initial
+        self.var = [max(self.noise_floor, 1e-300)] * self.d
+        self.cusum = 0.0
+        self.statistic = 0.0
+        self.samples = 0
+        self._capped = False
+
+    @property
+    def p(self) -> np.ndarray:
+        """P, the RLS inverse of the (regularised) weighted R (m × m), a view."""
+        return self._block[:, : self.m]
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Θ̂ of the RLS model (m × d), a view."""
+        return self._block[:, self.m :]
+
+    def change_basis(self, c: np.ndarray, c_inv: np.ndarray) -> None:
+        """Re-express the model for regressors x' = C x: Θ ← C⁻ᵀ Θ, P ← C⁻ᵀ P C⁻¹."""
+        m = self.m
+        p = c_inv.T @ self._block[:, :m] @ c_inv
+        th = c_inv.T @ self._block[:, m:]
+        self._block[:, :m] = 0.5 * (p + p.T)
+        self._block[:, m:] = th
+
+    def step(self, x: np.ndarray, y: np.ndarray, lam: float) -> int:
+        """Test sample (x, y) against the model, then absorb it; return CONTACT/SEPARATION/0."""
+        cfg = self.config
+        m = self.m
+        block = self._block
+        out = x @ block  # [xᵀP, ŷᵀ]
+        px = out[:m]
+        yhat = out[m:]
+        e = y - yhat
+        r = float(x @ px)
+        if not r >= 0.0:  # lost positive definiteness (never expected): restart the RLS
+            self.reset()
+            return NO_EVENT
+        rr = 1.0 + r
+        self.samples += 1
+        n = self.samples
+        event = NO_EVENT
+        var = self.var
+        e2 = [v * v for v in e.tolist()]
+        if n > cfg.arm_samples:
+            z = sum(a / b for a, b in zip(e2, var)) / (rr * self.d)
+            self.statistic = z
+            g = self.cusum + z - cfg.drift
+            self.cusum = g if g > 0.0 else 0.0
+            if self.cusum > cfg.threshold:
+                event = CONTACT if float(y @ y) > float(yhat @ yhat) else SEPARATION
+            # forgetting average of e²/r, one sample's contribution capped at clip·σ̂²
+            cv = cfg.variance_forgetting
+            cap = cfg.clip * rr
+            floor = self.noise_floor
+            self.var = [
+                max(cv * v + (1.0 - cv) * min(a, cap * v) / rr, floor) for a, v in zip(e2, var)
+            ]
+        else:  # cumulative mean while arming
+            cv = 1.0 - 1.0 / n
+            floor = self.noise_floor
+            self.var = [max(cv * v + (1.0 - cv) * a / rr, floor) for a, v in zip(e2, var)]
+        # RLS update with forgetting lam (suspended while trace P is capped; checked every
+        # 16 samples so that an unexcited direction cannot wind up)
+        if (n & 15) == 0:
+            self._capped = bool(block[:, :m].trace() > cfg.p_cap)
+        if self._capped:
+            lam = 1.0
+        inv = 1.0 / (lam + r)
+        _dger(inv, px, np.concatenate((-px, e)), a=block, overwrite_a=1)
+        if lam != 1.0:
+            block[:, :m] *= 1.0 / lam
+        return event

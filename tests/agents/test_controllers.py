@@ -1,0 +1,96 @@
+"""Scripted controllers: closed-form actions, state handling, and the effort ordering."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import impenv  # noqa: F401
+from agents.controllers import (
+    AssistGains,
+    HandleModel,
+    IntentionController,
+    OracleController,
+    PassiveController,
+    ProbeModel,
+    SurfaceForceController,
+)
+from agents.evaluate import episode_metrics, run_episode
+from agents.policies import build_policy
+
+HANDLE = HandleModel(np.array([2.0, 3.0]), np.array([6.0, 4.0]), 20.0, 0.01)
+
+
+def handle_obs(x, v, e=(0.0, 0.0)):
+    return np.concatenate([x, v, [0.0, 0.0], e, np.zeros(6)])
+
+
+def test_passive_is_zero_for_single_and_batch():
+    pol = PassiveController()
+    a, state = pol.predict(np.ones(6))
+    assert a.shape == (2,) and a.dtype == np.float32 and np.all(a == 0) and state is None
+    a, _ = pol.predict(np.ones((3, 6)))
+    assert a.shape == (3, 2) and np.all(a == 0)
+
+
+def test_oracle_needs_the_hook_then_applies_the_closed_form_law():
+    gains = AssistGains(stiffness=100.0, damping=5.0, feedforward=0.5, lookahead=0.0)
+    pol = OracleController(HANDLE, gains)
+    x, v = np.array([0.01, -0.02]), np.array([0.05, 0.0])
+    with pytest.raises(RuntimeError, match="observe_info"):
+        pol.predict(handle_obs(x, v))
+    xd, vd, ad = np.array([0.012, -0.018]), np.array([0.06, 0.01]), np.array([0.3, -0.2])
+    pol.observe_info({"x_d": xd, "xdot_d": vd, "xddot_d": ad})
+    a, _ = pol.predict(handle_obs(x, v))
+    u = 0.5 * (HANDLE.robot_mass * ad + HANDLE.robot_damping * vd) + 100 * (xd - x) + 5 * (vd - v)
+    np.testing.assert_allclose(a, u / 20.0, rtol=1e-6)
+
+
+def test_intention_recovers_a_constant_desired_velocity():
+    gains = AssistGains(
+        stiffness=80.0, damping=0.0, feedforward=1.0, lookahead=0.0, velocity_filter=0.02
+    )
+    pol = IntentionController(HANDLE, gains)
+    vd, e = np.array([0.04, -0.03]), np.array([0.002, 0.001])
+    for k in range(200):  # x_hat_d = x + e moves at vd; the filter settles in ~0.1 s
+        x = vd * 0.01 * k
+        a, _ = pol.predict(handle_obs(x, vd, e), episode_start=k == 0)
+    expected = (HANDLE.robot_damping * vd + 80.0 * e) / 20.0
+    np.testing.assert_allclose(a, expected, rtol=1e-4, atol=1e-6)
+    # an episode start forgets the motion: the first action has no feedforward
+    a0, _ = pol.predict(handle_obs(np.array([0.1, 0.1]), vd, e), episode_start=True)
+    np.testing.assert_allclose(a0, 80.0 * e / 20.0, rtol=1e-5)
+
+
+def test_intention_rejects_the_raw_observation():
+    with pytest.raises(ValueError, match="HumanIntention"):
+        IntentionController(HANDLE).predict(np.zeros(6))
+
+
+def test_actions_are_clipped_to_the_action_space():
+    pol = OracleController(HANDLE, AssistGains(stiffness=1e6))
+    pol.observe_info({"x_d": np.ones(2), "xdot_d": np.zeros(2), "xddot_d": np.zeros(2)})
+    a, _ = pol.predict(handle_obs(np.zeros(2), np.zeros(2)))
+    np.testing.assert_array_equal(a, [1.0, 1.0])
+
+
+def test_surface_plant_gain_is_pd_spring_in_series_with_the_surface():
+    ctrl = SurfaceForceController(ProbeModel(p_gain=200.0, finger_stiffness=700.0))
+    kappa_sponge = 260.0 * 700.0 / 960.0  # series stiffness the perception reports
+    gains = ctrl.plant_gain(
+        np.array([700.0, kappa_sponge, kappa_sponge]), np.array([True, True, False])
+    )
+    np.testing.assert_allclose(gains, [200.0, 200.0 * 260.0 / 460.0, 200.0], rtol=1e-9)
+
+
+def _effort(policy_name: str) -> float:
+    env = gym.make("impenv/AdmittanceHandle-v0", human="impedance", preset="low")
+    policy, env = build_policy(policy_name, env)
+    ep = run_episode(env, policy, seed=3, max_steps=400)
+    env.close()
+    return episode_metrics(ep, env)["human_effort"]
+
+
+def test_effort_ordering_oracle_intention_passive():
+    """4 s (400 steps, 40 % of one path repetition) with the impedance human, `low` preset."""
+    passive, intention, oracle = (_effort(p) for p in ("passive", "intention", "oracle"))
+    assert oracle < intention < passive

@@ -1,0 +1,145 @@
+"""impenv-eval end to end on tiny settings, and its handling of bad input."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from agents.evaluate import main
+
+HANDLE = "impenv/AdmittanceHandle-v0"
+
+
+def test_passive_eval_writes_metrics_json_and_csv(tmp_path, capsys):
+    rc = main(
+        [
+            "--env",
+            HANDLE,
+            "--policy",
+            "passive",
+            "--episodes",
+            "2",
+            "--max-steps",
+            "30",
+            "--env-kwargs",
+            '{"human": "impedance"}',
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "human effort" in out and "±" in out
+    data = json.loads((tmp_path / "metrics.json").read_text())
+    assert len(data["episodes"]) == 2 and [e["seed"] for e in data["episodes"]] == [0, 1]
+    efforts = [e["human_effort"] for e in data["episodes"]]
+    assert data["summary"]["human_effort"] == pytest.approx(np.mean(efforts))
+    assert data["summary"]["deviation"] > 0.0
+    assert data["summary"]["assistive_work"]["mean"] == 0.0  # passive: no assistive force
+    rows = (tmp_path / "metrics.csv").read_text().strip().splitlines()
+    assert len(rows) == 3 and rows[0].startswith("episode,seed,human_effort")
+
+
+def test_oracle_plot_and_video(tmp_path, capsys):
+    rc = main(
+        [
+            "--env",
+            HANDLE,
+            "--policy",
+            "oracle",
+            "--max-steps",
+            "24",
+            "--plot",
+            "--video",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 0
+    for name in ("trajectory.png", "forces.png", "episode.gif"):
+        assert (tmp_path / name).stat().st_size > 1000, name
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(tmp_path / "episode.gif")
+    assert len(frames) == 7  # reset frame + every 4th of 24 steps
+    assert not np.array_equal(frames[0], frames[-1])
+
+
+def test_intention_eval_plots_estimates(tmp_path):
+    rc = main(
+        [
+            "--env",
+            HANDLE,
+            "--policy",
+            "intention",
+            "--max-steps",
+            "30",
+            "--plot",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 0
+    assert (tmp_path / "estimates.png").stat().st_size > 1000
+
+
+def test_surface_force_eval(tmp_path, capsys):
+    rc = main(
+        [
+            "--env",
+            "impenv/SurfaceForce-v0",
+            "--policy",
+            "surface_force",
+            "--max-steps",
+            "150",
+            "--env-kwargs",
+            '{"surface": "acrylic", "angle": 0.0}',
+            "--plot",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 0
+    assert "normal-force RMS error" in capsys.readouterr().out
+    summary = json.loads((tmp_path / "metrics.json").read_text())["summary"]
+    assert summary["normal_force_rms_error"] < 0.1  # 1.5 s episode, scored after settling
+    assert (tmp_path / "estimates.png").is_file()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--env", "impenv/NoSuchEnv-v0"], "NoSuchEnv"),
+        (["--policy", "teleport"], "unknown policy 'teleport'"),
+        (["--policy", "sb3:/nonexistent/model.zip"], "model file not found"),
+        (["--env-kwargs", "{not json"], "--env-kwargs is not valid JSON"),
+        (["--env-kwargs", "[1, 2]"], "must be a JSON object"),
+        (["--env-kwargs", '{"human": "robot"}'], "human"),
+        (["--policy", "intention", "--policy-kwargs", '{"stifness": 1}'], "stifness"),
+        (["--max-steps", "0"], "--max-steps"),
+    ],
+)
+def test_bad_input_exits_nonzero_with_one_line(args, message, capsys):
+    assert main([*args, "--max-steps", "2"] if "--max-steps" not in args else args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("impenv-eval: error:") and message in err
+    assert len(err.splitlines()) == 1
+
+
+def test_cli_subprocess_has_no_traceback():
+    env = {**os.environ, "SDL_VIDEODRIVER": "dummy"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "agents.evaluate", "--policy", "sb3:missing.zip"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        "impenv-eval: error: model file not found: missing.zip"
+    ]

@@ -1,0 +1,289 @@
+"""Local sparse online GP against an exact GP written here (independent of the package kernels)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from impenv.estimators.gp.sparse import (
+    LocalSparseGP,
+    jittered_inverse,
+    make_local_grid,
+)
+
+
+class LatentSE:
+    """Test model: x_d(z) ~ GP(z[:, 0], s2 SE(ell)), u = c (x_d − z[:, 0]) + mean offset ``m0``.
+
+    A one-term "impedance" (pure stiffness ``c``) whose joint prior of u and x_d is exact, so the
+    exact posterior of x_d is closed form.
+    """
+
+    def __init__(self, ell, s2=1.0, c=2.0, m0=0.0):
+        self.ell = np.asarray(ell, dtype=float)
+        self.s2, self.c, self.m0 = s2, c, m0
+
+    def k(self, A, B):
+        d = (A[:, None, :] - B[None, :, :]) / self.ell
+        return self.s2 * np.exp(-0.5 * np.sum(d * d, axis=-1))
+
+    def cov(self, A, B):
+        return self.c**2 * self.k(A, B)
+
+    def diag(self, A):
+        return np.full(A.shape[0], self.c**2 * self.s2)
+
+    def mean(self, A):
+        return np.full(A.shape[0], self.m0)
+
+    def cross_xd(self, A, star):
+        return self.c * self.k(A, star)
+
+    def prior_var_xd(self, star):
+        return np.full(star.shape[0], self.s2)
+
+    def prior_mean_xd(self, star):
+        return star[:, 0].copy()
+
+
+def exact(model, X, y, Xs, noise):
+    K = model.cov(X, X) + noise * np.eye(len(X))
+    Ki = np.linalg.inv(K)
+    r = y - model.mean(X)
+    ks = model.cov(Xs, X)
+    mean = model.mean(Xs) + ks @ Ki @ r
+    var = model.diag(Xs) - np.einsum("ij,jk,ik->i", ks, Ki, ks)
+    c = model.cross_xd(X, Xs).T
+    xm = model.prior_mean_xd(Xs) + c @ Ki @ r
+    xv = model.prior_var_xd(Xs) - np.einsum("ij,jk,ik->i", c, Ki, c)
+    return mean, var, xm, xv
+
+
+def ident(z):
+    return z
+
+
+def one_model(model, U, noise, **kw):
+    return LocalSparseGP(
+        [model], np.zeros((1, 2)), U[None], noise, to_inputs=ident, threshold=0.0, **kw
+    )
+
+
+@pytest.fixture
+def data():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, size=(30, 2))
+    y = np.sin(3 * X[:, 0]) + 0.5 * X[:, 1] + 0.05 * rng.standard_normal(30)
+    Xs = rng.uniform(-1.2, 1.2, size=(17, 2))
+    return X, y, Xs
+
+
+def test_inducing_at_training_inputs_equals_exact_gp(data):
+    X, y, Xs = data
+    model = LatentSE(ell=[0.4, 0.6], m0=0.3)
+    gp = one_model(model, X, noise=0.01)
+    for xi, yi in zip(X, y, strict=True):
+        gp.update(xi, [yi])
+    m, v, xm, xv = exact(model, X, y, Xs, 0.01)
+    pm, pv = gp.predict(Xs)
+    np.testing.assert_allclose(pm[:, 0], m, atol=1e-6)
+    np.testing.assert_allclose(pv[:, 0], v, atol=1e-6)
+    dm, dv = gp.predict_desired(Xs)
+    np.testing.assert_allclose(dm[:, 0], xm, atol=1e-6)
+    np.testing.assert_allclose(dv[:, 0], xv, atol=1e-6)
+
+
+def test_online_equals_batch_and_closed_form_fitc(data):
+    X, y, Xs = data
+    model = LatentSE(ell=[0.5, 0.5])
+    U = make_local_grid((1, 1), ((-1, 1), (-1, 1)), (4, 4), ()).inducing[0]
+    online = one_model(model, U, noise=0.02)
+    for xi, yi in zip(X, y, strict=True):
+        online.update(xi, [yi])
+    batch = one_model(model, U, noise=0.02)
+    batch.update_batch(X, y[:, None], chunk=7)
+    np.testing.assert_allclose(online.a, batch.a, atol=1e-8)
+    np.testing.assert_allclose(online.sigma, batch.sigma, atol=1e-8)
+    # closed-form posterior of f_U under the FITC likelihood
+    Kuu = model.cov(U, U)
+    Q = np.linalg.inv(Kuu)
+    Phi = model.cov(X, U) @ Q
+    lam = 0.02 + model.diag(X) - np.einsum("ij,ij->i", model.cov(X, U), Phi)
+    S = np.linalg.inv(Q + Phi.T @ (Phi / lam[:, None]))
+    a = S @ Phi.T @ (y / lam)
+    np.testing.assert_allclose(online.a[0, :, 0], a, atol=1e-6)
+    np.testing.assert_allclose(online.sigma[0], S, atol=1e-6)
+
+
+def test_sparse_approximates_exact_gp_with_dense_inducing(data):
+    X, y, Xs = data
+    model = LatentSE(ell=[0.5, 0.5])
+    U = make_local_grid((1, 1), ((-1.3, 1.3), (-1.3, 1.3)), (9, 9), ()).inducing[0]
+    gp = one_model(model, U, noise=0.01)
+    gp.update_batch(X, y[:, None])
+    m, v, _, _ = exact(model, X, y, Xs, 0.01)
+    pm, pv = gp.predict(Xs)
+    assert np.max(np.abs(pm[:, 0] - m)) < 0.02
+    assert np.max(np.abs(pv[:, 0] - v)) < 0.02
+
+
+def test_forgetting_returns_towards_prior(data):
+    X, y, _ = data
+    model = LatentSE(ell=[0.5, 0.5])
+    gp = one_model(model, X[:10], noise=0.01, forgetting=0.5)
+    gp.update(X[0], [y[0]])
+    far = np.array([5.0, 5.0])
+    for _ in range(40):  # uninformative far-away samples: only the forgetting acts
+        gp.update(far, [0.0])
+    np.testing.assert_allclose(gp.sigma[0], gp._kuu[0], atol=1e-6)
+    assert np.max(np.abs(gp.a)) < 1e-5
+
+
+def test_grid_layout():
+    g = make_local_grid()
+    assert g.centres.shape == (25, 2) and g.inducing.shape == (25, 81, 4)
+    np.testing.assert_allclose(g.centres.min(0), [-0.12, -0.12])
+    np.testing.assert_allclose(g.spacing, [0.06, 0.06])
+    # union of inducing positions: a uniform 15 x 15 grid of spacing 0.02 m
+    xs = np.unique(np.round(g.inducing[:, :, 0], 12))
+    np.testing.assert_allclose(np.diff(xs), 0.02, atol=1e-12)
+    assert xs.size == 15
+    np.testing.assert_allclose(np.unique(g.inducing[:, :, 2]), [-0.12, 0.0, 0.12])
+
+
+def test_local_models_weighting_and_locality():
+    g = make_local_grid()
+    model = LatentSE(ell=[0.03, 0.03, 0.3, 0.3], s2=1e-4, c=300.0)
+    gp = LocalSparseGP(
+        [model, model], g.centres, g.inducing, 1e-2, to_inputs=ident, weight_lengthscale=0.03
+    )
+    z = np.array([[0.0, 0.0, 0.0, 0.0], [0.03, 0.03, 0.0, 0.0]])
+    w = gp.weights(z)
+    assert np.count_nonzero(w[0]) == 1 and np.count_nonzero(w[1]) == 4
+    gp.update(z[0], [1.0, -1.0])
+    assert gp.n_updates.sum() == 1
+    far = np.array([[0.12, 0.12, 0.0, 0.0]])
+    pm, pv = gp.predict(far)
+    np.testing.assert_allclose(pm, 0.0, atol=1e-12)  # untouched model: prior
+    np.testing.assert_allclose(pv, model.diag(far)[0])
+    pm, _ = gp.predict(z[:1])
+    assert pm[0, 0] > 0.5 and pm[0, 1] < -0.5  # outputs share Σ but not the mean
+
+
+def test_ill_conditioned_kuu_does_not_raise():
+    K = np.ones((5, 5))
+    Q = jittered_inverse(K)
+    assert np.all(np.isfinite(Q))
+    model = LatentSE(ell=[1e3, 1e3])
+    U = np.zeros((9, 2))
+    gp = one_model(model, U, noise=1e-2)
+    gp.update(np.zeros(2), [1.0])
+    pm, pv = gp.predict(np.zeros((1, 2)))
+    assert np.all(np.isfinite(pm)) and np.all(pv > 0)
+
+
+def test_update_is_fast():
+    g = make_local_grid()
+    model = LatentSE(ell=[0.03, 0.03, 0.3, 0.3], s2=1e-4, c=300.0)
+    gp = LocalSparseGP([model, model], g.centres, g.inducing, 1e-2, to_inputs=ident)
+    rng = np.random.default_rng(1)
+    Z = np.column_stack([rng.uniform(-0.1, 0.1, (300, 2)), rng.uniform(-0.1, 0.1, (300, 2))])
+    t0 = time.perf_counter()
+    for z in Z:
+        gp.update(z, [0.1, 0.2])
+    per = (time.perf_counter() - t0) / len(Z)
+    assert per < 1e-3  # generous bound for a loaded CI machine; the benchmark reports the figure
+
+
+# ---------------------------------------------------------------- with the package's models
+from impenv.estimators.gp.impedance import ImpedanceModel  # noqa: E402
+from impenv.estimators.gp.kernels import GPInputs, SquaredExponential  # noqa: E402
+from impenv.estimators.gp.regression import ExactGP  # noqa: E402
+from impenv.estimators.gp.sparse import StateImpedanceRows  # noqa: E402
+
+
+def state_inputs(z):
+    return GPInputs(z[:, :2], z[:, 2:4])
+
+
+def random_states(rng, n):
+    return np.column_stack([rng.uniform(-0.05, 0.05, (n, 2)), rng.uniform(-0.12, 0.12, (n, 2))])
+
+
+@pytest.mark.parametrize("mu_m", [0.0, 3.0])
+@pytest.mark.parametrize("k_hat", [None, SquaredExponential(0.3, [0.02, 0.03, 0.1, 0.2])])
+def test_fast_rows_match_impedance_model(mu_m, k_hat):
+    model = ImpedanceModel(theta="state", zero_higher=True, mu_m=mu_m, mu_d=12.0, mu_k=250.0,
+                           k_hat=k_hat)
+    assert StateImpedanceRows.supports(model)
+    rng = np.random.default_rng(3)
+    U, z = random_states(rng, 40), random_states(rng, 1)
+    k, kzz, c = StateImpedanceRows(model).rows(U, z[0])
+    A, S = state_inputs(U), state_inputs(z)
+    np.testing.assert_allclose(k, model.cov(A, S)[:, 0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(kzz, model.diag(S)[0], rtol=1e-9)
+    np.testing.assert_allclose(c, model.cross_xd(A, S)[:, 0], rtol=1e-9, atol=1e-14)
+
+
+def test_fast_rows_not_used_for_other_models():
+    assert not StateImpedanceRows.supports(ImpedanceModel(theta="position"))
+    assert not StateImpedanceRows.supports(ImpedanceModel(theta="state", zero_higher=False))
+    assert not StateImpedanceRows.supports(
+        ImpedanceModel(theta="state", zero_higher=True, sigma_m2=0.1)
+    )
+
+
+def _impedance_data(rng, n):
+    """Forces of an impedance human on random states: u = k e + d ė with e = 5 mm sin(...)."""
+    Z = random_states(rng, n)
+    e = 0.005 * np.sin(40 * Z[:, :2])
+    u = 300 * e + 15 * 0.005 * 40 * np.cos(40 * Z[:, :2]) * Z[:, 2:4]
+    return Z, u + 0.05 * rng.standard_normal((n, 2))
+
+
+@pytest.mark.parametrize("theta", ["state", "position"])
+def test_sparse_impedance_at_training_inputs_equals_exact_gp(theta):
+    rng = np.random.default_rng(4)
+    Z, Y = _impedance_data(rng, 25)
+    if theta == "position":  # the mass term needs ẍ: give the inputs an acceleration column
+        Z = np.column_stack([Z, rng.uniform(-1, 1, (25, 2))])
+    models = [ImpedanceModel(theta=theta, zero_higher=True, axis=i, noise_variance=0.01)
+              for i in range(2)]
+    gp = LocalSparseGP(models, np.zeros((1, 2)), Z[None], threshold=0.0)
+    assert (gp._fast is not None) == (theta == "state")
+    for z, y in zip(Z, Y, strict=True):
+        gp.update(z, y)
+    Zs = Z[:7] + 0.003
+    to_in = gp.to_inputs
+    pm, pv = gp.predict(Zs)
+    dm, dv = gp.predict_desired(Zs)
+    d1m, d1v = gp.predict_desired(Zs[:1])  # single-row fast path
+    for i, model in enumerate(models):
+        ex = ExactGP(model).fit(to_in(Z), Y[:, i])
+        m, s = ex.predict(to_in(Zs), return_std=True)
+        np.testing.assert_allclose(pm[:, i], m, rtol=1e-6, atol=1e-8)
+        np.testing.assert_allclose(pv[:, i], s**2, rtol=1e-5, atol=1e-9)
+        xm, xs = ex.predict_desired(to_in(Zs))
+        np.testing.assert_allclose(dm[:, i], xm, rtol=1e-7, atol=1e-10)
+        np.testing.assert_allclose(dv[:, i], xs**2, rtol=1e-5, atol=1e-12)
+        np.testing.assert_allclose(d1m[0, i], xm[0], rtol=1e-7, atol=1e-10)
+        np.testing.assert_allclose(d1v[0, i], xs[0] ** 2, rtol=1e-5, atol=1e-12)
+
+
+def test_cached_cross_rows_give_same_prediction():
+    rng = np.random.default_rng(5)
+    g = make_local_grid()
+    models = [ImpedanceModel(theta="state", zero_higher=True, axis=i) for i in range(2)]
+    gp = LocalSparseGP(models, g.centres, g.inducing)
+    Z, Y = _impedance_data(rng, 50)
+    for z, y in zip(Z, Y, strict=True):
+        gp.update(z, y)
+    cached = gp.predict_desired(Z[-1:])
+    gp._cache = None
+    fresh = gp.predict_desired(Z[-1:])
+    batch = gp.predict_desired(np.vstack([Z[-1:], Z[:1]]))
+    np.testing.assert_allclose(cached[0], fresh[0], rtol=1e-12)
+    np.testing.assert_allclose(batch[0][0], fresh[0][0], rtol=1e-9)
+    np.testing.assert_allclose(batch[1][0], fresh[1][0], rtol=1e-9)
