@@ -30,14 +30,13 @@ HANDLE_POS = slice(0, 2)  # x (m)
 HANDLE_VEL = slice(2, 4)  # xdot (m/s)
 INTENTION_ERR = slice(6, 8)  # x_hat_d - x (m)
 
-# Observation layout of SlidingProbe/SurfaceForce and of the SurfacePerception wrapper.
-PROBE_POS = slice(0, 2)  # filtered position (m)
+# Observation layout of SlidingProbe/SurfaceForce [p (0-1), v (2-3), f (4-5), target (6-7)] and
+# of the SurfacePerception wrapper [normal (8-9), stiffness, friction, bounds (12-13),
+# in_contact (14), valid (15)]: the entries the force controller reads.
 PROBE_VEL = slice(2, 4)  # velocity (m/s)
 PROBE_FORCE = slice(4, 6)  # filtered force applied by the probe on the surface (N)
-PROBE_TARGET = slice(6, 8)  # PD target (m)
 PERC_NORMAL = slice(8, 10)  # estimated outward unit normal
 PERC_STIFFNESS = 10  # estimated series stiffness (N/m)
-PERC_IN_CONTACT = 14  # estimated contact flag (0/1)
 PERC_VALID = 15  # estimate valid flag (0/1)
 
 
@@ -239,6 +238,7 @@ class SurfaceForceGains:
     speed_gain: float = 2.0  # [-], target speed correction per unit tangential-speed error
     contact_force: float = 0.2  # N, measured normal force that latches the contact phase
     rigid_ratio: float = 0.95  # κ̂ >= rigid_ratio * K_v is treated as a rigid surface
+    normal_smoothing: float = 0.3  # [-], weight of each new valid normal estimate
 
 
 @dataclass
@@ -262,8 +262,10 @@ class ProbeModel:
 class SurfaceForceController(Controller):
     """Normal-force regulation while sliding, on the SurfacePerception observation (16 values).
 
-    The normal ``n̂`` is the perception's estimate when ``valid``; before that, the direction of
-    the measured force in contact, and the world vertical in free space. The action is the PD
+    The normal ``n̂`` is the perception's estimate, exponentially smoothed over the steps where it
+    is ``valid`` (weight ``normal_smoothing``) and held in between; before the first valid
+    estimate, the direction of the measured force in contact, and the world vertical in free
+    space. ``K_eff`` (below) is likewise held from the last valid stiffness. The action is the PD
     target velocity ``(Δz n̂ + Δs t̂) / (target_speed dt)`` (clipped) that moves the observed
     target by ``Δz`` along n̂ and ``Δs`` along t̂ this step, so the integrators live in the
     target itself and cannot wind up. Each step:
@@ -283,6 +285,8 @@ class SurfaceForceController(Controller):
         self.gains = gains or SurfaceForceGains()
         self._normal: np.ndarray | None = None
         self._contact: np.ndarray | None = None
+        self._have_estimate: np.ndarray | None = None
+        self._k_eff: np.ndarray | None = None
 
     @classmethod
     def from_env(cls, env: Any, gains: SurfaceForceGains | None = None) -> SurfaceForceController:
@@ -311,21 +315,29 @@ class SurfaceForceController(Controller):
             starts = np.ones(n, dtype=bool)
             self._normal = np.tile([0.0, 1.0], (n, 1))
             self._contact = np.zeros(n, dtype=bool)
+            self._have_estimate = np.zeros(n, dtype=bool)
+            self._k_eff = np.full(n, pr.p_gain)
         self._normal[starts] = [0.0, 1.0]
         self._contact[starts] = False
+        self._have_estimate[starts] = False
+        self._k_eff[starts] = pr.p_gain
 
-        # Normal: perception estimate if valid, else the measured force direction in contact.
+        # Normal: smoothed valid perception estimates, held while the estimate is not valid;
+        # before the first valid one, the measured force direction in contact.
         fmag = np.linalg.norm(force, axis=1)
-        est = (
-            obs[:, PERC_NORMAL]
-            / np.maximum(np.linalg.norm(obs[:, PERC_NORMAL], axis=1), 1e-12)[:, None]
-        )
-        from_force = -force / np.maximum(fmag, 1e-12)[:, None]
-        use_force = ~valid & self._contact & (fmag > g.contact_force)
-        self._normal[valid] = est[valid]
-        self._normal[use_force] = from_force[use_force]
-        flip = self._normal[:, 1] < 0  # outward normal of a surface below the probe: n_y > 0
-        self._normal[flip] *= -1.0
+        est = obs[:, PERC_NORMAL]
+        est = est / np.maximum(np.linalg.norm(est, axis=1), 1e-12)[:, None]
+        est[est[:, 1] < 0] *= -1.0  # outward normal of a surface below the probe: n_y > 0
+        first = valid & ~self._have_estimate
+        blend = valid & self._have_estimate
+        self._normal[first] = est[first]
+        mixed = self._normal[blend] + g.normal_smoothing * (est[blend] - self._normal[blend])
+        self._normal[blend] = mixed / np.linalg.norm(mixed, axis=1)[:, None]
+        use_force = ~self._have_estimate & ~valid & self._contact & (fmag > g.contact_force)
+        self._normal[use_force] = -force[use_force] / fmag[use_force][:, None]
+        self._normal[self._normal[:, 1] < 0] *= -1.0
+        self._have_estimate |= valid
+        self._k_eff[valid] = self.plant_gain(obs[valid, PERC_STIFFNESS], valid[valid])
         nrm = self._normal
         tan = np.stack([nrm[:, 1], -nrm[:, 0]], axis=1)  # +x-ish tangent, (t, n) right-handed
 
@@ -333,8 +345,7 @@ class SurfaceForceController(Controller):
         v_t = np.sum(tan * vel, axis=1)
         self._contact |= f_n > g.contact_force
         dt = pr.agent_dt
-        k_eff = self.plant_gain(obs[:, PERC_STIFFNESS], valid)
-        dz_force = -g.bandwidth * dt * (pr.force_setpoint - f_n) / k_eff
+        dz_force = -g.bandwidth * dt * (pr.force_setpoint - f_n) / self._k_eff
         dz_force = np.clip(dz_force, -g.max_normal_speed * dt, g.max_normal_speed * dt)
         dz = np.where(self._contact, dz_force, -g.approach_speed * dt)
         ds = np.where(

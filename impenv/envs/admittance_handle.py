@@ -10,8 +10,8 @@ and adds white Gaussian noise (``force_noise_std``). ``u_int`` is never computed
 impedance model the estimators assume.
 
 Workspace limits: the handle is confined to ``|x_i| <= workspace_half_width`` by clamping; a
-handle reaching a limit is put back on it and its velocity component along that axis is zeroed
-(a perfectly inelastic end stop). The human's desired path must lie inside the workspace
+handle reaching a limit is put back on it and an outward velocity component along that axis is
+zeroed (a perfectly inelastic end stop). The human's desired path must lie inside the workspace
 (checked at construction).
 
 Sign conventions: ``u_int`` is the force the human applies TO the handle; a positive ``u_int``
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -41,6 +41,10 @@ from impenv.envs.humans import ARM_LENGTHS, ARM_SHOULDER, ARM_U_CNS, HUMANS, PRE
 from impenv.envs.paths import PATH_NAMES, PeriodicPath, make_path
 
 _MIN_COUPLED_MASS = 0.5  # kg, lower bound of the reduced mass of hand and handle (stability)
+_PATH_CHUNK = 20000  # physics samples of the desired path computed at once and cached
+_SET_FORCE = pymunk.Body.force.fset  # direct property setter, skips pymunk's __setattr__ hook
+_OBS_MAX_VELOCITY = 5.0  # m/s, observation bound (observations are clipped to it)
+_OBS_MAX_FORCE = 500.0  # N, observation bound (observations are clipped to it)
 
 
 class AdmittanceHandleEnv(gym.Env, EzPickle):
@@ -69,12 +73,13 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
     |-------|---------------------------------|-------|-------|------|
     | 0     | handle position x               | -0.15 | 0.15  | m    |
     | 1     | handle position y               | -0.15 | 0.15  | m    |
-    | 2     | handle velocity ẋ               | -inf  | inf   | m/s  |
-    | 3     | handle velocity ẏ               | -inf  | inf   | m/s  |
-    | 4     | measured interaction force x    | -inf  | inf   | N    |
-    | 5     | measured interaction force y    | -inf  | inf   | N    |
+    | 2     | handle velocity ẋ               | -5    | 5     | m/s  |
+    | 3     | handle velocity ẏ               | -5    | 5     | m/s  |
+    | 4     | measured interaction force x    | -500  | 500   | N    |
+    | 5     | measured interaction force y    | -500  | 500   | N    |
 
-    (position limits are ``±workspace_half_width``.)
+    (position limits are ``±workspace_half_width``; velocity and force are clipped to the
+    bounds, which they reach only in pathological configurations; ``info`` is never clipped.)
 
     **Reward** ``-(w_effort mean‖u_int‖² + w_deviation mean‖x - x_d‖² + w_action ‖a‖²)``, means
     over the step's physics samples of the noise-free force; the terms are in
@@ -101,7 +106,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
     ff_error (2,), noise).
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
 
     @classmethod
     def default_config(cls) -> dict[str, Any]:
@@ -159,21 +164,36 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
             self._check_reach()
 
         self._dt = float(cfg["physics_dt"])
-        self._n_sub = int(round(cfg["agent_dt"] / cfg["physics_dt"]))
+        self._n_sub = round(cfg["agent_dt"] / cfg["physics_dt"])
         self._sub = np.arange(self._n_sub + 1, dtype=np.float64)
         self._m = np.asarray(cfg["robot_mass"], dtype=np.float64) * np.ones(2)
         self._d = np.asarray(cfg["robot_damping"], dtype=np.float64) * np.ones(2)
         w = float(cfg["workspace_half_width"])
         self._w = w
-        inf = np.inf
+        vmax, fmax = _OBS_MAX_VELOCITY, _OBS_MAX_FORCE
+        self._obs_high = np.array([w, w, vmax, vmax, fmax, fmax])
+        self._obs_low = -self._obs_high
         self.observation_space = spaces.Box(
-            low=np.array([-w, -w, -inf, -inf, -inf, -inf], dtype=np.float32),
-            high=np.array([w, w, inf, inf, inf, inf], dtype=np.float32),
+            low=self._obs_low.astype(np.float32),
+            high=self._obs_high.astype(np.float32),
             dtype=np.float32,
         )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._canvas = None
         self._space: pymunk.Space | None = None
+        self._path_cache: tuple[int, tuple[np.ndarray, ...]] = (0, (np.empty((0, 2)),) * 3)
+
+    def _desired(self, k: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """x_d, ẋ_d, ẍ_d (m, 2) at physics samples k .. k+m-1 (views into a chunk cache; the
+        path is deterministic, so the cache survives resets)."""
+        c0, tab = self._path_cache
+        if k < c0 or k + m > c0 + len(tab[0]):
+            times = (k + np.arange(max(m, _PATH_CHUNK), dtype=np.float64)) * self._dt
+            tab = self.path.evaluate(times)[:3]
+            c0 = k
+            self._path_cache = (c0, tab)
+        i = k - c0
+        return tab[0][i : i + m], tab[1][i : i + m], tab[2][i : i + m]
 
     # --- configuration --------------------------------------------------------------------
     @staticmethod
@@ -278,7 +298,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
             [[rx, ry, rvx, rvy, (fcx - d[0] * rvx) / m[0], (fcy - d[1] * rvy) / m[1], fcx, fcy]]
         )
         noise = self.np_random.normal(0.0, self.cfg["force_noise_std"], size=(1, 2))
-        obs, info = self._finish(sample, noise, np.zeros(1), x0[None], v0[None], a0[None])
+        obs, _, info = self._finish(sample, noise, np.zeros(1), x0[None], v0[None], a0[None])
         if self.render_mode == "human":
             self.render()
         return obs, info
@@ -292,7 +312,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         self._u = u
         n, dt = self._n_sub, self._dt
         times = (self._k + self._sub) * dt
-        xd, vd, ad, _ = self.path.evaluate(times)
+        xd, vd, ad = self._desired(self._k, n + 1)
         rnd = self.np_random.standard_normal((n, 4))
         human = self.human
         human.prepare(xd[:n], vd[:n], ad[:n], rnd[:, :2])
@@ -307,18 +327,23 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         hand_state = human.hand_state
         actuate = human.actuate
         step = space.step
+        set_force = _SET_FORCE
         rows = []
         for k in range(n):
             actuate(k, fcx, fcy)
-            handle.force = (fcx + ux - dx * rvx, (fcy + uy - dy * rvy) * yscale)
+            set_force(handle, (fcx + ux - dx * rvx, (fcy + uy - dy * rvy) * yscale))
             step(dt)
             rx, ry = handle.position
             rvx, rvy = handle.velocity
-            if rx > w or rx < -w or ry > w or ry < -w:
-                if rx > w or rx < -w:
-                    rx, rvx = (w if rx > 0 else -w), 0.0
-                if ry > w or ry < -w:
-                    ry, rvy = (w if ry > 0 else -w), 0.0
+            if rx >= w or rx <= -w or ry >= w or ry <= -w:
+                if rx >= w:
+                    rx, rvx = w, min(rvx, 0.0)
+                elif rx <= -w:
+                    rx, rvx = -w, max(rvx, 0.0)
+                if ry >= w:
+                    ry, rvy = w, min(rvy, 0.0)
+                elif ry <= -w:
+                    ry, rvy = -w, max(rvy, 0.0)
                 handle.position = (rx, ry)
                 handle.velocity = (rvx, rvy)
             hx, hy, hvx, hvy = hand_state()
@@ -331,8 +356,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         self._k += n
         samples = np.array(rows)
         noise = rnd[:, 2:] * self.cfg["force_noise_std"]
-        obs, info = self._finish(samples, noise, times[1:], xd[1:], vd[1:], ad[1:])
-        reward = info["reward"]
+        obs, reward, info = self._finish(samples, noise, times[1:], xd[1:], vd[1:], ad[1:])
         if self.render_mode == "human":
             self.render()
         return obs, reward, False, False, info
@@ -345,17 +369,21 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         xd: np.ndarray,
         vd: np.ndarray,
         ad: np.ndarray,
-    ) -> tuple[np.ndarray, dict]:
-        """Build observation and info from the step's samples (n, 8)."""
+    ) -> tuple[np.ndarray, float, dict]:
+        """Build observation, reward and info from the step's samples (n, 8)."""
         force_true = samples[:, 6:8]
         force = force_true + noise
         pos = samples[:, 0:2]
         cfg = self.cfg
-        effort = cfg["w_effort"] * float(np.mean(np.sum(force_true**2, axis=1)))
-        deviation = cfg["w_deviation"] * float(np.mean(np.sum((pos - xd) ** 2, axis=1)))
+        n = len(samples)
+        effort = cfg["w_effort"] * float((force_true * force_true).sum()) / n
+        dev = pos - xd
+        deviation = cfg["w_deviation"] * float((dev * dev).sum()) / n
         act = cfg["w_action"] * float(self._action @ self._action)
         reward = -(effort + deviation + act)
-        obs = np.concatenate([samples[-1, 0:4], force[-1]]).astype(np.float32)
+        obs = np.clip(
+            np.concatenate([samples[-1, 0:4], force[-1]]), self._obs_low, self._obs_high
+        ).astype(np.float32)
         mass, damping, stiffness = self.human.impedance()
         hx, hy, _, _ = self.human.hand_state()
         t_now = self._k * self._dt
@@ -368,7 +396,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
                 "acceleration": samples[:, 4:6].copy(),
                 "force": force,
             },
-            "truth": {"x_d": xd, "xdot_d": vd, "force_true": force_true.copy()},
+            "truth": {"x_d": xd.copy(), "xdot_d": vd.copy(), "force_true": force_true.copy()},
             "x_d": xd[-1].copy(),
             "xdot_d": vd[-1].copy(),
             "xddot_d": ad[-1].copy(),
@@ -379,12 +407,11 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
             "u_assist": self._u.copy(),
             "hand_position": np.array([hx, hy]),
             "reward_terms": {"effort": -effort, "deviation": -deviation, "action": -act},
-            "reward": reward,
             "path_phase": self.path.phase(t_now),
             "path_duration": self.path.duration,
-            "human_params": self.human_params,
+            "human_params": {k: np.copy(v) for k, v in self.human_params.items()},
         }
-        return obs, info
+        return obs, reward, info
 
     # --- rendering ------------------------------------------------------------------------
     def _bounds(self) -> tuple[float, float, float, float]:
@@ -488,8 +515,9 @@ def perturbation_test(
     interaction force obeys ``Δu = -M Δẍ - D Δẋ - K Δx`` (the latent x_d and the feedforward are
     identical in both runs); M, D, K (2 × 2) are fitted by least squares in windows of
     ``window_steps`` agent steps (the arm's impedance changes along the path) and the mean and
-    spread of the windows' diagonals are returned, like Table I's average (std). ``force_amplitude`` defaults to ~5 mm of static
-    displacement (0.005 m × the preset's Table I stiffness).
+    spread of the windows' diagonals are returned, like Table I's average (std).
+    ``force_amplitude`` defaults to ~5 mm of static displacement (0.005 m × the preset's
+    Table I stiffness).
     """
     from impenv.envs.humans import TABLE_I
 

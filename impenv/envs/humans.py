@@ -1,9 +1,10 @@
 """Simulated humans that grasp the AdmittanceHandle: a hand-impedance model and a two-link arm.
 
-Both humans track a latent desired trajectory ``x_d(t)`` (a :class:`~impenv.envs.paths.PeriodicPath`)
-and own pymunk bodies added to the env's space. The env couples the human's hand point to the
-handle by a stiff grasp spring-damper and *reads* the interaction force from that coupling
-(F/T-sensor-like); no human computes ``u_int`` itself.
+Both humans track a latent desired trajectory ``x_d(t)`` (a
+:class:`~impenv.envs.paths.PeriodicPath`) and own pymunk bodies added to the env's space.
+The env couples the human's hand point to the handle by a stiff grasp spring-damper and
+*reads* the interaction force from that coupling (F/T-sensor-like); no human computes
+``u_int`` itself.
 
 Sign conventions (shared with the env): positions in the handle's workspace frame (m, origin at
 the workspace centre); ``e = x_d - x``; forces in N; joint angles counter-clockwise (rad).
@@ -64,6 +65,11 @@ ARM_U_CNS = 50.0
 #: workspace centre (a right arm reaching forward-left, elbow out). This posture gives the
 #: Table I ratio k_y / k_x ≈ 1.25; it was chosen by a grid search over shoulder positions.
 ARM_SHOULDER = (0.22, -0.37)
+
+
+# Property setters called directly: skips pymunk's per-instance __setattr__ hook in the hot loop.
+_SET_FORCE = pymunk.Body.force.fset
+_SET_TORQUE = pymunk.Body.torque.fset
 
 
 def _scaled(rng: np.random.Generator, nominal: np.ndarray, r: float) -> np.ndarray:
@@ -185,7 +191,7 @@ class ImpedanceHuman:
         self.muscle = (fx, fy)
         # the pymunk body has mass m_x; scaling the net y force by m_x / m_y gives the y-axis
         # exactly the acceleration (fy - fcy) / m_y.
-        self.body.force = (fx - fcx, (fy - fcy) * self._my_scale)
+        _SET_FORCE(self.body, (fx - fcx, (fy - fcy) * self._my_scale))
 
     def draw(self, canvas: Any, handle: np.ndarray) -> None:
         canvas.circle(self.body.position, 0.006, (230, 150, 60))
@@ -254,7 +260,7 @@ class TwoLinkArmHuman:
         l1, l2 = ARM_LENGTHS
         s1, c1 = np.sin(q1), np.cos(q1)
         s12, c12 = np.sin(q1 + q2), np.cos(q1 + q2)
-        j = np.empty(np.shape(q1) + (2, 2))
+        j = np.empty((*np.shape(q1), 2, 2))
         j[..., 0, 0] = -l1 * s1 - l2 * s12
         j[..., 0, 1] = -l2 * s12
         j[..., 1, 0] = l1 * c1 + l2 * c12
@@ -266,7 +272,7 @@ class TwoLinkArmHuman:
         """Joint-space inertia (..., 2, 2) (kg m²) of the horizontal two-link arm."""
         (l1, _), (m1, m2), (i1, i2), (r1, r2) = ARM_LENGTHS, ARM_MASSES, ARM_INERTIAS, ARM_COM
         c2 = np.cos(q2)
-        mm = np.empty(np.shape(q2) + (2, 2))
+        mm = np.empty((*np.shape(q2), 2, 2))
         mm[..., 0, 0] = i1 + i2 + m1 * r1**2 + m2 * (l1**2 + r2**2 + 2 * l1 * r2 * c2)
         mm[..., 0, 1] = mm[..., 1, 0] = i2 + m2 * (r2**2 + l1 * r2 * c2)
         mm[..., 1, 1] = i2 + m2 * r2**2
@@ -387,9 +393,9 @@ class TwoLinkArmHuman:
         t1 += c * abs(t1) * z[0]
         t2 += c * abs(t2) * z[1]
         self.muscle = (t1, t2)
-        up.torque = t1 - t2
-        self.fore.force = (-fcx, -fcy)
-        self.fore.torque = t2 - rx * fcy + ry * fcx
+        _SET_TORQUE(up, t1 - t2)
+        _SET_FORCE(self.fore, (-fcx, -fcy))
+        _SET_TORQUE(self.fore, t2 - rx * fcy + ry * fcx)
 
     def impedance(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Current Cartesian hand mass (kg), damping (Ns/m), stiffness (N/m) diagonals (2,):

@@ -45,7 +45,8 @@ class PeriodicPath:
     duration:
         Time of one repetition (s).
     smoothing:
-        Standard deviation (m) of the Gaussian smoothing along arc length; 0 disables it.
+        Standard deviation (m) of the Gaussian smoothing along arc length; at least two table
+        spacings (``2 length / n_table``) are always applied to remove resampling kinks.
     name:
         Label used in messages.
     n_table:
@@ -77,12 +78,15 @@ class PeriodicPath:
         length = float(s[-1])
         if length <= 0:
             raise ValueError("path has zero length")
-        # uniform resampling in arc length, then spectral smoothing and differentiation
+        # uniform resampling in arc length (periodic cubic spline: no aliasing of the sample
+        # spacing), then spectral smoothing and differentiation
         su = np.linspace(0.0, length, n_table, endpoint=False)
-        curve = np.stack([np.interp(su, s, closed[:, i]) for i in range(2)], axis=1)
+        curve = CubicSpline(s, closed, bc_type="periodic", axis=0)(su)
         spec = np.fft.rfft(curve, axis=0)
         k = np.fft.rfftfreq(n_table, d=length / n_table)  # cycles per metre
-        spec *= np.exp(-0.5 * (2 * np.pi * k * smoothing) ** 2)[:, None]
+        # at least two table spacings: removes the kinks of the linear resampling
+        sigma = max(smoothing, 2.0 * length / n_table)
+        spec *= np.exp(-0.5 * (2 * np.pi * k * sigma) ** 2)[:, None]
         w = 2j * np.pi * k[:, None] * (length / self.duration)  # d/dt = (L/T) d/ds
         self._tables = [np.fft.irfft(spec * w**n, n=n_table, axis=0) for n in range(5)]
         self.n_table = n_table
@@ -134,7 +138,7 @@ class PeriodicPath:
         )
 
     def check_workspace(self, half_width: float, margin: float = 0.0) -> None:
-        """Raise ``ValueError`` (naming ``path``) if the path leaves ``|x_i| < half_width - margin``."""
+        """Raise ``ValueError`` (naming ``path``) unless ``|x_i| < half_width - margin`` (m)."""
         reach = float(np.max(np.abs(self._tables[0])))
         if reach >= half_width - margin:
             raise ValueError(

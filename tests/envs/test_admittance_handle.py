@@ -21,8 +21,8 @@ HUMANS = ["impedance", "two_link"]
 def test_check_env_without_warnings(human, render_mode):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        env = AdmittanceHandleEnv(render_mode=render_mode, human=human)
-        gym_check_env(env)
+        env = gym.make(ENV_ID, render_mode=render_mode, human=human).unwrapped
+        gym_check_env(env)  # made via gym.make so alternative render modes are checked too
         env.close()
         env = AdmittanceHandleEnv(render_mode=render_mode, human=human)
         sb3_check_env(env, warn=True)
@@ -34,7 +34,7 @@ def _rollout(env, seed, actions):
     out = [obs]
     forces = [info["sensor"]["force"]]
     for a in actions:
-        obs, r, *_, info = env.step(a)
+        obs, _r, *_, info = env.step(a)
         out.append(obs)
         forces.append(info["sensor"]["force"])
     return np.concatenate([np.ravel(o) for o in out + forces])
@@ -57,10 +57,10 @@ def test_bit_identical_replay_and_pickle(human):
 def test_make_vec_async(human):
     envs = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="async", human=human)
     try:
-        obs, info = envs.reset(seed=0)
+        obs, _ = envs.reset(seed=0)
         assert obs.shape == (2, 6)
         for _ in range(3):
-            obs, rew, term, trunc, info = envs.step(np.zeros((2, 2), dtype=np.float32))
+            obs, _rew, _term, _trunc, _info = envs.step(np.zeros((2, 2), dtype=np.float32))
         assert obs.shape == (2, 6) and np.all(np.isfinite(obs))
         assert not np.array_equal(obs[0], obs[1])  # different seeds per sub-env
     finally:

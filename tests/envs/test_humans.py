@@ -53,10 +53,20 @@ def test_arm_kinematics_round_trip_and_jacobian():
     eps = 1e-6
     j = arm.jacobian(q1, q2)
     for col, (d1, d2) in enumerate(((eps, 0), (0, eps))):
-        xp = np.stack([l1 * np.cos(q1 + d1) + l2 * np.cos(q1 + d1 + q2 + d2),
-                       l1 * np.sin(q1 + d1) + l2 * np.sin(q1 + d1 + q2 + d2)], -1)
-        xm = np.stack([l1 * np.cos(q1 - d1) + l2 * np.cos(q1 - d1 + q2 - d2),
-                       l1 * np.sin(q1 - d1) + l2 * np.sin(q1 - d1 + q2 - d2)], -1)
+        xp = np.stack(
+            [
+                l1 * np.cos(q1 + d1) + l2 * np.cos(q1 + d1 + q2 + d2),
+                l1 * np.sin(q1 + d1) + l2 * np.sin(q1 + d1 + q2 + d2),
+            ],
+            -1,
+        )
+        xm = np.stack(
+            [
+                l1 * np.cos(q1 - d1) + l2 * np.cos(q1 - d1 + q2 - d2),
+                l1 * np.sin(q1 - d1) + l2 * np.sin(q1 - d1 + q2 - d2),
+            ],
+            -1,
+        )
         np.testing.assert_allclose(j[:, :, col], (xp - xm) / (2 * eps), atol=1e-8)
 
 
@@ -68,7 +78,7 @@ def test_arm_joint_impedance_from_muscles():
     np.testing.assert_allclose(arm.kq, expected, rtol=1e-12)
     assert np.all(np.linalg.eigvalsh(arm.kq) > 0)
     np.testing.assert_allclose(arm.dq_gain, arm.kq / 12.0)
-    m, d, k = arm.impedance()
+    _m, d, k = arm.impedance()
     np.testing.assert_allclose(d, k / 12.0)
     assert np.all(np.linalg.eigvalsh(arm.mass_matrix(np.array(1.0))) > 0)
 
@@ -136,9 +146,9 @@ def test_reset_options_fix_parameters():
 def test_signal_dependent_noise_scales_with_force():
     """The neural noise is multiplicative: zero muscle force gives zero noise, and the force
     fluctuation grows with the noise coefficient."""
+
     def force_spread(noise):
-        env = AdmittanceHandleEnv(human="impedance", preset="high",
-                                  config={"force_noise_std": 0.0})
+        env = AdmittanceHandleEnv(human="impedance", preset="high", config={"force_noise_std": 0.0})
         env.reset(seed=0, options={"human_params": {"noise": noise, "ff_error": 0.0}})
         f = []
         for _ in range(200):

@@ -15,8 +15,14 @@ impedance, ``"state"``      x, ẋ (θ = [x, ẋ], θ̇ = [ẋ, 0],    x_d(θ), 
                             θ̈ = 0: the paper's approximation)
 impedance, ``"position"``   x, ẋ, ẍ (θ = x, θ̇ = ẋ, θ̈ = ẍ     x_d(x), equilibrium prior
                             through the mass term)
+impedance, ``"time"``       x, ẋ, ẍ, t (θ = t; exact only)    x_d(t), constant prior mean
+                                                             ``xd_prior`` (default 0 m)
 naive                       ξ = [x, ẋ] (never ẍ)             none (``predict_desired`` raises)
 =========================== ================================ ====================================
+
+θ = t with a constant prior learns the desired trajectory itself rather than the deviation
+e(θ) = x_d − x, so its force prediction follows the test motion when the robot changes (the
+transfer study); equilibrium priors and the naive GP learn a state → force map instead.
 
 Each axis i has its own single-output model (``ImpedanceModel(axis=i)`` / ``NaiveModel``);
 axes with identical covariance share one local sparse GP (and its Σ). ``sparse=True`` uses
@@ -24,10 +30,11 @@ axes with identical covariance share one local sparse GP (and its Σ). ``sparse=
 ``sparse=False`` uses :class:`~impenv.estimators.gp.regression.ExactGP` on the most recent
 ``max_points`` samples, refitted lazily before the next prediction (O(n³)).
 
-Defaults are sized for the paper's 4 cm paths (NOTES.md): k_xd variance 1e-4 m² (|x_d − x| of
-about 1 cm) with length scales 0.02 m (position) and 0.1 m/s (velocity), standard SE convention
-``exp(−Σ (z − z')² / (2 l²))``; force noise 1e-2 N²; no k_îint term (it can absorb the signal
-and leave x_d unidentified).
+Defaults are sized for the paper's 4 cm paths (NOTES.md), standard SE convention
+``exp(−Σ (z − z')² / (2 l²))``: under the equilibrium prior k_xd variance 1e-4 m² (|x_d − x| of
+about 1 cm) with length scales 0.02 m (position) and 0.3 m/s (velocity); for θ = t variance
+1e-2 m² (x_d itself, ±10 cm) and 0.1 s; force noise 1e-2 N²; no k_îint term (it can absorb the
+signal and leave x_d unidentified).
 """
 
 from __future__ import annotations
@@ -47,7 +54,12 @@ from impenv.estimators.gp.sparse import LocalSparseGP, columns_to_inputs, make_l
 __all__ = ["MODELS", "THETAS", "AxisParameters", "IntentionEstimator"]
 
 MODELS = ("impedance", "naive")
-THETAS = ("state", "position")
+THETAS = ("state", "position", "time")
+_DEFAULT_XD = {  # (variance m², length scales: position m / velocity m/s / time s)
+    "state": (1e-4, (0.02, 0.3)),
+    "position": (1e-4, (0.02,)),
+    "time": (1e-2, (0.1,)),
+}
 
 
 @dataclass(frozen=True)
@@ -93,13 +105,16 @@ class IntentionEstimator:
         dim: number of Cartesian axes.
         model: ``"impedance"`` (Medina et al. eqs. 9-18, deterministic impedance, equilibrium
             prior) or ``"naive"`` (GP(0, SE) on [x, ẋ]).
-        theta: ``"state"`` (θ = [x, ẋ], default, the paper's local sparse setting) or
-            ``"position"`` (θ = x).
+        theta: ``"state"`` (θ = [x, ẋ], default, the paper's local sparse setting),
+            ``"position"`` (θ = x) or ``"time"`` (θ = t, exact GP only; pass ``t``).
         sparse: local sparse online GP (default) or exact GP.
         mu_m, mu_d, mu_k: expected human mass (kg), damping (Ns/m), stiffness (N/m); a scalar or
             one value per axis.
-        xd_variance: k_xd signal variance (m²).
-        xd_length_scale: k_xd length scales (standard convention): (position m, velocity m/s).
+        xd_prior: ``"equilibrium"`` (eq. 18, μ_xd = x) or a constant μ_xd (m); ``None``: the
+            equilibrium for state/position, 0 m for time.
+        xd_variance: k_xd signal variance (m²); ``None``: 1e-4 (equilibrium) or 1e-2 (time).
+        xd_length_scale: k_xd length scales (standard convention): (position m, velocity m/s)
+            for state, (position m,) for position, (time s,) for time; ``None``: the defaults.
         noise_variance: force noise σ_τ² (N²).
         residual_variance: variance of k_îint (N², SE with ``naive_length_scale``); 0 = absent.
         naive_variance, naive_length_scale: initial naive SE hyperparameters (N²; m, m/s).
@@ -128,8 +143,9 @@ class IntentionEstimator:
         mu_m: float | Sequence[float] = 3.0,
         mu_d: float | Sequence[float] = 15.0,
         mu_k: float | Sequence[float] = 300.0,
-        xd_variance: float = 1e-4,
-        xd_length_scale: tuple[float, float] = (0.02, 0.1),
+        xd_prior: str | float | None = None,
+        xd_variance: float | None = None,
+        xd_length_scale: Sequence[float] | None = None,
         noise_variance: float = 1e-2,
         residual_variance: float = 0.0,
         naive_variance: float = 1.0,
@@ -160,8 +176,19 @@ class IntentionEstimator:
         self.mu_m = _per_axis("mu_m", mu_m, self.dim)
         self.mu_d = _per_axis("mu_d", mu_d, self.dim)
         self.mu_k = _per_axis("mu_k", mu_k, self.dim)
-        self.xd_variance = _positive("xd_variance", xd_variance)
-        self.xd_length_scale = tuple(_positive("xd_length_scale", v) for v in xd_length_scale)
+        if self.theta == "time" and self.sparse and model == "impedance":
+            raise ValueError("theta='time' needs sparse=False (the inducing grid is in x, ẋ)")
+        dvar, dls = _DEFAULT_XD[self.theta]
+        if xd_prior is None:
+            xd_prior = 0.0 if self.theta == "time" else "equilibrium"
+        if not (xd_prior == "equilibrium" or np.isscalar(xd_prior) and np.isfinite(xd_prior)):
+            raise ValueError(f"xd_prior must be 'equilibrium' or a finite float, got {xd_prior!r}")
+        self.xd_prior = xd_prior if xd_prior == "equilibrium" else float(xd_prior)
+        self.xd_variance = _positive("xd_variance", dvar if xd_variance is None else xd_variance)
+        ls = dls if xd_length_scale is None else tuple(xd_length_scale)
+        if len(ls) != len(dls):
+            raise ValueError(f"xd_length_scale for theta={self.theta!r} has {len(dls)} entries")
+        self.xd_length_scale = tuple(_positive("xd_length_scale", v) for v in ls)
         self.noise_variance = _positive("noise_variance", noise_variance)
         self.residual_variance = float(residual_variance)
         if not (np.isfinite(self.residual_variance) and self.residual_variance >= 0):
@@ -170,8 +197,8 @@ class IntentionEstimator:
         self.naive_length_scale = tuple(
             _positive("naive_length_scale", v) for v in naive_length_scale
         )
-        if len(self.xd_length_scale) != 2 or len(self.naive_length_scale) != 2:
-            raise ValueError("xd_length_scale and naive_length_scale are (position, velocity)")
+        if len(self.naive_length_scale) != 2:
+            raise ValueError("naive_length_scale is (position m, velocity m/s)")
         lo, hi = (float(v) for v in workspace)
         vlo, vhi = (float(v) for v in velocity_range)
         if not lo < hi:
@@ -207,9 +234,10 @@ class IntentionEstimator:
         self.optimize_points = int(optimize_points)
         self.n_restarts = int(n_restarts)
         self.seed = int(seed)
-        self.uses_acceleration = self.model == "impedance" and self.theta == "position"
-        self._ncols = (3 if self.uses_acceleration else 2) * self.dim
-        self._to_inputs = columns_to_inputs(self.dim)
+        self.uses_acceleration = self.model == "impedance" and self.theta != "state"
+        self.uses_time = self.model == "impedance" and self.theta == "time"
+        self._ncols = (3 if self.uses_acceleration else 2) * self.dim + int(self.uses_time)
+        self._to_inputs = self._time_inputs if self.uses_time else columns_to_inputs(self.dim)
         self.models = self._default_models()
         self._build()
 
@@ -224,8 +252,10 @@ class IntentionEstimator:
         if self.theta == "state":
             ls = np.concatenate([np.full(d, self.xd_length_scale[0]),
                                  np.full(d, self.xd_length_scale[1])])
-        else:
+        elif self.theta == "position":
             ls = np.full(d, self.xd_length_scale[0])
+        else:
+            ls = np.array([self.xd_length_scale[0]])
         k_hat = None
         if self.residual_variance > 0:
             nls = np.concatenate([np.full(d, self.naive_length_scale[0]),
@@ -242,6 +272,7 @@ class IntentionEstimator:
                 k_xd=SquaredExponential(self.xd_variance, ls.copy()),
                 k_hat=k_hat,
                 noise_variance=self.noise_variance,
+                xd_prior=self.xd_prior,
                 zero_higher=self.theta == "state",
             )
             for i in range(d)
@@ -318,29 +349,41 @@ class IntentionEstimator:
         return out
 
     # ------------------------------------------------------------------ inputs
-    def _rows(self, x, xdot, xddot) -> np.ndarray:
+    def _time_inputs(self, z: np.ndarray) -> GPInputs:
+        d = self.dim
+        return GPInputs(z[:, :d], z[:, d : 2 * d], z[:, 2 * d : 3 * d], t=z[:, 3 * d])
+
+    def _rows(self, x, xdot, xddot, t) -> np.ndarray:
         x = np.asarray(x, dtype=float).reshape(-1, self.dim)
         xdot = np.asarray(xdot, dtype=float).reshape(-1, self.dim)
         if x.shape != xdot.shape:
             raise ValueError(f"x and xdot must have the same shape, got {x.shape}, {xdot.shape}")
-        if not self.uses_acceleration:
-            return np.hstack([x, xdot])
-        xdd = np.zeros_like(x) if xddot is None else np.asarray(xddot, float).reshape(-1, self.dim)
-        if xdd.shape != x.shape:
-            raise ValueError(f"xddot must have shape {x.shape}, got {xdd.shape}")
-        return np.hstack([x, xdot, xdd])
+        cols = [x, xdot]
+        if self.uses_acceleration:
+            xdd = np.zeros_like(x) if xddot is None else np.asarray(xddot, float)
+            if xdd.size != x.size:
+                raise ValueError(f"xddot must have shape {x.shape}, got {xdd.shape}")
+            cols.append(xdd.reshape(x.shape))
+        if self.uses_time:
+            if t is None:
+                raise ValueError("theta='time' needs the sample times t (s)")
+            tt = np.asarray(t, dtype=float).reshape(-1, 1)
+            if tt.shape[0] != x.shape[0]:
+                raise ValueError(f"t must have {x.shape[0]} entries, got {tt.shape[0]}")
+            cols.append(tt)
+        return np.hstack(cols)
 
     # ------------------------------------------------------------------ data
-    def fit(self, x, xdot, xddot, u, optimize: bool = False) -> IntentionEstimator:
+    def fit(self, x, xdot, xddot, u, optimize: bool = False, t=None) -> IntentionEstimator:
         """Forget previous data and absorb a batch (n, dim) of samples in order.
 
         With ``optimize=True`` the hyperparameters are first learned by the log marginal
         likelihood on ``optimize_points`` evenly spaced samples: the naive SE per axis, or for
         the impedance model μ_m, μ_d, μ_k, the k_xd length scales and the noise (the k_xd
         variance stays fixed: the likelihood depends on μ·σ_xd only). Non-finite rows are
-        skipped and counted.
+        skipped and counted. ``t`` (n,) s is needed for ``theta="time"`` only.
         """
-        Z = self._rows(x, xdot, xddot)
+        Z = self._rows(x, xdot, xddot, t)
         U = np.asarray(u, dtype=float).reshape(-1, self.dim)
         if U.shape[0] != Z.shape[0]:
             raise ValueError(f"u has {U.shape[0]} rows, expected {Z.shape[0]}")
@@ -384,16 +427,18 @@ class IntentionEstimator:
             self._U = np.vstack([self._U, U])[-self.max_points :]
             self._exact = None
 
-    def update(self, x, xdot, xddot, u) -> bool:
-        """Absorb one sample (each (dim,)); returns False (and counts it) if it is not finite."""
-        x = np.asarray(x, dtype=float).reshape(-1)
-        xdot = np.asarray(xdot, dtype=float).reshape(-1)
-        u = np.asarray(u, dtype=float).reshape(-1)
+    def update(self, x, xdot, xddot, u, t: float | None = None) -> bool:
+        """Absorb one sample (each (dim,); ``t`` in s for θ = t).
+
+        Returns False (and counts it in ``n_skipped``) if the sample is not finite.
+        """
+        parts = [np.asarray(x, dtype=float).reshape(-1), np.asarray(xdot, dtype=float).reshape(-1)]
         if self.uses_acceleration:
-            xdd = np.asarray(xddot, dtype=float).reshape(-1)
-            z = np.concatenate([x, xdot, xdd])
-        else:
-            z = np.concatenate([x, xdot])
+            parts.append(np.asarray(xddot, dtype=float).reshape(-1))
+        if self.uses_time:
+            parts.append(np.array([np.nan if t is None else float(t)]))
+        z = np.concatenate(parts)
+        u = np.asarray(u, dtype=float).reshape(-1)
         if z.shape[0] != self._ncols or u.shape[0] != self.dim:
             raise ValueError(f"update expects (dim,) = ({self.dim},) arrays")
         if not (np.isfinite(z).all() and np.isfinite(u).all()):
@@ -446,21 +491,22 @@ class IntentionEstimator:
             var[ok] += np.array([m.noise_variance for m in self.models])
         return mean, var
 
-    def predict_force(self, x, xdot, xddot=None, include_noise: bool = False):
+    def predict_force(self, x, xdot, xddot=None, include_noise: bool = False, t=None):
         """Posterior of u_int at (n, dim) states: mean (n, dim) N, variance (n, dim) N².
 
-        ``xddot`` is used only by the impedance model with ``theta="position"``. With
-        ``include_noise`` the variance is that of a measured force (as MSLL needs). Rows with
-        non-finite inputs give NaN.
+        ``xddot`` is used only by the impedance model with θ = x or t, ``t`` (n,) s only with
+        θ = t. With ``include_noise`` the variance is that of a measured force (as MSLL needs).
+        Rows with non-finite inputs give NaN.
         """
-        return self._predict(self._rows(x, xdot, xddot), False, include_noise)
+        return self._predict(self._rows(x, xdot, xddot, t), False, include_noise)
 
-    def predict_desired(self, x, xdot):
+    def predict_desired(self, x, xdot, t=None):
         """Posterior of the desired position x_d at (n, dim) states: mean (n, dim) m, var m².
 
-        Only for the impedance model (``has_intention``); rows with non-finite inputs give NaN.
+        Only for the impedance model (``has_intention``); ``t`` (n,) s for θ = t. Rows with
+        non-finite inputs give NaN.
         """
         if not self.has_intention:
             raise ValueError("model='naive' has no desired trajectory; use model='impedance'")
         x = np.asarray(x, dtype=float).reshape(-1, self.dim)
-        return self._predict(self._rows(x, xdot, np.zeros_like(x)), True, False)
+        return self._predict(self._rows(x, xdot, np.zeros_like(x), t), True, False)

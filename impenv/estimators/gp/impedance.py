@@ -99,7 +99,9 @@ class ImpedanceModel:
             raise ValueError(f"dim must be a positive integer, got {dim!r}")
         if not (0 <= int(axis) < dim):
             raise ValueError(f"axis must be in [0, {dim}), got {axis!r}")
-        if not (xd_prior == "equilibrium" or np.isscalar(xd_prior) and np.isfinite(float(xd_prior))):
+        if not (
+            xd_prior == "equilibrium" or (np.isscalar(xd_prior) and np.isfinite(float(xd_prior)))
+        ):
             raise ValueError(f"xd_prior must be 'equilibrium' or a finite float, got {xd_prior!r}")
         self.dim = int(dim)
         self.axis = int(axis)
@@ -129,7 +131,7 @@ class ImpedanceModel:
         return self.mu_m != 0.0 or self.sigma_m2 != 0.0
 
     def coefficients(self) -> list[tuple[int, float]]:
-        """(time-derivative order of e, expected coefficient): e -> mu_k, e_d -> mu_d, e_dd -> mu_m."""
+        """(derivative order of e, expected coefficient): e: mu_k, e_d: mu_d, e_dd: mu_m."""
         out = [(0, self.mu_k), (1, self.mu_d)]
         if self.mass_active:
             out.append((2, self.mu_m))
@@ -157,7 +159,9 @@ class ImpedanceModel:
         e1 = -A.xdot[:, i]
         if self.mass_active:
             if A.xddot is None:
-                raise ValueError("inputs.xddot is required for a constant xd_prior with a mass term")
+                raise ValueError(
+                    "inputs.xddot is required for a constant xd_prior with a mass term"
+                )
             e2 = -A.xddot[:, i]
         else:
             e2 = np.zeros(n)
@@ -284,7 +288,6 @@ class ImpedanceModel:
         return np.zeros(S.n)
 
     def prior_var_xd_dot(self, S: GPInputs) -> np.ndarray:
-        """Prior variance of d/dt x_d(theta(S)) (m,) in (m/s)^2: d^2k/dt dt' at coincident points."""
+        """Prior variance of d/dt x_d(theta(S)) (m,) in (m/s)^2: d^2k/dt dt' at theta = theta'."""
         P = self.path(S, ddtheta=False)
         return self.k_xd.time_derivatives(P, P, [(1, 1)], diagonal=True)[(1, 1)]
-

@@ -36,12 +36,12 @@ THETA_MODES = ("time", "position", "state")
 
 
 def paper_to_standard_length_scale(length_scale_paper: np.ndarray | float) -> np.ndarray:
-    """Convert the paper's eq.-16 length scale (``w = 1/l``) to the standard one (``w = 1/(2l^2)``)."""
+    """Paper (eq. 16, ``w = 1/l``) to standard (``w = 1/(2 l^2)``) length scale: sqrt(l/2)."""
     return np.sqrt(np.asarray(length_scale_paper, dtype=np.float64) / 2.0)
 
 
 def standard_to_paper_length_scale(length_scale: np.ndarray | float) -> np.ndarray:
-    """Convert a standard length scale (``w = 1/(2l^2)``) to the paper's eq.-16 value (``w = 1/l``)."""
+    """Standard (``w = 1/(2 l^2)``) to paper (eq. 16, ``w = 1/l``) length scale: 2 l^2."""
     return 2.0 * np.asarray(length_scale, dtype=np.float64) ** 2
 
 
@@ -108,7 +108,7 @@ class GPInputs:
 
     @property
     def xi(self) -> np.ndarray:
-        """``xi = [x, xdot]`` (n, 2D): the input of k_d, k_k, k_int_hat and the naive GP (no xddot)."""
+        """``xi = [x, xdot]`` (n, 2D): input of k_d, k_k, k_hat and the naive GP (no xddot)."""
         return np.hstack([self.x, self.xdot])
 
     def finite_mask(self) -> np.ndarray:
@@ -431,7 +431,7 @@ class WhiteKernel(Kernel):
         else:
             K = np.zeros((X.shape[0], _x2(Y).shape[0]))
         if eval_gradient:
-            G = K[..., None] if not self._fixed else np.zeros(K.shape + (0,))
+            G = K[..., None] if not self._fixed else np.zeros((*K.shape, 0))
             return K, G
         return K
 
@@ -475,33 +475,6 @@ class _Dual:
         return _Dual(self.val * o, self.grad * o)
 
     __rmul__ = __mul__
-
-
-def _D1(f, a):
-    return f * a
-
-
-def _D2(f, au, av, buv):
-    return f * (au * av + buv)
-
-
-def _D3(f, au, av, aw, buv, buw, bvw):
-    return f * (au * av * aw + buv * aw + buw * av + bvw * au)
-
-
-def _D4(f, au, av, aw, az, buv, buw, buz, bvw, bvz, bwz):
-    return f * (
-        au * av * aw * az
-        + buv * aw * az
-        + buw * av * az
-        + buz * av * aw
-        + bvw * au * az
-        + bvz * au * aw
-        + bwz * au * av
-        + buv * bwz
-        + buw * bvz
-        + buz * bvw
-    )
 
 
 ALL_ORDERS = tuple((i, j) for i in range(3) for j in range(3))
@@ -580,7 +553,7 @@ class SquaredExponential(Kernel):
             R2 = (X[:, None, :] - Yv[None, :, :]) ** 2 * w
             G = c * K[..., None] * R2
             grads.append(G if self.anisotropic else G.sum(-1, keepdims=True))
-        return K, (np.concatenate(grads, axis=2) if grads else np.zeros(K.shape + (0,)))
+        return K, (np.concatenate(grads, axis=2) if grads else np.zeros((*K.shape, 0)))
 
     def diag(self, X):
         return np.full(_x2(X).shape[0], self.variance)
@@ -615,14 +588,14 @@ class SquaredExponential(Kernel):
         orders = tuple(orders)
         need_p = any(i == 2 for i, _ in orders)
         need_q = any(j == 2 for _, j in orders)
+        if (need_p and P1.ddtheta is None) or (need_q and P2.ddtheta is None):
+            raise ValueError("second time derivatives of theta are required for order-2 terms")
         th1, th2 = _x2(P1.theta), _x2(P2.theta)
         p = th1.shape[1]
         w = self.weights(p)
         a, b = _x2(P1.dtheta), _x2(P2.dtheta)
         pp = _x2(P1.ddtheta) if need_p else np.zeros_like(th1)
         qq = _x2(P2.ddtheta) if need_q else np.zeros_like(th2)
-        if need_p and P1.ddtheta is None or need_q and P2.ddtheta is None:
-            raise ValueError("second time derivatives of theta are required for order-2 terms")
 
         if diagonal:
             r = th1 - th2  # (n, p)
@@ -637,7 +610,7 @@ class SquaredExponential(Kernel):
         else:
 
             def alpha(u, first):
-                # -2 sum_i u_i w_i (th1_i - th2_i); u belongs to the first (n) or second (m) argument
+                # -2 sum_i u_i w_i (th1_i - th2_i); u of the first (n) or second (m) argument
                 if first:
                     uw = u * w
                     return -2.0 * ((uw * th1).sum(1)[:, None] - uw @ th2.T)
@@ -701,40 +674,60 @@ class SquaredExponential(Kernel):
                 cache[key] = beta_f(vec[n1], vec[n2], kind)
             return cache[key]
 
+        # Directional r-derivatives of f = variance exp(-r^T W r) along u, v, ...: with
+        # alpha_u = -2 u^T W r and beta_uv = -2 u^T W v,
+        #   D(u) = f a_u, D(u,v) = f (a_u a_v + b_uv),
+        #   D(u,v,w) = f (a_u a_v a_w + b_uv a_w + b_uw a_v + b_vw a_u), D(u,v,w,z) likewise.
+        # Derivatives w.r.t. theta' flip the sign per order (k depends on r = theta - theta'):
+        #   k10 = D(a), k01 = -D(b), k20 = D(a,a) + D(p), k02 = D(b,b) - D(q), k11 = -D(a,b),
+        #   k21 = -D(a,a,b) - D(p,b), k12 = D(a,b,b) - D(a,q),
+        #   k22 = D(a,a,b,b) - D(a,a,q) + D(p,b,b) - D(p,q).
+        # Evaluated below in factored form (shared products), then multiplied by f.
+        def prod(key, x, y):
+            if key not in cache:
+                cache[key] = x * y
+            return cache[key]
+
         out = {}
         for o in orders:
+            if o not in ALL_ORDERS:
+                raise ValueError(f"orders must be pairs in {{0,1,2}}^2, got {o}")
+            Aa = A("a") if o[0] else None
+            Ab = A("b") if o[1] else None
             if o == (0, 0):
                 v = f
             elif o == (1, 0):
-                v = _D1(f, A("a"))
+                v = f * Aa
             elif o == (0, 1):
-                v = -_D1(f, A("b"))
+                v = -(f * Ab)
             elif o == (2, 0):
-                v = _D2(f, A("a"), A("a"), B("a", "a")) + _D1(f, A("p"))
+                v = f * (prod("aa*", Aa, Aa) + B("a", "a") + A("p"))
             elif o == (0, 2):
-                v = _D2(f, A("b"), A("b"), B("b", "b")) - _D1(f, A("q"))
+                v = f * (prod("bb*", Ab, Ab) + B("b", "b") - A("q"))
             elif o == (1, 1):
-                v = -_D2(f, A("a"), A("b"), B("a", "b"))
+                v = -(f * (prod("ab*", Aa, Ab) + B("a", "b")))
             elif o == (2, 1):
-                v = -_D3(f, A("a"), A("a"), A("b"), B("a", "a"), B("a", "b"), B("a", "b")) - _D2(
-                    f, A("p"), A("b"), B("p", "b")
-                )
+                aa, Bab = prod("aa*", Aa, Aa), B("a", "b")
+                poly = (aa + B("a", "a") + A("p")) * Ab + 2.0 * (Bab * Aa) + B("p", "b")
+                v = -(f * poly)
             elif o == (1, 2):
-                v = _D3(f, A("a"), A("b"), A("b"), B("a", "b"), B("a", "b"), B("b", "b")) - _D2(
-                    f, A("a"), A("q"), B("a", "q")
+                bb, Bab = prod("bb*", Ab, Ab), B("a", "b")
+                poly = (bb + B("b", "b") - A("q")) * Aa + 2.0 * (Bab * Ab) - B("a", "q")
+                v = f * poly
+            else:  # (2, 2)
+                aa, bb, ab = prod("aa*", Aa, Aa), prod("bb*", Ab, Ab), prod("ab*", Aa, Ab)
+                Baa, Bbb, Bab = B("a", "a"), B("b", "b"), B("a", "b")
+                Ap, Aq = A("p"), A("q")
+                sa = aa + Baa + Ap  # D(a,a) + D(p) without f
+                sb = bb + Bbb - Aq  # D(b,b) - D(q) without f
+                poly = (
+                    sa * sb
+                    + 4.0 * (Bab * ab)
+                    + 2.0 * (Bab * Bab)
+                    - 2.0 * (B("a", "q") * Aa)
+                    + 2.0 * (B("p", "b") * Ab)
+                    - B("p", "q")
                 )
-            elif o == (2, 2):
-                aa, ab, bb = B("a", "a"), B("a", "b"), B("b", "b")
-                v = (
-                    _D4(f, A("a"), A("a"), A("b"), A("b"), aa, ab, ab, ab, ab, bb)
-                    - _D3(f, A("a"), A("a"), A("q"), aa, B("a", "q"), B("a", "q"))
-                    + _D3(f, A("p"), A("b"), A("b"), B("p", "b"), B("p", "b"), bb)
-                    - _D2(f, A("p"), A("q"), B("p", "q"))
-                )
-            else:
-                raise ValueError(f"orders must be pairs in {{0,1,2}}^2, got {o}")
-            if isinstance(v, _Dual):
-                out[o] = (v.val, v.grad)
-            else:
-                out[o] = v
+                v = f * poly
+            out[o] = (v.val, v.grad) if isinstance(v, _Dual) else v
         return out

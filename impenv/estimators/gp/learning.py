@@ -73,7 +73,7 @@ def minimize_restarts(
     random_state: int | np.random.Generator | None = None,
     maxiter: int = 200,
 ) -> OptimizationResult:
-    """Minimise ``neg_lml`` (value, gradient) with L-BFGS-B from x0 and ``n_restarts`` random starts."""
+    """Minimise ``neg_lml`` (value, gradient) by L-BFGS-B from x0 and n_restarts random starts."""
     rng = np.random.default_rng(random_state)
     bounds = np.asarray(bounds, dtype=np.float64).reshape(-1, 2)
 
@@ -90,7 +90,9 @@ def minimize_restarts(
     starts += [rng.uniform(bounds[:, 0], bounds[:, 1]) for _ in range(int(n_restarts))]
     best_x, best_f, all_f = starts[0], np.inf, []
     for s in starts:
-        res = minimize(safe, s, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": maxiter})
+        res = minimize(
+            safe, s, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": maxiter}
+        )
         all_f.append(float(res.fun))
         if res.fun < best_f:
             best_x, best_f = res.x, float(res.fun)
@@ -113,7 +115,9 @@ def get_impedance_params(model: ImpedanceModel) -> dict[str, np.ndarray]:
         "mu_d": np.array([model.mu_d]),
         "mu_k": np.array([model.mu_k]),
         "xd_variance": np.array([model.k_xd.variance]),
-        "xd_length_scale": np.atleast_1d(np.asarray(model.k_xd.length_scale, dtype=np.float64)).copy(),
+        "xd_length_scale": np.atleast_1d(
+            np.asarray(model.k_xd.length_scale, dtype=np.float64)
+        ).copy(),
         "noise_variance": np.array([model.noise_variance]),
     }
 

@@ -69,7 +69,7 @@ class ExactGP:
         self.model = model
 
     def fit(self, A: GPInputs, y: np.ndarray) -> ExactGP:
-        """Condition on forces y (n,) in N at inputs A; non-finite samples are skipped and counted."""
+        """Condition on forces y (n,) in N at inputs A; non-finite samples are skipped, counted."""
         y = np.asarray(y, dtype=np.float64).reshape(-1)
         if y.shape[0] != A.n:
             raise ValueError(f"y has {y.shape[0]} entries, inputs have {A.n}")

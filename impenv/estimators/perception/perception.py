@@ -94,6 +94,7 @@ class ImpedancePerception:
         min_segment_time: seconds of accumulated data before an estimate can be valid.
         contact_force: minimum compressive normal force (N) for ``in_contact``.
         force_significance: the mean normal force must exceed this many residual rms (σ_n).
+        dof_correction: rescale S by Σw / (Σw − m) (see :func:`.rls.solve_sums`).
         detect: run the discontinuity detector (False: never reset the sums).
         detector: :class:`DetectorConfig`.
         grid: grid points of each 1-D search; iterations: ascent iterations of step 3.
@@ -113,6 +114,7 @@ class ImpedancePerception:
         min_segment_time: float = 0.03,
         contact_force: float = 0.05,
         force_significance: float = 3.0,
+        dof_correction: bool = True,
         detect: bool = True,
         detector: DetectorConfig | None = None,
         grid: int = 180,
@@ -138,6 +140,7 @@ class ImpedancePerception:
             raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
         self.grid, self.iterations = int(grid), int(iterations)
         self.detect = bool(detect)
+        self.dof_correction = bool(dof_correction)
         self.detector_config = detector if detector is not None else DetectorConfig()
         d = self.dim
         self.m = 1 + 3 * d
@@ -293,7 +296,9 @@ class ImpedancePerception:
     # ---------------------------------------------------------------- outputs
     def fit(self) -> ImpedanceFit:
         """Θ̂, K̂, B̂, M̂, ĉ, S (floored), P of the current sums (``valid=False`` if singular)."""
-        return solve_sums(self._g, self.dim, self._p_ref, self.noise_floor)
+        return solve_sums(
+            self._g, self.dim, self._p_ref, self.noise_floor, dof_correction=self.dof_correction
+        )
 
     def surface(self) -> SurfaceEstimate:
         """Section III search on the current K̂ and its ellipsoid; never raises."""
@@ -302,6 +307,12 @@ class ImpedancePerception:
             return SurfaceEstimate.invalid(d)
         fit = self.fit()
         if not fit.valid:
+            return SurfaceEstimate.invalid(d)
+        # necessary conditions for in_contact, checked before the (costlier) search:
+        # |f̄| and |f_k| above contact_force (−n·f <= |f| for any unit n)
+        y_now = self._z[self.m :]
+        cf = self.contact_force
+        if float(fit.mean_force @ fit.mean_force) <= cf * cf or float(y_now @ y_now) <= cf * cf:
             return SurfaceEstimate.invalid(d)
         try:
             res = search_surface(
@@ -315,7 +326,7 @@ class ImpedancePerception:
         n = res.normal
         sigma_n = math.sqrt(max(float(n @ fit.residual @ n) / fit.weight_sum, 0.0))
         fn_mean = -float(n @ fit.mean_force)
-        fn_now = -float(n @ self._z[self.m :])
+        fn_now = -float(n @ y_now)
         kb, mu, mub = res.stiffness_bound, res.friction, res.friction_bound
         numbers = np.array([res.kappa, kb, mu, mub, res.distance, *n, *res.tangent])
         finite = bool(np.all(np.isfinite(numbers)))

@@ -136,9 +136,19 @@ def _invalid_fit(dim: int, weight_sum: float, mean_force: np.ndarray, rcond: flo
 
 
 def solve_sums(
-    g: np.ndarray, dim: int, p_ref: np.ndarray, noise_floor: float, min_rcond: float = 1e-13
+    g: np.ndarray,
+    dim: int,
+    p_ref: np.ndarray,
+    noise_floor: float,
+    min_rcond: float = 1e-13,
+    dof_correction: bool = True,
 ) -> ImpedanceFit:
     """Θ̂ = R⁻¹Q, S = F − QᵀR⁻¹Q + Σw·``noise_floor``·I, P = T'ᵀR⁻¹T' from the stacked sums G.
+
+    ``dof_correction`` rescales the fitted residual by Σw / (Σw − m) (m = 1 + 3d parameters):
+    a least-squares residual over Σw samples keeps only Σw − m degrees of freedom, and with the
+    short forgetting horizon (Σw ≈ 10-20 samples) the uncorrected S, hence Π and every bound,
+    would be too small by up to 2×. With Σw <= m + 1 the fit is reported invalid.
 
     ``noise_floor`` (N²) is the per-sample residual variance floor (quantisation noise mapped
     to force, see :class:`~impenv.estimators.perception.perception.ImpedancePerception`); it keeps
@@ -168,8 +178,11 @@ def solve_sums(
     theta = sol[:, :d]
     p_mat = sol[1 : 1 + d, d:] / LENGTH_SCALE  # T'ᵀ R⁻¹ T'
     p_mat = 0.5 * (p_mat + p_mat.T)
+    if dof_correction and w <= m + 1.0:
+        return _invalid_fit(d, w, mean_force, rcond)
     resid = g[m:, m:] - q.T @ theta
-    resid = 0.5 * (resid + resid.T) + (w * noise_floor) * np.eye(d)
+    dof = w / (w - m) if dof_correction else 1.0
+    resid = (0.5 * dof) * (resid + resid.T) + (w * noise_floor) * np.eye(d)
     k = theta[1 : 1 + d].T / LENGTH_SCALE
     b = theta[1 + d : 1 + 2 * d].T / VELOCITY_SCALE
     mm = theta[1 + 2 * d :].T / ACCELERATION_SCALE

@@ -6,8 +6,8 @@ and t·δf = γ n·δp, f being the force applied BY the probe ON the surface (s
 pressing, κ > 0). With vec stacking columns, vec K = L λ, L = n ⊗ [n, t], and Π = P ⊗ S:
 
     V_L = (Lᵀ Π⁻¹ L)⁻¹ = ((nᵀP⁻¹n) [n t]ᵀ S⁻¹ [n t])⁻¹,   h = Lᵀ Π⁻¹ k̂ = [n t]ᵀ S⁻¹ K̂ P⁻¹ n,
-    λ̂_L = V_L h (16),   D̂_L = (k̂ − L λ̂_L)ᵀ Π⁻¹ (k̂ − L λ̂_L)  (17, evaluated in this
-    cancellation-free form, = k̂ᵀΠ⁻¹k̂ − hᵀV_L h),
+    λ̂_L = V_L h (16),   D̂_L = k̂ᵀΠ⁻¹k̂ − hᵀV_L h (17) = (k̂ − L λ̂_L)ᵀ Π⁻¹ (k̂ − L λ̂_L)
+    (the second, cancellation-free form is used when k̂ᵀΠ⁻¹k̂ is very large),
     κ bound (20): (κ − κ̂_L)² ≤ (1 + D̂_L) V_L[0, 0];  μ bound: (1 + D̂_L) V_L[1, 1] / κ̂²,
     Φ_n = max(0, κ̂_L)² / ((1 + D̂_L) V_L[0, 0]) (21),  Φ_t = tᵀP⁻¹t / ((1 + D̂_L) tr S) (23),
     Φ = Φ_n Φ_t.
@@ -17,8 +17,8 @@ afterwards (:meth:`SearchResult.oriented`). The search (section III.D): the anal
 minimising τᵀK̂ᵀS⁻¹K̂τ / τᵀPτ (a generalised eigenvector), then 1) n ⊥ τ̂ maximising
 Φ(n, τ̂) (a circle in 3-D; in 2-D n is fixed by τ̂), 2) {n, t} in the plane spanned by n', τ̂
 (one angle), 3) steepest ascent of log Φ over rotations of the frame {n, t} (1 parameter in 2-D,
-3 in 3-D), scaled by the inverse Hessian when it is negative definite, with backtracking. Each
-1-D search is a vectorised grid followed by two finer grids around the best point.
+3 in 3-D), scaled by the inverse Hessian when it is negative definite, with backtracking. The
+1-D searches are vectorised grids over [0, π) (``grid`` points); step 3 refines the grid point.
 """
 
 from __future__ import annotations
@@ -28,6 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 
 _NEG = -1e300  # log Φ where Φ = 0 (κ̂_L <= 0)
+# Above this gate value D̂_L is computed from the residual K̂ − K_L rather than by the
+# subtraction of eq. (17), whose relative round-off is ~1e-16 · k̂ᵀΠ⁻¹k̂.
+_DIRECT_GATE = 1e9
 
 
 @dataclass(frozen=True)
@@ -121,24 +124,25 @@ class SurfaceCriterion:
 
     def evaluate(self, n: np.ndarray, t: np.ndarray) -> dict[str, np.ndarray]:
         """For n, t of shape (N, d): kappa, gamma, v11, v12, v22, distance, log_phi (N,)."""
-        an = n @ self.a
-        at = t @ self.a
-        a11 = np.sum(an * n, axis=1)
-        a12 = np.sum(an * t, axis=1)
-        a22 = np.sum(at * t, axis=1)
-        bnn = np.sum((n @ self.b) * n, axis=1)
-        tbt = np.sum((t @ self.b) * t, axis=1)
-        wn = n @ self.w.T
-        h1 = np.sum(wn * n, axis=1)
-        h2 = np.sum(wn * t, axis=1)
+        u = np.stack((n, t), axis=1)  # (N, 2, d): rows n, t
+        ut = u.transpose(0, 2, 1)
+        qa = u @ self.a @ ut  # [n t]ᵀ S⁻¹ [n t]
+        qb = u @ self.b @ ut  # [n t]ᵀ P⁻¹ [n t]
+        hh = u @ (self.w @ n[:, :, None])  # h = [n t]ᵀ S⁻¹ K̂ P⁻¹ n, (N, 2, 1)
+        a11, a12, a22 = qa[:, 0, 0], qa[:, 0, 1], qa[:, 1, 1]
+        bnn, tbt = qb[:, 0, 0], qb[:, 1, 1]
+        h1, h2 = hh[:, 0, 0], hh[:, 1, 0]
         det = bnn * (a11 * a22 - a12 * a12)
         v11 = a22 / det
         v12 = -a12 / det
         v22 = a11 / det
         kappa = v11 * h1 + v12 * h2
         gamma = v12 * h1 + v22 * h2
-        e = self.k - (kappa[:, None] * n + gamma[:, None] * t)[:, :, None] * n[:, None, :]
-        dist = np.sum((self.la_t @ e @ self.lb) ** 2, axis=(1, 2))
+        if self.gate < _DIRECT_GATE:  # D̂_L = k̂ᵀΠ⁻¹k̂ − hᵀV_L h (17), cancellation negligible
+            dist = np.maximum(self.gate - (h1 * kappa + h2 * gamma), 0.0)
+        else:  # very precise K̂: evaluate ‖Laᵀ (K̂ − K_L) Lb‖²_F directly
+            e = self.k - (kappa[:, None] * n + gamma[:, None] * t)[:, :, None] * n[:, None, :]
+            dist = np.sum((self.la_t @ e @ self.lb) ** 2, axis=(1, 2))
         log1d = np.log1p(dist)
         with np.errstate(divide="ignore", invalid="ignore"):
             log_phi = (
@@ -165,41 +169,35 @@ class SurfaceCriterion:
         return tau / np.linalg.norm(tau)
 
 
-def _rotate(v: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """Rotate the vector(s) v (d,) by each rotation parameter in omega (N, g): (N, d).
+def _rotate(frame: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """Rotate the rows of ``frame`` (k, d) by each rotation parameter in omega (N, g): (N, k, d).
 
     d = 2: g = 1 (angle, rad); d = 3: g = 3 (rotation vector, Rodrigues' formula)."""
-    if v.shape[0] == 2:
+    if frame.shape[1] == 2:
         c, s = np.cos(omega[:, 0]), np.sin(omega[:, 0])
-        return np.stack([c * v[0] - s * v[1], s * v[0] + c * v[1]], axis=1)
+        perp = np.stack((-frame[:, 1], frame[:, 0]), axis=1)  # frame rotated by +90°
+        return c[:, None, None] * frame[None] + s[:, None, None] * perp[None]
     theta = np.linalg.norm(omega, axis=1)
     safe = np.where(theta > 0.0, theta, 1.0)
-    axis = omega / safe[:, None]
-    c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
-    kxv = np.cross(axis, v[None, :])
-    kdv = axis @ v
-    return v[None, :] * c + kxv * s + axis * (kdv[:, None] * (1.0 - c))
+    axis = (omega / safe[:, None])[:, None, :]  # (N, 1, 3)
+    c, s = np.cos(theta)[:, None, None], np.sin(theta)[:, None, None]
+    v = frame[None]
+    kxv = np.cross(axis, v)
+    kdv = np.sum(axis * v, axis=2, keepdims=True)
+    return v * c + kxv * s + axis * (kdv * (1.0 - c))
 
 
 def _best_on_arc(
     crit: SurfaceCriterion, u: np.ndarray, w: np.ndarray, fixed_t: np.ndarray | None, grid: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Maximise Φ over n = cos β u + sin β w, β ∈ [0, π): t = fixed_t, or t = −sin β u + cos β w."""
-    lo, width, npts = 0.0, np.pi, grid
-    best = 0.0
-    for _ in range(3):
-        beta = lo + width * np.arange(npts) / npts
-        c, s = np.cos(beta)[:, None], np.sin(beta)[:, None]
-        n = c * u + s * w
-        t = np.broadcast_to(fixed_t, n.shape) if fixed_t is not None else c * w - s * u
-        lp = crit.evaluate(n, t)["log_phi"]
-        best = float(beta[int(np.argmax(lp))])
-        step = width / npts
-        lo, width, npts = best - 2.0 * step, 4.0 * step, 17
-    c, s = np.cos(best), np.sin(best)
+    """Maximise Φ over n = cos β u + sin β w on a grid of β ∈ [0, π) (Φ is π-periodic in β):
+    t = ``fixed_t``, or t = −sin β u + cos β w (the frame rotated within the plane)."""
+    beta = np.pi * np.arange(grid) / grid
+    c, s = np.cos(beta)[:, None], np.sin(beta)[:, None]
     n = c * u + s * w
-    t = fixed_t if fixed_t is not None else c * w - s * u
-    return n / np.linalg.norm(n), t / np.linalg.norm(t)
+    t = np.broadcast_to(fixed_t, n.shape) if fixed_t is not None else c * w - s * u
+    i = int(np.argmax(crit.evaluate(n, t)["log_phi"]))
+    return n[i] / np.linalg.norm(n[i]), t[i] / np.linalg.norm(t[i])
 
 
 def _stencil(g: int, h: float) -> np.ndarray:
@@ -219,13 +217,18 @@ def _stencil(g: int, h: float) -> np.ndarray:
 def _ascent(
     crit: SurfaceCriterion, n: np.ndarray, t: np.ndarray, iterations: int, h: float = 1e-4
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Step 3: maximise log Φ over frame rotations, starting from (n, t)."""
+    """Step 3: maximise log Φ over frame rotations, starting from (n, t).
+
+    Each iteration evaluates, in one vectorised batch, a finite-difference stencil (gradient and
+    Hessian of log Φ) and then a backtracking line along the ascent direction."""
     d = n.shape[0]
     g = 1 if d == 2 else 3
     pts = _stencil(g, h)
-    scales = 0.5 ** np.arange(12)
+    scales = 0.5 ** np.arange(10)
+    frame = np.stack((n, t))
     for _ in range(iterations):
-        lp = crit.evaluate(_rotate(n, pts), _rotate(t, pts))["log_phi"]
+        fr = _rotate(frame, pts)
+        lp = crit.evaluate(fr[:, 0], fr[:, 1])["log_phi"]
         if np.any(lp <= _NEG):
             break
         f0 = lp[0]
@@ -238,25 +241,23 @@ def _ascent(
                 pp, pm, mp, mm = lp[k : k + 4]
                 hess[i, j] = hess[j, i] = (pp - pm - mp + mm) / (4.0 * h * h)
                 k += 4
-        ev = np.linalg.eigvalsh(hess)
-        if ev[-1] < 0.0:
+        if np.all(np.linalg.eigvalsh(hess) < 0.0):
             direction = -np.linalg.solve(hess, grad)
         else:  # plain steepest ascent, initial step 0.1 rad
             gn = float(np.linalg.norm(grad))
             direction = grad * (0.1 / gn) if gn > 0.0 else grad
         steps = scales[:, None] * direction[None, :]
-        cand = crit.evaluate(_rotate(n, steps), _rotate(t, steps))["log_phi"]
+        fr = _rotate(frame, steps)
+        cand = crit.evaluate(fr[:, 0], fr[:, 1])["log_phi"]
         i = int(np.argmax(cand))
         if not cand[i] > f0:
             break
-        step = steps[i : i + 1]
-        n = _rotate(n, step)[0]
-        t = _rotate(t, step)[0]
-        t = t - (t @ n) * n
-        n, t = n / np.linalg.norm(n), t / np.linalg.norm(t)
-        if float(np.linalg.norm(step)) < 1e-9:
+        nn, tt = fr[i]
+        tt = tt - (tt @ nn) * nn
+        frame = np.stack((nn / np.linalg.norm(nn), tt / np.linalg.norm(tt)))
+        if float(np.linalg.norm(steps[i])) < 1e-8:
             break
-    return n, t
+    return frame[0], frame[1]
 
 
 def search_surface(

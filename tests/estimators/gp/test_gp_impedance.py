@@ -78,8 +78,13 @@ def test_kernel_mean_and_cross_cov_match_monte_carlo(case):
     model = ImpedanceModel(dim=2, axis=1, noise_variance=0.0, **kw)
     rng = np.random.default_rng(11)
     A = points()
-    S = GPInputs(np.array([[0.012, -0.002]]), np.array([[0.07, -0.03]]), np.array([[0.3, 0.2]]),
-                 np.array([[1.0, 1.0]]), np.array([0.05]))
+    S = GPInputs(
+        np.array([[0.012, -0.002]]),
+        np.array([[0.07, -0.03]]),
+        np.array([[0.3, 0.2]]),
+        np.array([[1.0, 1.0]]),
+        np.array([0.05]),
+    )
     N, J = 60000, 3
     PA = theta_path(A, model.theta)
     PS = theta_path(S, model.theta)
@@ -126,13 +131,22 @@ def test_deterministic_variance_closed_form_theta_time():
     s2, ell = 2e-4, 0.2
     w = 1 / (2 * ell**2)
     mu_m, mu_d, mu_k = 3.0, 15.0, 300.0
-    model = ImpedanceModel(dim=1, theta="time", mu_m=mu_m, mu_d=mu_d, mu_k=mu_k,
-                           k_xd=SquaredExponential(s2, ell), noise_variance=0.0)
+    model = ImpedanceModel(
+        dim=1,
+        theta="time",
+        mu_m=mu_m,
+        mu_d=mu_d,
+        mu_k=mu_k,
+        k_xd=SquaredExponential(s2, ell),
+        noise_variance=0.0,
+    )
     A = GPInputs(np.zeros((2, 1)), np.zeros((2, 1)), np.zeros((2, 1)), None, np.array([0.0, 0.1]))
     expected = s2 * ((mu_k - 2 * w * mu_m) ** 2 + 2 * w * mu_d**2 + 8 * w**2 * mu_m**2)
     np.testing.assert_allclose(model.diag(A), expected, rtol=1e-12)
     # Cov[u(t), x_d(t)] at coincident time: s^2 (mu_k - 2 w mu_m)
-    np.testing.assert_allclose(np.diag(model.cross_xd(A, A)), s2 * (mu_k - 2 * w * mu_m), rtol=1e-12)
+    np.testing.assert_allclose(
+        np.diag(model.cross_xd(A, A)), s2 * (mu_k - 2 * w * mu_m), rtol=1e-12
+    )
 
 
 def test_equilibrium_prior_mean_is_zero_and_constant_prior_mean_is_eq11():
@@ -160,8 +174,14 @@ def test_blocked_covariance_equals_unblocked_and_noise_on_diagonal():
 
 @pytest.mark.parametrize(
     "kwargs",
-    [dict(theta="velocity"), dict(mu_k=-1.0), dict(axis=2), dict(xd_prior="zero"),
-     dict(noise_variance=np.nan), dict(k_xd=SquaredExponential(1e-4, [0.02, 0.02, 0.1]))],
+    [
+        dict(theta="velocity"),
+        dict(mu_k=-1.0),
+        dict(axis=2),
+        dict(xd_prior="zero"),
+        dict(noise_variance=np.nan),
+        dict(k_xd=SquaredExponential(1e-4, [0.02, 0.02, 0.1])),
+    ],
 )
 def test_invalid_configuration_raises(kwargs):
     with pytest.raises(ValueError):
@@ -185,8 +205,13 @@ def test_lml_gradient_matches_finite_differences(random):
     y = rng.normal(0, 2, n)
     kw = {}
     if random:
-        kw = dict(sigma_m2=0.5, k_d=SquaredExponential(25.0, 0.2), k_k=SquaredExponential(2500.0, 0.2),
-                  xd_prior=0.01, k_hat=SquaredExponential(1.0, 0.3))
+        kw = dict(
+            sigma_m2=0.5,
+            k_d=SquaredExponential(25.0, 0.2),
+            k_k=SquaredExponential(2500.0, 0.2),
+            xd_prior=0.01,
+            k_hat=SquaredExponential(1.0, 0.3),
+        )
     model = ImpedanceModel(noise_variance=0.05, **kw)
     _, g = impedance_lml(model, A, y)
     p0 = get_impedance_params(model)
@@ -210,15 +235,27 @@ def test_learning_recovers_impedance_ratios_on_prior_data():
     mu_d/mu_k and mu_m/mu_k, the k_xd length scale and the noise; the absolute mu_k (set by the
     amplitude of a single sampled x_d) only roughly. The LML improves over the initial guess."""
     rng = np.random.default_rng(8)
-    true = ImpedanceModel(dim=1, mu_m=2.0, mu_d=20.0, mu_k=250.0,
-                          k_xd=SquaredExponential(1e-4, 0.02), noise_variance=0.01)
+    true = ImpedanceModel(
+        dim=1,
+        mu_m=2.0,
+        mu_d=20.0,
+        mu_k=250.0,
+        k_xd=SquaredExponential(1e-4, 0.02),
+        noise_variance=0.01,
+    )
     t = np.linspace(0, 6, 150)[:, None]
     A = GPInputs(0.04 * np.sin(2 * t), 0.08 * np.cos(2 * t), -0.16 * np.sin(2 * t), t=t[:, 0])
     P = theta_path(A, "position")
     f, df, ddf = rff_sampler(true.k_xd, 1, 1, 2000, rng)(P.theta, P.dtheta, P.ddtheta)
     y = 250.0 * f[0] + 20.0 * df[0] + 2.0 * ddf[0] + rng.normal(0, 0.1, t.size)
-    model = ImpedanceModel(dim=1, mu_m=1.0, mu_d=5.0, mu_k=100.0,
-                           k_xd=SquaredExponential(1e-4, 0.05), noise_variance=0.1)
+    model = ImpedanceModel(
+        dim=1,
+        mu_m=1.0,
+        mu_d=5.0,
+        mu_k=100.0,
+        k_xd=SquaredExponential(1e-4, 0.05),
+        noise_variance=0.1,
+    )
     lml0 = impedance_lml(model, A, y)[0]
     res = fit_impedance_hyperparameters(model, A, y, n_restarts=0, random_state=0)
     assert res.log_marginal_likelihood > lml0 + 100
@@ -227,3 +264,23 @@ def test_learning_recovers_impedance_ratios_on_prior_data():
     assert model.mu_k == pytest.approx(250.0, rel=0.5)
     assert float(model.k_xd.length_scale) == pytest.approx(0.02, rel=0.2)
     assert model.noise_variance == pytest.approx(0.01, rel=0.3)
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_impedance_covariance_symmetric_psd_on_random_inputs(case):
+    rng = np.random.default_rng(12)
+    n = 40
+    A = GPInputs(
+        rng.normal(0, 0.03, (n, 2)),
+        rng.normal(0, 0.1, (n, 2)),
+        rng.normal(0, 1, (n, 2)),
+        rng.normal(0, 10, (n, 2)),
+        rng.uniform(0, 2, n),
+    )
+    model = ImpedanceModel(dim=2, axis=0, noise_variance=0.0, **CASES[case])
+    K = model.cov(A)
+    B = A.subset(np.arange(n)[::-1])
+    KB = model.cov(A, B)  # not symmetrised internally: checks k(a, b) = k(b, a) directly
+    np.testing.assert_allclose(KB[:, ::-1], KB[:, ::-1].T, rtol=1e-9, atol=1e-12 * np.abs(K).max())
+    assert np.linalg.eigvalsh(K).min() > -1e-9 * np.abs(K).max()
+    np.testing.assert_allclose(model.diag(A), np.diag(K), rtol=1e-10)

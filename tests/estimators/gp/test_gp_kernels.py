@@ -98,7 +98,10 @@ def test_directional_second_input_derivatives_match_finite_differences():
     D = k.time_derivatives(ThetaPath(X, a, z1), ThetaPath(Y, b, z2), [(1, 1), (2, 2)])
     h = 1e-4
     fd = (
-        k(X + h * a, Y + h * b) - k(X + h * a, Y - h * b) - k(X - h * a, Y + h * b) + k(X - h * a, Y - h * b)
+        k(X + h * a, Y + h * b)
+        - k(X + h * a, Y - h * b)
+        - k(X - h * a, Y + h * b)
+        + k(X - h * a, Y - h * b)
     ) / (4 * h * h)
     assert rel_err(D[(1, 1)], fd) < 1e-6
 
@@ -147,7 +150,9 @@ def test_hyperparameter_gradient_symmetry_psd_and_diag(kernel):
     for j in range(theta.size):
         e = np.zeros(theta.size)
         e[j] = h
-        fd = (kernel.clone_with_theta(theta + e)(X) - kernel.clone_with_theta(theta - e)(X)) / (2 * h)
+        fd = (kernel.clone_with_theta(theta + e)(X) - kernel.clone_with_theta(theta - e)(X)) / (
+            2 * h
+        )
         assert rel_err(G[:, :, j], fd) < RTOL
 
 
@@ -174,12 +179,16 @@ def test_conventions_and_conversion():
     k_std = SquaredExponential(2.0, ls_std)
     k_pap = SquaredExponential(2.0, standard_to_paper_length_scale(ls_std), convention="paper")
     np.testing.assert_allclose(k_std(X, Y), k_pap(X, Y), rtol=1e-13)
-    np.testing.assert_allclose(paper_to_standard_length_scale(standard_to_paper_length_scale(ls_std)), ls_std)
+    np.testing.assert_allclose(
+        paper_to_standard_length_scale(standard_to_paper_length_scale(ls_std)), ls_std
+    )
     # paper convention: exp(-r^2 / l) exactly (eq. 16)
     r = X[0] - Y[0]
     l_p = np.array([0.05, 0.3])
     expected = 1e-4 * np.exp(-np.sum(r**2 / l_p))
-    assert SquaredExponential(1e-4, l_p, convention="paper")(X[:1], Y[:1])[0, 0] == pytest.approx(expected)
+    assert SquaredExponential(1e-4, l_p, convention="paper")(X[:1], Y[:1])[0, 0] == pytest.approx(
+        expected
+    )
 
 
 def test_state_theta_path_with_and_without_higher_derivatives():

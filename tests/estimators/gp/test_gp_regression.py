@@ -30,15 +30,24 @@ def test_xd_posterior_calibrated_on_prior_data():
     equilibrium prior, theta = x, noise): the posterior of x_d and of xdot_d at test points has
     2-sigma coverage ~95 % and z-scores ~ N(0, 1), and is much narrower than the prior."""
     rng = np.random.default_rng(0)
-    model = ImpedanceModel(dim=1, mu_m=2.0, mu_d=15.0, mu_k=300.0,
-                           k_xd=SquaredExponential(1e-4, 0.02), noise_variance=0.05)
+    model = ImpedanceModel(
+        dim=1,
+        mu_m=2.0,
+        mu_d=15.0,
+        mu_k=300.0,
+        k_xd=SquaredExponential(1e-4, 0.02),
+        noise_variance=0.05,
+    )
     t = np.sort(rng.uniform(0, 4, 40))[:, None]
     x = 0.035 * np.sin(2 * t) + 0.01 * np.sin(5 * t)
     xd = 0.07 * np.cos(2 * t) + 0.05 * np.cos(5 * t)
     xdd = -0.14 * np.sin(2 * t) - 0.25 * np.sin(5 * t)
     A = GPInputs(x, xd, xdd)
-    S = GPInputs(np.linspace(-0.035, 0.035, 6)[:, None], np.linspace(-0.08, 0.08, 6)[::-1, None],
-                 np.zeros((6, 1)))
+    S = GPInputs(
+        np.linspace(-0.035, 0.035, 6)[:, None],
+        np.linspace(-0.08, 0.08, 6)[::-1, None],
+        np.zeros((6, 1)),
+    )
     PA, PS = theta_path(A, "position"), theta_path(S, "position")
     z_pos, z_vel, ratio = [], [], []
     for _ in range(250):
@@ -107,7 +116,9 @@ def test_spring_damper_human_intention_beats_trivial_and_sign_matters():
     u = (300 * (xd_true - x) + 15 * (vd - v) + 3 * (ad - a))[:, 0]
     A = GPInputs(x, v, a, t=t[:, 0])
     train = A.subset(slice(0, 300, 5))
-    model = ImpedanceModel(dim=1, theta="time", k_xd=SquaredExponential(1e-4, 0.3), noise_variance=1e-2)
+    model = ImpedanceModel(
+        dim=1, theta="time", k_xd=SquaredExponential(1e-4, 0.3), noise_variance=1e-2
+    )
     trivial = np.sqrt(np.mean((xd_true - x) ** 2))
     est = ExactGP(model).fit(train, u[::5]).predict_desired(A, return_std=False)
     assert np.sqrt(np.mean((est - xd_true[:, 0]) ** 2)) < 0.1 * trivial

@@ -1,0 +1,208 @@
+"""Impedance perception: weighted sums, Θ̂ recovery, bounds, soft finger, robustness."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from impenv.estimators.perception import ImpedancePerception
+from impenv.estimators.perception.synthetic import linear_impedance, sliding_contact
+
+NO_FORGET = {"halving_distance": 1e9, "halving_time": 1e9}
+
+
+def _impedance(d: int, seed: int = 1):
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(d, d))
+    k = a @ a.T * 100.0 + 300.0 * np.eye(d)
+    b = 5.0 * np.eye(d) + rng.normal(size=(d, d))
+    m = 0.1 * np.eye(d) + 0.01 * rng.normal(size=(d, d))
+    c = rng.normal(size=d)
+    return k, b, m, c
+
+
+def _feed(est: ImpedancePerception, pos: np.ndarray, frc: np.ndarray) -> None:
+    for p, f in zip(pos, frc):
+        est.update(p, f)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_noise_free_linear_impedance_recovered(d: int) -> None:
+    k, b, m, c = _impedance(d)
+    pos, frc = linear_impedance(k, b, m, c, samples=400)
+    est = ImpedancePerception(d, 2e-3, detect=False, **NO_FORGET)
+    _feed(est, pos, frc)
+    fit = est.fit()
+    assert fit.valid
+    for est_x, true_x in ((fit.stiffness, k), (fit.damping, b), (fit.inertia, m), (fit.offset, c)):
+        assert np.max(np.abs(est_x - true_x)) <= 1e-6 * np.max(np.abs(true_x))
+
+
+def _paper_batch(pos_r, frc, dt, kv, bv, lam):
+    """Batch weighted LS in the paper's own basis ψ = [1, p_k, p_{k-1}, p_{k-2}], T = [0; I/4 ×3]."""
+    d = pos_r.shape[1]
+    g0, g1 = kv + 2 * bv / dt, kv - 2 * bv / dt
+    dp = np.zeros_like(frc)
+    dp[0] = frc[0] / kv
+    for i in range(1, len(frc)):
+        dp[i] = (frc[i] + frc[i - 1] - g1 * dp[i - 1]) / g0
+    p = pos_r + dp - pos_r[0]  # a constant shift only moves c
+    idx = np.arange(2, len(frc))
+    psi = np.concatenate([np.ones((len(idx), 1)), p[idx], p[idx - 1], p[idx - 2]], axis=1)
+    phi = frc[idx] + 2 * frc[idx - 1] + frc[idx - 2]
+    # w_{k,i} = prod_{j>i} λ_j over the regression samples
+    lam_r = lam[idx]
+    w = np.concatenate([np.cumprod(lam_r[::-1])[::-1][1:], [1.0]])
+    r = psi.T @ (w[:, None] * psi)
+    q = psi.T @ (w[:, None] * phi)
+    f = phi.T @ (w[:, None] * phi)
+    theta = np.linalg.solve(r, q)
+    s = f - q.T @ theta
+    t = np.concatenate([np.zeros((1, d)), np.eye(d) / 4, np.eye(d) / 4, np.eye(d) / 4])
+    p_mat = t.T @ np.linalg.solve(r, t)
+    return theta.T @ t, p_mat, s
+
+
+def test_recursive_sums_equal_batch_weighted_least_squares() -> None:
+    run = sliding_contact(np.array([0.3, 1.0]), 260.0, 0.4, seed=2, duration=0.6)
+    dt, kv, bv = run.dt, 700.0, 10.0
+    est = ImpedancePerception(2, dt, detect=False, position_resolution=0.0, force_resolution=0.0)
+    _feed(est, run.position, run.force)
+    fit = est.fit()
+    step = np.linalg.norm(np.diff(run.position, axis=0), axis=1)
+    lam = np.concatenate(
+        [[1.0], 2.0 ** -np.maximum(step / est.halving_distance, dt / est.halving_time)]
+    )
+    k_b, p_b, s_b = _paper_batch(run.position, run.force, dt, kv, bv, lam)
+    np.testing.assert_allclose(fit.stiffness, k_b, rtol=1e-5, atol=1e-5 * np.abs(k_b).max())
+    # Π = P ⊗ S is basis independent (the paper's φ is 4× ours: P·16, S/16 cancel)
+    np.testing.assert_allclose(fit.pi, np.kron(p_b, s_b), rtol=1e-5, atol=1e-8 * np.abs(fit.pi).max())
+    assert est.weight_sum == pytest.approx(1.0 + np.sum(np.cumprod(lam[3:][::-1])), rel=1e-9)
+
+
+def test_rigid_wall_reads_finger_stiffness() -> None:
+    run = sliding_contact(np.array([0.0, 1.0]), 1e7, 0.2, seed=4)  # (near) rigid wall
+    est = ImpedancePerception(2, run.dt, detect=False)
+    _feed(est, run.position, run.force)
+    s = est.surface()
+    assert s.valid
+    assert s.stiffness == pytest.approx(700.0, rel=0.05)
+
+
+def test_bounds_contain_truth_and_shrink_with_data() -> None:
+    hits_k, hits_mu = [], []
+    for seed in range(3):
+        run = sliding_contact(np.array([0.5, 1.0]), 260.0, 0.41, seed=seed, duration=1.0)
+        est = ImpedancePerception(2, run.dt, detect=False)
+        for i, (p, f) in enumerate(zip(run.position, run.force)):
+            est.update(p, f)
+            if i >= 100 and i % 5 == 0:
+                s = est.surface()
+                if s.valid:
+                    hits_k.append(abs(s.stiffness - run.stiffness) <= s.stiffness_bound)
+                    hits_mu.append(abs(s.friction - run.friction) <= s.friction_bound)
+    assert len(hits_k) >= 200  # of 3 x 80 search instants
+    assert np.mean(hits_k) >= 0.8
+    assert np.mean(hits_mu) >= 0.8
+    # without forgetting, 8x more informative data -> a clearly narrower bound
+    run = sliding_contact(np.array([0.5, 1.0]), 260.0, 0.41, seed=7, duration=3.2)
+    est = ImpedancePerception(2, run.dt, detect=False, **NO_FORGET)
+    widths = []
+    for i, (p, f) in enumerate(zip(run.position, run.force)):
+        est.update(p, f)
+        if i + 1 in (200, 1600):
+            s = est.surface()
+            assert s.valid
+            widths.append((s.stiffness_bound, s.friction_bound))
+    assert widths[1][0] < 0.6 * widths[0][0]
+    assert widths[1][1] < 0.6 * widths[0][1]
+
+
+def test_rotation_rotates_the_normal() -> None:
+    run = sliding_contact(np.array([0.0, 1.0]), 260.0, 0.41, seed=5, duration=0.8)
+    normals = []
+    for ang in (0.0, 40.0):
+        a = np.radians(ang)
+        rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        est = ImpedancePerception(2, run.dt, detect=False)
+        _feed(est, run.position @ rot.T, run.force @ rot.T)
+        s = est.surface()
+        assert s.valid
+        normals.append(s.normal)
+    a = np.radians(40.0)
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    np.testing.assert_allclose(normals[1], rot @ normals[0], atol=1e-6)
+
+
+def test_non_finite_samples_are_skipped_and_counted() -> None:
+    run = sliding_contact(np.array([0.0, 1.0]), 260.0, 0.41, seed=6, duration=0.5)
+    est = ImpedancePerception(2, run.dt, detect=False)
+    bad = {50: (np.nan, 0.0), 120: (np.inf, 1.0), 121: (0.0, -np.inf)}
+    for i, (p, f) in enumerate(zip(run.position, run.force)):
+        if i in bad:
+            est.update(np.array([bad[i][0], 0.0]), np.array([0.0, bad[i][1]]))
+        est.update(p, f)
+    assert est.n_skipped == 3
+    assert est.n_samples == len(run.position) + 3
+    fit = est.fit()
+    assert fit.valid and np.all(np.isfinite(fit.stiffness))
+    assert est.surface().valid
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_uninformative_data_gives_invalid_finite_estimate(d: int) -> None:
+    est = ImpedancePerception(d, 2e-3)
+    s = est.surface()  # no data at all
+    assert not s.valid and not s.in_contact
+    for _ in range(300):  # motionless probe, constant force: R singular
+        est.update(np.full(d, 0.01), np.full(d, -0.5))
+    assert not est.fit().valid
+    s = est.surface()
+    assert not s.valid
+    vals = [*s.normal, *s.tangent, s.stiffness, s.stiffness_bound, s.friction, s.friction_bound]
+    assert np.all(np.isfinite(vals))
+
+
+def test_reset_returns_to_initial_state_exactly() -> None:
+    run = sliding_contact(np.array([0.2, 1.0]), 260.0, 0.41, seed=8, duration=0.4)
+    est = ImpedancePerception(2, run.dt)
+    fresh = ImpedancePerception(2, run.dt)
+    _feed(est, run.position, run.force)
+    est.update(np.array([np.nan, 0.0]), np.zeros(2))
+    est.reset()
+    assert est.n_samples == 0 and est.n_skipped == 0 and est.events == []
+    _feed(est, run.position, run.force)
+    _feed(fresh, run.position, run.force)
+    for a, b in zip(est.sums, fresh.sums):
+        np.testing.assert_array_equal(a, b)
+    assert est.surface() == fresh.surface() or np.array_equal(
+        est.surface().normal, fresh.surface().normal
+    )
+
+
+def test_long_runs_stay_finite_and_bounded() -> None:
+    """10^5 samples of motionless-then-moving data: the sums stay bounded (geometric weights)."""
+    est = ImpedancePerception(2, 2e-3)
+    rng = np.random.default_rng(0)
+    sos = signal.butter(4, 50.0, fs=500.0, output="sos")
+    noise = signal.sosfilt(sos, rng.normal(0, 0.01, size=(100_000, 2)), axis=0)
+    x = np.cumsum(rng.normal(0, 1e-4, size=(100_000, 2)), axis=0)  # 2-D random walk, ~3 cm
+    for i in range(100_000):
+        est.update(x[i] if i > 50_000 else np.zeros(2), noise[i])
+    r, q, f = est.sums
+    assert np.all(np.isfinite(r)) and np.all(np.isfinite(q)) and np.all(np.isfinite(f))
+    assert est.weight_sum <= 50.0 / (1.0 - 2.0 ** (-2e-3 / 0.1))
+    assert np.all(np.abs(est.p_ref - x[-1]) < 0.05)
+    assert np.all(np.isfinite(est.detector.p))
+
+
+def test_invalid_configuration_raises() -> None:
+    with pytest.raises(ValueError, match="dim"):
+        ImpedancePerception(4, 2e-3)
+    with pytest.raises(ValueError, match="dt"):
+        ImpedancePerception(2, 0.0)
+    with pytest.raises(ValueError, match="soft_finger_stiffness"):
+        ImpedancePerception(2, 2e-3, soft_finger_stiffness=-1.0)
+    with pytest.raises(ValueError, match="halving_distance"):
+        ImpedancePerception(2, 2e-3, halving_distance=float("nan"))
