@@ -33,9 +33,11 @@ def test_make_without_import_uses_module_prefix():
     "module", ["impenv.estimators.gp", "impenv.estimators.perception"]
 )
 def test_estimators_import_neither_gymnasium_nor_pymunk(module):
-    loaded = _modules_after_import(module)
-    assert "gymnasium" not in loaded
-    assert "pymunk" not in loaded
+    # ``import impenv`` itself registers the envs with gymnasium; the estimators add nothing of
+    # gymnasium's and never load pymunk, so they run on logged data without the simulators.
+    added = _modules_after_import(module) - _modules_after_import("impenv")
+    assert not any(m.split(".")[0] in ("gymnasium", "pymunk", "pygame") for m in added)
+    assert "pymunk" not in _modules_after_import(module)
 
 
 @pytest.mark.parametrize(

@@ -67,7 +67,9 @@ def _paper_batch(pos_r, frc, dt, kv, bv, lam):
 def test_recursive_sums_equal_batch_weighted_least_squares() -> None:
     run = sliding_contact(np.array([0.3, 1.0]), 260.0, 0.4, seed=2, duration=0.6)
     dt, kv, bv = run.dt, 700.0, 10.0
-    est = ImpedancePerception(2, dt, detect=False, position_resolution=0.0, force_resolution=0.0)
+    est = ImpedancePerception(
+        2, dt, detect=False, position_resolution=0.0, force_resolution=0.0, dof_correction=False
+    )
     _feed(est, run.position, run.force)
     fit = est.fit()
     step = np.linalg.norm(np.diff(run.position, axis=0), axis=1)
@@ -105,18 +107,20 @@ def test_bounds_contain_truth_and_shrink_with_data() -> None:
     assert len(hits_k) >= 200  # of 3 x 80 search instants
     assert np.mean(hits_k) >= 0.8
     assert np.mean(hits_mu) >= 0.8
-    # without forgetting, 8x more informative data -> a clearly narrower bound
-    run = sliding_contact(np.array([0.5, 1.0]), 260.0, 0.41, seed=7, duration=3.2)
+    # without forgetting: as informative data (load ripple) accumulate, the bounds narrow
+    run = sliding_contact(
+        np.array([0.5, 1.0]), 260.0, 0.41, seed=7, duration=2.0, weak_ripple_until=0.5
+    )
     est = ImpedancePerception(2, run.dt, detect=False, **NO_FORGET)
     widths = []
     for i, (p, f) in enumerate(zip(run.position, run.force)):
         est.update(p, f)
-        if i + 1 in (200, 1600):
+        if i + 1 in (250, 500, 1000):
             s = est.surface()
-            assert s.valid
             widths.append((s.stiffness_bound, s.friction_bound))
-    assert widths[1][0] < 0.6 * widths[0][0]
-    assert widths[1][1] < 0.6 * widths[0][1]
+            assert s.valid and np.isfinite(widths[-1]).all()
+    assert widths[1][0] < widths[0][0] and widths[2][0] < 0.5 * widths[1][0]
+    assert widths[1][1] < widths[0][1] and widths[2][1] < 0.5 * widths[1][1]
 
 
 def test_rotation_rotates_the_normal() -> None:

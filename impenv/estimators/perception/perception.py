@@ -110,7 +110,7 @@ class ImpedancePerception:
         halving_time: float = 0.1,
         position_resolution: float = 1e-5,
         force_resolution: float = 1e-3,
-        holdoff: float = 0.03,
+        holdoff: float = 0.05,
         min_segment_time: float = 0.03,
         contact_force: float = 0.05,
         force_significance: float = 3.0,

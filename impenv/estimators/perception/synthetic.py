@@ -56,8 +56,12 @@ def sliding_contact(
     force_noise_std: float = 0.01,
     position_resolution: float = 1e-5,
     filter_cutoff: float = 50.0,
+    weak_ripple_until: float = 0.0,
 ) -> SyntheticRun:
-    """Sliding contact with outward unit ``normal`` (d,), k_s = ``surface_stiffness`` N/m, μ."""
+    """Sliding contact with outward unit ``normal`` (d,), k_s = ``surface_stiffness`` N/m, μ.
+
+    Before ``weak_ripple_until`` (s) the load ripple is 10 times weaker (poorly informative data).
+    """
     rng = np.random.default_rng(seed)
     n = np.asarray(normal, dtype=np.float64)
     n = n / np.linalg.norm(n)
@@ -69,7 +73,8 @@ def sliding_contact(
     # band-limited ripple of the normal load (20 Hz, 2nd order), always N > 0
     sos = signal.butter(2, 20.0, fs=1.0 / dt, output="sos")
     ripple = signal.sosfilt(sos, rng.standard_normal(k + 500))[500:]
-    load = mean_load + ripple_std * ripple / np.std(ripple)
+    ripple = ripple / np.std(ripple) * np.where(t < weak_ripple_until, 0.1, 1.0)
+    load = mean_load + ripple_std * ripple
     load = np.maximum(load, 0.05 * mean_load)
     # tangential path: along u, plus a sideways wiggle (3-D) — its velocity sets v̂
     s = speed * t
