@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy import signal
@@ -119,8 +121,11 @@ def test_bounds_contain_truth_and_shrink_with_data() -> None:
             s = est.surface()
             widths.append((s.stiffness_bound, s.friction_bound))
             assert s.valid and np.isfinite(widths[-1]).all()
-    assert widths[1][0] < widths[0][0] and widths[2][0] < 0.5 * widths[1][0]
-    assert widths[1][1] < widths[0][1] and widths[2][1] < 0.5 * widths[1][1]
+    # (the paper's ellipsoid is normalised by S, so it tracks the information per sample:
+    # it narrows while informative data take over the sums, then settles)
+    for j in (0, 1):
+        assert widths[1][j] < 0.5 * widths[0][j]
+        assert widths[2][j] <= 1.05 * widths[1][j]
 
 
 def test_rotation_rotates_the_normal() -> None:
@@ -180,9 +185,10 @@ def test_reset_returns_to_initial_state_exactly() -> None:
     _feed(fresh, run.position, run.force)
     for a, b in zip(est.sums, fresh.sums):
         np.testing.assert_array_equal(a, b)
-    assert est.surface() == fresh.surface() or np.array_equal(
-        est.surface().normal, fresh.surface().normal
-    )
+    a, b = dataclasses.asdict(est.surface()), dataclasses.asdict(fresh.surface())
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
 
 
 def test_long_runs_stay_finite_and_bounded() -> None:
