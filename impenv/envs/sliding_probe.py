@@ -104,8 +104,9 @@ class SlidingProbeEnv(gym.Env, EzPickle):
 
     ## Info (ground truth)
     ``surface_normal`` (2,), ``surface_tangent`` (2,), ``surface_point`` (2,) m, ``gap`` m,
-    ``in_contact``, ``stiffness`` (nominal surface stiffness in series with the 700 N/m virtual
-    soft finger, N/m; 700 for rigid), ``surface_stiffness`` (N/m, inf for rigid),
+    ``in_contact``, ``stiffness`` (the simulated contact stiffness in series with the 700 N/m
+    virtual soft finger, N/m: what impedance perception should read; 690.3 for the 5e4 N/m
+    "rigid" contact, 189.6 for the sponge), ``surface_stiffness`` (N/m, inf for rigid),
     ``contact_stiffness`` (simulated penalty stiffness, N/m), ``friction`` μ, ``material``,
     ``angle`` (deg), ``contact_event``, ``separation_event`` and ``events`` (list of
     (time s, "contact"|"separation") with times interpolated from the gap crossing zero),
@@ -488,7 +489,8 @@ class SlidingProbeEnv(gym.Env, EzPickle):
             "surface_point": self._q.copy(),
             "gap": self._gap,
             "in_contact": bool(self._gap < 0.0),
-            "stiffness": self.surface.series_stiffness(self.config["finger_stiffness"]),
+            "stiffness": self._k * self.config["finger_stiffness"]
+            / (self._k + self.config["finger_stiffness"]),
             "surface_stiffness": self.surface.nominal_stiffness,
             "contact_stiffness": self._k,
             "friction": self.surface.friction,

@@ -59,9 +59,7 @@ class SurfacePerception(gym.ObservationWrapper, RecordConstructorArgs):
         self.estimator = ImpedancePerception(dim, dt, **estimator_kwargs)
         base = env.observation_space
         if not isinstance(base, spaces.Box) or len(base.shape) != 1:
-            raise ValueError(
-                f"env.observation_space must be a 1-D Box, got {base!r}"
-            )
+            raise ValueError(f"env.observation_space must be a 1-D Box, got {base!r}")
         kv = self.estimator.soft_finger_stiffness
         d = self.estimator.dim
         low = np.concatenate([-np.ones(d), [-10 * kv, -10.0, 0.0, 0.0, 0.0, 0.0]])
@@ -89,7 +87,7 @@ class SurfacePerception(gym.ObservationWrapper, RecordConstructorArgs):
             )
         est = self.estimator
         n_before = len(est.events)
-        for p, f in zip(pos, frc):
+        for p, f in zip(pos, frc, strict=False):
             est.update(p, f)
         self._estimate = est.surface()
         info["surface_estimate"] = dataclasses.asdict(self._estimate)
@@ -105,9 +103,7 @@ class SurfacePerception(gym.ObservationWrapper, RecordConstructorArgs):
         self._feed(info)
         return self.observation(obs), info
 
-    def step(
-        self, action: Any
-    ) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._feed(info)
         return self.observation(obs), reward, terminated, truncated, info

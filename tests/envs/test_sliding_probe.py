@@ -267,7 +267,9 @@ def test_sensor_contract() -> None:
     np.testing.assert_allclose(q, np.round(q), atol=1e-6)
     np.testing.assert_allclose(obs[:2], s["position"][-1], atol=1e-6)
     np.testing.assert_allclose(obs[4:6], s["force"][-1], atol=1e-6)
-    assert info["stiffness"] == 700.0 and math.isinf(info["surface_stiffness"])
+    # series stiffness of the simulated 5e4 N/m contact and the 700 N/m soft finger (closed form)
+    assert info["stiffness"] == pytest.approx(5e4 * 700 / (5e4 + 700))
+    assert math.isinf(info["surface_stiffness"])
     assert SlidingProbeEnv(surface="sponge").reset(seed=0)[1]["stiffness"] == pytest.approx(
         260 * 700 / 960
     )

@@ -25,7 +25,7 @@ def _impedance(d: int, seed: int = 1):
 
 
 def _feed(est: ImpedancePerception, pos: np.ndarray, frc: np.ndarray) -> None:
-    for p, f in zip(pos, frc):
+    for p, f in zip(pos, frc, strict=False):
         est.update(p, f)
 
 
@@ -42,7 +42,7 @@ def test_noise_free_linear_impedance_recovered(d: int) -> None:
 
 
 def _paper_batch(pos_r, frc, dt, kv, bv, lam):
-    """Batch weighted LS in the paper's own basis ψ = [1, p_k, p_{k-1}, p_{k-2}], T = [0; I/4 ×3]."""
+    """Batch weighted LS in the paper's basis ψ = [1, p_k, p_{k-1}, p_{k-2}], T = [0; I/4 ×3]."""
     d = pos_r.shape[1]
     g0, g1 = kv + 2 * bv / dt, kv - 2 * bv / dt
     dp = np.zeros_like(frc)
@@ -81,7 +81,9 @@ def test_recursive_sums_equal_batch_weighted_least_squares() -> None:
     k_b, p_b, s_b = _paper_batch(run.position, run.force, dt, kv, bv, lam)
     np.testing.assert_allclose(fit.stiffness, k_b, rtol=1e-5, atol=1e-5 * np.abs(k_b).max())
     # Π = P ⊗ S is basis independent (the paper's φ is 4× ours: P·16, S/16 cancel)
-    np.testing.assert_allclose(fit.pi, np.kron(p_b, s_b), rtol=1e-5, atol=1e-8 * np.abs(fit.pi).max())
+    np.testing.assert_allclose(
+        fit.pi, np.kron(p_b, s_b), rtol=1e-5, atol=1e-8 * np.abs(fit.pi).max()
+    )
     assert est.weight_sum == pytest.approx(1.0 + np.sum(np.cumprod(lam[3:][::-1])), rel=1e-9)
 
 
@@ -99,7 +101,7 @@ def test_bounds_contain_truth_and_shrink_with_data() -> None:
     for seed in range(3):
         run = sliding_contact(np.array([0.5, 1.0]), 260.0, 0.41, seed=seed, duration=1.0)
         est = ImpedancePerception(2, run.dt, detect=False)
-        for i, (p, f) in enumerate(zip(run.position, run.force)):
+        for i, (p, f) in enumerate(zip(run.position, run.force, strict=False)):
             est.update(p, f)
             if i >= 100 and i % 5 == 0:
                 s = est.surface()
@@ -115,7 +117,7 @@ def test_bounds_contain_truth_and_shrink_with_data() -> None:
     )
     est = ImpedancePerception(2, run.dt, detect=False, **NO_FORGET)
     widths = []
-    for i, (p, f) in enumerate(zip(run.position, run.force)):
+    for i, (p, f) in enumerate(zip(run.position, run.force, strict=False)):
         est.update(p, f)
         if i + 1 in (250, 500, 1000):
             s = est.surface()
@@ -148,7 +150,7 @@ def test_non_finite_samples_are_skipped_and_counted() -> None:
     run = sliding_contact(np.array([0.0, 1.0]), 260.0, 0.41, seed=6, duration=0.5)
     est = ImpedancePerception(2, run.dt, detect=False)
     bad = {50: (np.nan, 0.0), 120: (np.inf, 1.0), 121: (0.0, -np.inf)}
-    for i, (p, f) in enumerate(zip(run.position, run.force)):
+    for i, (p, f) in enumerate(zip(run.position, run.force, strict=False)):
         if i in bad:
             est.update(np.array([bad[i][0], 0.0]), np.array([0.0, bad[i][1]]))
         est.update(p, f)
@@ -183,7 +185,7 @@ def test_reset_returns_to_initial_state_exactly() -> None:
     assert est.n_samples == 0 and est.n_skipped == 0 and est.events == []
     _feed(est, run.position, run.force)
     _feed(fresh, run.position, run.force)
-    for a, b in zip(est.sums, fresh.sums):
+    for a, b in zip(est.sums, fresh.sums, strict=False):
         np.testing.assert_array_equal(a, b)
     a, b = dataclasses.asdict(est.surface()), dataclasses.asdict(fresh.surface())
     assert a.keys() == b.keys()

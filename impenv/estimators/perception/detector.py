@@ -21,7 +21,8 @@ This detector is designed here and uses the data alone:
 
 An alarm is labelled "contact" when the measured force is larger than the predicted one
 (|y| > |ŷ|) and "separation" otherwise. No np.linalg call: the inverse is propagated with
-Sherman-Morrison rank-one updates; its trace is capped (no forgetting once trace P exceeds
+Sherman-Morrison rank-one updates (re-symmetrised every 16 samples, re-initialised if round-off
+ever makes it indefinite); its trace is capped (no forgetting once trace P exceeds
 ``p_cap``) so an unexcited direction cannot wind up over long motionless periods.
 """
 
@@ -115,9 +116,10 @@ class DiscontinuityDetector:
         yhat = out[m:]
         e = y - yhat
         r = float(x @ px)
-        if not r >= 0.0:  # lost positive definiteness (never expected): restart the RLS
-            self.reset()
-            return NO_EVENT
+        if not r >= 0.0:  # P lost positive definiteness to round-off: re-initialise P only
+            block[:, :m] = np.eye(m) * cfg.p_initial
+            px = cfg.p_initial * x
+            r = float(x @ px)
         rr = 1.0 + r
         self.samples += 1
         n = self.samples
@@ -125,7 +127,7 @@ class DiscontinuityDetector:
         var = self.var
         e2 = [v * v for v in e.tolist()]
         if n > cfg.arm_samples:
-            z = sum(a / b for a, b in zip(e2, var)) / (rr * self.d)
+            z = sum(a / b for a, b in zip(e2, var, strict=False)) / (rr * self.d)
             self.statistic = z
             g = self.cusum + z - cfg.drift
             self.cusum = g if g > 0.0 else 0.0
@@ -136,16 +138,22 @@ class DiscontinuityDetector:
             cap = cfg.clip * rr
             floor = self.noise_floor
             self.var = [
-                max(cv * v + (1.0 - cv) * min(a, cap * v) / rr, floor) for a, v in zip(e2, var)
+                max(cv * v + (1.0 - cv) * min(a, cap * v) / rr, floor)
+                for a, v in zip(e2, var, strict=False)
             ]
         else:  # cumulative mean while arming
             cv = 1.0 - 1.0 / n
             floor = self.noise_floor
-            self.var = [max(cv * v + (1.0 - cv) * a / rr, floor) for a, v in zip(e2, var)]
+            self.var = [
+                max(cv * v + (1.0 - cv) * a / rr, floor) for a, v in zip(e2, var, strict=False)
+            ]
         # RLS update with forgetting lam (suspended while trace P is capped; checked every
         # 16 samples so that an unexcited direction cannot wind up)
         if (n & 15) == 0:
-            self._capped = bool(block[:, :m].trace() > cfg.p_cap)
+            pm = block[:, :m]
+            pm += pm.T
+            pm *= 0.5
+            self._capped = bool(pm.trace() > cfg.p_cap)
         if self._capped:
             lam = 1.0
         inv = 1.0 / (lam + r)

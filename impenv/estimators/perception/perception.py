@@ -42,6 +42,7 @@ from scipy.linalg.blas import dger as _dger
 from impenv.estimators.perception.detector import (
     CONTACT,
     NO_EVENT,
+    SEPARATION,
     DetectorConfig,
     DiscontinuityDetector,
 )
@@ -118,7 +119,7 @@ class ImpedancePerception:
         detect: bool = True,
         detector: DetectorConfig | None = None,
         grid: int = 180,
-        iterations: int = 8,
+        iterations: int = 60,
     ) -> None:
         if dim not in (2, 3):
             raise ValueError(f"dim must be one of (2, 3), got {dim!r}")
@@ -145,8 +146,7 @@ class ImpedancePerception:
         d = self.dim
         self.m = 1 + 3 * d
         self.noise_floor = (
-            (self.soft_finger_stiffness * self.position_resolution) ** 2
-            + self.force_resolution**2
+            (self.soft_finger_stiffness * self.position_resolution) ** 2 + self.force_resolution**2
         ) / 12.0
         self._finger = SoftFingerCoefficients.bilinear(
             self.soft_finger_stiffness, self.soft_finger_damping, self.dt
@@ -154,16 +154,14 @@ class ImpedancePerception:
         self._map = regressor_map(d, self.dt)
         self._finger_map = self._finger.history_map(d)
         self._mz = self.m + d
-        self._holdoff_samples = int(round(self.holdoff / self.dt))
-        self._min_segment_samples = max(int(round(self.min_segment_time / self.dt)), 1)
+        self._holdoff_samples = round(self.holdoff / self.dt)
+        self._min_segment_samples = max(round(self.min_segment_time / self.dt), 1)
         self._time_decay = self.dt / self.halving_time
         _check_positive("detector.halving_distance", self.detector_config.halving_distance)
         _check_positive("detector.halving_time", self.detector_config.halving_time)
         self._det_time_decay = self.dt / self.detector_config.halving_time
         self._det_halving_distance = self.detector_config.halving_distance
-        self._detector = DiscontinuityDetector(
-            self.m, d, self.noise_floor, self.detector_config
-        )
+        self._detector = DiscontinuityDetector(self.m, d, self.noise_floor, self.detector_config)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -285,6 +283,13 @@ class ImpedancePerception:
         self._offset[1 : 1 + self.dim] = -self._p_ref / LENGTH_SCALE
 
     def _on_event(self, event: int) -> None:
+        # label: "contact" if the force now exceeds the mean force of the segment just closed
+        # (free space has f̄ ≈ 0), else "separation"; the detector's own label is the fallback
+        g = self._g
+        y_now = self._z[self.m :]
+        if g[0, 0] > 0.0:
+            f_mean = g[0, self.m :] / g[0, 0]
+            event = CONTACT if float(y_now @ y_now) > float(f_mean @ f_mean) else SEPARATION
         kind = "contact" if event == CONTACT else "separation"
         self.events.append(DetectedEvent(self.time, kind))
         self._g[...] = 0.0
@@ -322,7 +327,7 @@ class ImpedancePerception:
             res = None
         if res is None:
             return SurfaceEstimate.invalid(d)
-        res = res.oriented(fit.mean_force)
+        res = res.oriented(fit.mean_force, fit.mean_velocity)
         n = res.normal
         sigma_n = math.sqrt(max(float(n @ fit.residual @ n) / fit.weight_sum, 0.0))
         fn_mean = -float(n @ fit.mean_force)
@@ -337,9 +342,7 @@ class ImpedancePerception:
             and fn_now > self.contact_force
         )
         valid = bool(
-            in_contact
-            and res.kappa > kb
-            and self._segment_samples >= self._min_segment_samples
+            in_contact and res.kappa > kb and self._segment_samples >= self._min_segment_samples
         )
         if not finite:
             return SurfaceEstimate.invalid(d)

@@ -88,6 +88,7 @@ class ImpedanceFit:
         p_matrix: P = Tᵀ R⁻¹ T (d × d, m⁻²·weight⁻¹).
         weight_sum: Σ w (number of effective samples).
         mean_force: weighted mean of y = φ/4 (d,) N.
+        mean_velocity: weighted mean of the virtual velocity v (d,) m/s.
         rcond: reciprocal condition number of the Jacobi-scaled R.
     """
 
@@ -102,6 +103,7 @@ class ImpedanceFit:
     weight_sum: float
     mean_force: np.ndarray
     rcond: float
+    mean_velocity: np.ndarray
 
     @property
     def pi(self) -> np.ndarray:
@@ -132,6 +134,7 @@ def _invalid_fit(dim: int, weight_sum: float, mean_force: np.ndarray, rcond: flo
         weight_sum=weight_sum,
         mean_force=mean_force,
         rcond=rcond,
+        mean_velocity=np.zeros(d),
     )
 
 
@@ -206,4 +209,5 @@ def solve_sums(
         weight_sum=w,
         mean_force=mean_force,
         rcond=rcond,
+        mean_velocity=g[0, 1 + d : 1 + 2 * d] / w * VELOCITY_SCALE,
     )

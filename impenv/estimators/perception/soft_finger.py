@@ -28,7 +28,7 @@ class SoftFingerCoefficients:
 
     @classmethod
     def bilinear(cls, stiffness: float, damping: float, dt: float) -> SoftFingerCoefficients:
-        """Coefficients for ``K_v`` = ``stiffness`` N/m, ``B_v`` = ``damping`` Ns/m, period ``dt`` s."""
+        """Coefficients for K_v = ``stiffness`` N/m, B_v = ``damping`` Ns/m, period ``dt`` s."""
         if damping == 0.0:
             return cls(alpha=0.0, beta0=1.0 / stiffness, beta1=0.0)
         a0 = stiffness + 2.0 * damping / dt

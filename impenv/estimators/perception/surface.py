@@ -39,8 +39,9 @@ class SurfaceEstimate:
 
     Attributes:
         normal: unit normal (d,), oriented out of the surface toward the probe (n·f̄ < 0).
-        tangent: unit friction direction (d,) ⊥ normal, signed so that γ = κμ >= 0 (the
-            direction of the friction force on the probe, i.e. against the sliding velocity).
+        tangent: unit friction direction (d,) ⊥ normal: the direction of the friction force
+            on the probe, i.e. against the mean sliding velocity (so μ̂ > 0 for a correct
+            force sign); γ >= 0 decides when the probe does not slide.
         stiffness: κ̂ (N/m) through the virtual finger; stiffness_bound: half-width of eq. (20).
         friction: μ̂ = γ̂/κ̂; friction_bound: half-width sqrt((1 + D̂_L) V_L[1,1]) / |κ̂|.
         in_contact: gate k̂ᵀΠ⁻¹k̂ > 1 and a significant compressive normal force.
@@ -93,16 +94,25 @@ class SearchResult:
             return float("inf")
         return float(np.sqrt((1.0 + self.distance) * self.v_l[1, 1]) / abs(self.kappa))
 
-    def oriented(self, mean_force: np.ndarray | None) -> SearchResult:
-        """Flip n (and t, which keeps K) so that n·``mean_force`` <= 0, then t so that γ >= 0."""
-        n, t, g = self.normal, self.tangent, self.gamma
+    def oriented(
+        self, mean_force: np.ndarray | None, mean_velocity: np.ndarray | None = None
+    ) -> SearchResult:
+        """Fix the signs left free by Φ (K is unchanged by (n, t) → (−n, −t)).
+
+        n: n·``mean_force`` <= 0 (the probe presses on the surface). t: against the tangential
+        part of ``mean_velocity`` (friction on the probe opposes sliding), so a wrong force sign
+        shows up as μ̂ < 0; without a usable velocity, the sign that makes γ >= 0."""
+        n, t, g, v = self.normal, self.tangent, self.gamma, self.v_l
         if mean_force is not None and float(n @ mean_force) > 0.0:
             n, t = -n, -t
-        if g < 0.0:
+        flip = g < 0.0
+        if mean_velocity is not None:
+            vt = float(t @ mean_velocity)
+            if abs(vt) > 1e-3 * float(np.linalg.norm(mean_velocity)) and vt != 0.0:
+                flip = vt > 0.0
+        if flip:
             t, g = -t, -g
-            v = self.v_l * np.array([[1.0, -1.0], [-1.0, 1.0]])
-        else:
-            v = self.v_l
+            v = v * np.array([[1.0, -1.0], [-1.0, 1.0]])
         return SearchResult(n, t, self.kappa, g, v, self.distance, self.criterion, self.gate)
 
 
@@ -146,8 +156,11 @@ class SurfaceCriterion:
         log1d = np.log1p(dist)
         with np.errstate(divide="ignore", invalid="ignore"):
             log_phi = (
-                2.0 * np.log(np.maximum(kappa, 0.0)) - np.log(v11) + np.log(tbt)
-                - 2.0 * log1d - self.log_tr_s
+                2.0 * np.log(np.maximum(kappa, 0.0))
+                - np.log(v11)
+                + np.log(tbt)
+                - 2.0 * log1d
+                - self.log_tr_s
             )
         log_phi = np.where(np.isfinite(log_phi) & (kappa > 0.0), log_phi, _NEG)
         return {
@@ -220,14 +233,16 @@ def _ascent(
     """Step 3: maximise log Φ over frame rotations, starting from (n, t).
 
     Each iteration evaluates, in one vectorised batch, a finite-difference stencil (gradient and
-    Hessian of log Φ) and then a backtracking line along the ascent direction."""
+    Hessian of log Φ, step ``h`` shrinking with the last move so a sharply peaked Φ is still
+    resolved) and then a backtracking line along the ascent direction (Newton direction when
+    the Hessian is negative definite, else the gradient)."""
     d = n.shape[0]
     g = 1 if d == 2 else 3
-    pts = _stencil(g, h)
-    scales = 0.5 ** np.arange(10)
+    unit_stencil = _stencil(g, 1.0)
+    scales = 0.5 ** np.arange(0, 40, 2)  # backtracking over 12 decades
     frame = np.stack((n, t))
     for _ in range(iterations):
-        fr = _rotate(frame, pts)
+        fr = _rotate(frame, unit_stencil * h)
         lp = crit.evaluate(fr[:, 0], fr[:, 1])["log_phi"]
         if np.any(lp <= _NEG):
             break
@@ -251,17 +266,22 @@ def _ascent(
         cand = crit.evaluate(fr[:, 0], fr[:, 1])["log_phi"]
         i = int(np.argmax(cand))
         if not cand[i] > f0:
-            break
+            if h <= 1e-9:
+                break
+            h = max(0.01 * h, 1e-9)  # no progress at this resolution: refine the stencil
+            continue
         nn, tt = fr[i]
         tt = tt - (tt @ nn) * nn
         frame = np.stack((nn / np.linalg.norm(nn), tt / np.linalg.norm(tt)))
-        if float(np.linalg.norm(steps[i])) < 1e-8:
+        moved = float(np.linalg.norm(steps[i]))
+        if moved < 1e-9:
             break
+        h = min(1e-4, max(0.1 * moved, 1e-9))
     return frame[0], frame[1]
 
 
 def search_surface(
-    k: np.ndarray, p: np.ndarray, s: np.ndarray, grid: int = 180, iterations: int = 8
+    k: np.ndarray, p: np.ndarray, s: np.ndarray, grid: int = 180, iterations: int = 60
 ) -> SearchResult | None:
     """Run the section III.D search on K̂ (d × d), P, S (SPD d × d). None if Φ = 0 everywhere."""
     crit = SurfaceCriterion(k, p, s)

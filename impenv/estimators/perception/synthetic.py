@@ -66,7 +66,7 @@ def sliding_contact(
     n = np.asarray(normal, dtype=np.float64)
     n = n / np.linalg.norm(n)
     d = n.shape[0]
-    k = int(round(duration / dt))
+    k = round(duration / dt)
     t = np.arange(k) * dt
     basis = _orthonormal(n, rng)
     u = basis[0]
