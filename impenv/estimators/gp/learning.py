@@ -72,8 +72,12 @@ def minimize_restarts(
     n_restarts: int = 3,
     random_state: int | np.random.Generator | None = None,
     maxiter: int = 200,
+    restart_scale: float | None = None,
 ) -> OptimizationResult:
-    """Minimise ``neg_lml`` (value, gradient) by L-BFGS-B from x0 and n_restarts random starts."""
+    """Minimise ``neg_lml`` (value, gradient) by L-BFGS-B from x0 and n_restarts random starts.
+
+    Random starts are uniform in the log-space box (``restart_scale=None``) or
+    ``x0 + N(0, restart_scale^2)`` per coordinate, clipped to the box."""
     rng = np.random.default_rng(random_state)
     bounds = np.asarray(bounds, dtype=np.float64).reshape(-1, 2)
 
@@ -87,7 +91,12 @@ def minimize_restarts(
         return f, g
 
     starts = [np.clip(np.asarray(x0, dtype=np.float64), bounds[:, 0], bounds[:, 1])]
-    starts += [rng.uniform(bounds[:, 0], bounds[:, 1]) for _ in range(int(n_restarts))]
+    for _ in range(int(n_restarts)):
+        if restart_scale is None:
+            starts.append(rng.uniform(bounds[:, 0], bounds[:, 1]))
+        else:
+            s = starts[0] + restart_scale * rng.normal(size=starts[0].size)
+            starts.append(np.clip(s, bounds[:, 0], bounds[:, 1]))
     best_x, best_f, all_f = starts[0], np.inf, []
     for s in starts:
         res = minimize(
@@ -230,7 +239,8 @@ DEFAULT_LOG_BOUNDS = {
 
 @dataclass
 class ImpedanceFitResult:
-    """Learned parameters (natural units), the final LML (nats) and the restart record."""
+    """Learned parameters (natural units), the LML (nats) at them and the restart record
+    (``optimization.fun`` is the minimised objective: -LML, plus the hyperprior penalty if any)."""
 
     params: dict[str, np.ndarray]
     log_marginal_likelihood: float
@@ -246,13 +256,24 @@ def fit_impedance_hyperparameters(
     random_state: int | np.random.Generator | None = None,
     bounds: dict[str, tuple[float, float]] | None = None,
     max_points: int = 600,
+    log_prior_std: dict[str, float] | None = None,
+    restart_scale: float | None = 1.0,
 ) -> ImpedanceFitResult:
     """Maximise the LML over the free impedance parameters; updates ``model`` in place.
 
     Non-finite samples are dropped; at most ``max_points`` evenly spaced samples are used (the
     cost is O(n^3) and the gradient holds (q, n, n) arrays). ``mu_m`` is held fixed when the model
     has no mass term (mu_m = sigma_m2 = 0). Bounds are in natural units (defaults
-    ``DEFAULT_LOG_BOUNDS``).
+    ``DEFAULT_LOG_BOUNDS``). Restarts perturb the start by N(0, restart_scale^2) in log space
+    (None: uniform in the box).
+
+    ``log_prior_std`` (optional, e.g. ``{"mu_m": 0.5, "mu_d": 0.5, "mu_k": 0.5}``) adds a
+    Gaussian hyperprior on log p centred at the starting value (type-II MAP instead of ML).
+    Why it exists: under admittance control the data satisfy u = M_r xddot + D_r xdot exactly,
+    and the impedance model can reproduce that with a near-linear e(theta) ~ (M_r / mu_m) x
+    (long k_xd length scales, mu_d / mu_m -> D_r / M_r, mu_k -> its lower bound): on simulated
+    admittance data pure ML prefers this "robot instead of human" explanation (see the report of
+    the core helper / NOTES "admittance leak"). A hyperprior keeps the mu's physical.
     """
     fixed = set(fixed)
     unknown = fixed - set(IMPEDANCE_PARAMS)
@@ -282,11 +303,24 @@ def fit_impedance_hyperparameters(
             i += sizes[p]
         return out
 
+    prior_std = np.full(x0.size, np.inf)
+    for name, std in (log_prior_std or {}).items():
+        if name not in IMPEDANCE_PARAMS or not std > 0:
+            raise ValueError(f"log_prior_std keys must be in {IMPEDANCE_PARAMS} with std > 0")
+        if name in free:
+            i = sum(sizes[p] for p in free[: free.index(name)])
+            prior_std[i : i + sizes[name]] = std
+    prior_mean = x0.copy()
+
     def neg(x: np.ndarray) -> tuple[float, np.ndarray]:
         set_impedance_params(model, unpack(x))
         lml, g = impedance_lml(model, A, y, free)
-        return -lml, -np.concatenate([g[p] for p in free])
+        z = (x - prior_mean) / prior_std
+        return -lml + 0.5 * z @ z, -np.concatenate([g[p] for p in free]) + z / prior_std
 
-    res = minimize_restarts(neg, x0, np.column_stack([lb, ub]), n_restarts, random_state)
+    res = minimize_restarts(
+        neg, x0, np.column_stack([lb, ub]), n_restarts, random_state, restart_scale=restart_scale
+    )
     set_impedance_params(model, unpack(res.x))
-    return ImpedanceFitResult(get_impedance_params(model), -res.fun, res)
+    lml = impedance_lml(model, A, y, ())[0]
+    return ImpedanceFitResult(get_impedance_params(model), lml, res)

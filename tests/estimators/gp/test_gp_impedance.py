@@ -284,3 +284,23 @@ def test_impedance_covariance_symmetric_psd_on_random_inputs(case):
     np.testing.assert_allclose(KB[:, ::-1], KB[:, ::-1].T, rtol=1e-9, atol=1e-12 * np.abs(K).max())
     assert np.linalg.eigvalsh(K).min() > -1e-9 * np.abs(K).max()
     np.testing.assert_allclose(model.diag(A), np.diag(K), rtol=1e-10)
+
+
+def test_hyperprior_pins_parameters_and_reported_lml_is_the_likelihood():
+    rng = np.random.default_rng(9)
+    t = np.linspace(0, 3, 60)[:, None]
+    A = GPInputs(0.04 * np.sin(2 * t), 0.08 * np.cos(2 * t), -0.16 * np.sin(2 * t))
+    y = 300.0 * 0.01 * np.sin(9 * t[:, 0]) + rng.normal(0, 0.1, 60)
+    model = ImpedanceModel(dim=1, mu_m=2.0, mu_d=15.0, mu_k=300.0, noise_variance=0.5)
+    res = fit_impedance_hyperparameters(
+        model, A, y, n_restarts=0, log_prior_std={"mu_m": 1e-4, "mu_d": 1e-4, "mu_k": 1e-4}
+    )
+    assert model.mu_m == pytest.approx(2.0, rel=1e-3)
+    assert model.mu_d == pytest.approx(15.0, rel=1e-3)
+    assert model.mu_k == pytest.approx(300.0, rel=1e-3)
+    assert model.noise_variance != pytest.approx(0.5, rel=0.05)  # unpinned parameters move
+    assert res.log_marginal_likelihood == pytest.approx(impedance_lml(model, A, y, ())[0])
+    with pytest.raises(ValueError, match="log_prior_std"):
+        fit_impedance_hyperparameters(model, A, y, n_restarts=0, log_prior_std={"mu_x": 1.0})
+    with pytest.raises(ValueError, match="unknown fixed"):
+        fit_impedance_hyperparameters(model, A, y, fixed=("stiffness",))

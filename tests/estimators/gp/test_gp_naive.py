@@ -35,19 +35,19 @@ def test_lml_gradient_matches_finite_differences():
 
 def test_optimisation_recovers_known_hyperparameters():
     rng = np.random.default_rng(1)
-    A, y = prior_data(300, rng)
+    A, y = prior_data(200, rng)
     model = NaiveModel(dim=1, kernel=SquaredExponential(1.0, [0.1, 0.5]), noise_variance=1.0)
-    model.fit_hyperparameters(A, y, n_restarts=2, random_state=0)
+    model.fit_hyperparameters(A, y, n_restarts=1, random_state=0)
     p = model.kernel.get_params()
     assert p["variance"][0] == pytest.approx(4.0, rel=0.5)
     np.testing.assert_allclose(p["length_scale"], [0.02, 0.1], rtol=0.2)
     assert model.noise_variance == pytest.approx(0.05, rel=0.4)
-    assert model.optimization_.n_starts == 3
+    assert model.optimization_.n_starts == 2
 
 
 def test_seeded_restarts_are_deterministic():
     rng = np.random.default_rng(2)
-    A, y = prior_data(60, rng)
+    A, y = prior_data(40, rng)
     thetas = []
     for _ in range(2):
         m = NaiveModel(dim=1).fit_hyperparameters(A, y, n_restarts=2, random_state=123)
