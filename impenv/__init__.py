@@ -35,4 +35,27 @@ register(
     max_episode_steps=500,  # 5 s at 10 ms agent steps
 )
 
-__all__ = ["ENV_IDS", "__version__"]
+# Public API, imported lazily (PEP 562) so that ``import impenv.estimators`` stays free of
+# pymunk and the wrappers, and ``import impenv`` only registers the environments.
+_EXPORTS = {
+    "AdmittanceHandleEnv": "impenv.envs.admittance_handle",
+    "SlidingProbeEnv": "impenv.envs.sliding_probe",
+    "SurfaceForceEnv": "impenv.envs.sliding_probe",
+    "Surface": "impenv.envs.surfaces",
+    "IntentionEstimator": "impenv.estimators.gp",
+    "ImpedancePerception": "impenv.estimators.perception",
+    "SurfaceEstimate": "impenv.estimators.perception",
+    "HumanIntention": "impenv.wrappers.human_intention",
+    "SurfacePerception": "impenv.wrappers.surface_perception",
+}
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        import importlib
+
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'impenv' has no attribute {name!r}")
+
+
+__all__ = ["ENV_IDS", "__version__", *_EXPORTS]

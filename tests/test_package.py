@@ -47,3 +47,13 @@ def test_envs_do_not_import_estimators(module):
     loaded = _modules_after_import(module)
     assert not any(m.startswith("impenv.estimators") for m in loaded)
     assert "torch" not in loaded
+
+
+@pytest.mark.parametrize("name", sorted(impenv._EXPORTS))
+def test_public_api_resolves(name):
+    assert getattr(impenv, name).__name__ == name
+
+
+def test_unknown_attribute_raises():
+    with pytest.raises(AttributeError, match="no_such_thing"):
+        impenv.no_such_thing  # noqa: B018
