@@ -27,7 +27,7 @@ register(
 register(
     id="impenv/SlidingProbe-v0",
     entry_point="impenv.envs.sliding_probe:SlidingProbeEnv",
-    max_episode_steps=500,  # 5 s at 10 ms agent steps: hold, 4 s semicircular stroke, hold
+    max_episode_steps=650,  # 6.5 s at 10 ms agent steps: hold, 5.5 s semicircular stroke, hold
 )
 register(
     id="impenv/SurfaceForce-v0",

@@ -100,7 +100,9 @@ class SlidingProbeEnv(gym.Env, EzPickle):
     ``-tracking_weight * |p - x_T|`` (``tracking_weight`` in 1/m; for completeness only).
 
     ## Episode
-    Never terminates; truncated by the registration (``max_episode_steps=500``: 5 s).
+    Never terminates; truncated by the registration (``max_episode_steps=650``: 6.5 s). The default
+    5.5 s stroke slides the probe at ≈ 4.5 cm/s with ≈ 1.4 s (rigid) to 1.8 s (sponge) of
+    contact, the paper's Fig. 7 contact spans; touchdown and lift-off stay sharp events.
 
     ## Info (ground truth)
     ``surface_normal`` (2,), ``surface_tangent`` (2,), ``surface_point`` (2,) m, ``gap`` m,
@@ -141,7 +143,7 @@ class SlidingProbeEnv(gym.Env, EzPickle):
             "finger_stiffness": 700.0,  # N/m, virtual soft finger for info["stiffness"]
             "peak_force": 1.8,  # N, placement: peak |f| with zero action
             "path_radius": 0.05,  # m, semicircle radius
-            "stroke_duration": 4.0,  # s, duration of the semicircle
+            "stroke_duration": 5.5,  # s, duration of the semicircle (≈ 4.5 cm/s while sliding)
             "hold_duration": 0.5,  # s, rest before and after the stroke
             "action_scale": 0.01,  # m, target offset per unit action
             "tracking_weight": 100.0,  # 1/m
@@ -489,7 +491,8 @@ class SlidingProbeEnv(gym.Env, EzPickle):
             "surface_point": self._q.copy(),
             "gap": self._gap,
             "in_contact": bool(self._gap < 0.0),
-            "stiffness": self._k * self.config["finger_stiffness"]
+            "stiffness": self._k
+            * self.config["finger_stiffness"]
             / (self._k + self.config["finger_stiffness"]),
             "surface_stiffness": self.surface.nominal_stiffness,
             "contact_stiffness": self._k,

@@ -133,13 +133,14 @@ def test_surface_force_specific_validation() -> None:
 # ----------------------------------------------------------------------------- physics
 @cache
 def _episode(surface: str, angle: float) -> dict[str, np.ndarray | list]:
-    """One zero-action SlidingProbe episode (500 steps), sample arrays concatenated."""
+    """One full zero-action SlidingProbe episode, sample arrays concatenated."""
     env = SlidingProbeEnv(surface=surface, angle=angle)
+    c = env.config
     _, info0 = env.reset(seed=11)
     keys = ("t", "position", "force", "pos_true", "vel_true", "force_true", "gap")
     rec: dict = {k: [] for k in keys}
     events, step_info = [], []
-    for _ in range(500):
+    for _ in range(round((c["stroke_duration"] + 2 * c["hold_duration"]) / c["agent_dt"])):
         _, _, term, trunc, info = env.step(np.zeros(2))
         assert not term and not trunc
         s, tr = info["sensor"], info["truth"]

@@ -218,3 +218,37 @@ def test_invalid_configuration_raises() -> None:
         ImpedancePerception(2, 2e-3, soft_finger_stiffness=-1.0)
     with pytest.raises(ValueError, match="halving_distance"):
         ImpedancePerception(2, 2e-3, halving_distance=float("nan"))
+
+
+@pytest.mark.parametrize(("cutoff", "order"), [(50.0, 4), (20.0, 2), (100.0, 1)])
+def test_residual_correlation_matches_filtered_noise(cutoff: float, order: int) -> None:
+    """S inflation = integrated autocorrelation time of the filtered noise, checked by Monte
+    Carlo: N · Var(mean of N filtered white-noise samples) / Var(sample) for large N."""
+    dt = 2e-3
+    est = ImpedancePerception(2, dt, filter_cutoff=cutoff, filter_order=order)
+    sos = signal.butter(order, cutoff, fs=1.0 / dt, output="sos")
+    rng = np.random.default_rng(0)
+    blocks = signal.sosfilt(sos, rng.standard_normal((4000, 600)), axis=1)[:, 100:]
+    tau = blocks.shape[1] * np.var(blocks.mean(axis=1)) / np.var(blocks)
+    assert est.correlation == pytest.approx(tau, rel=0.08)
+    assert ImpedancePerception(2, dt, filter_cutoff=None).correlation == 1.0
+    with pytest.raises(ValueError, match="filter_order"):
+        ImpedancePerception(2, dt, filter_order=0)
+
+
+def test_calibrated_bounds_scale_with_correlation() -> None:
+    """Bounds with Π_c = c Π: half-widths sqrt((c + D̂_L) V_L), gate / c; the maximiser is kept."""
+    run = sliding_contact(np.array([0.3, 1.0]), 260.0, 0.41, seed=3, duration=0.5)
+    plain = ImpedancePerception(2, run.dt, detect=False, filter_cutoff=None)
+    filt = ImpedancePerception(2, run.dt, detect=False)
+    for p, f in zip(run.position, run.force, strict=False):
+        plain.update(p, f)
+        filt.update(p, f)
+    a, b = plain.surface(), filt.surface()
+    c = filt.correlation
+    np.testing.assert_allclose(a.normal, b.normal, atol=1e-12)
+    assert a.stiffness == pytest.approx(b.stiffness, rel=1e-12)
+    assert b.gate == pytest.approx(a.gate, rel=1e-12)
+    ratio = np.sqrt((c + a.distance) / (1.0 + a.distance))
+    assert b.stiffness_bound == pytest.approx(a.stiffness_bound * ratio, rel=1e-9)
+    assert b.friction_bound == pytest.approx(a.friction_bound * ratio, rel=1e-9)

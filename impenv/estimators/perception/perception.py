@@ -16,12 +16,16 @@ Per sample (:meth:`ImpedancePerception.update`, no np.linalg call):
    G ← λ_k G + z zᵀ (no stored history);
 4. the discontinuity detector (:mod:`.detector`) tests the sample; on an alarm the sums are
    reset, the event is recorded, and no sample is accumulated during ``holdoff`` seconds (the
-   filtered impact transient).
+   filtered impact transient). Alarms that are physically impossible (two contacts or two
+   separations in a row, a contact without a force above ``contact_force``) only restart the
+   detector's model.
 
 :meth:`ImpedancePerception.surface` solves the sums (Θ̂, K̂, B̂, M̂, ĉ, S, P, Π) and runs the
-section III search. Its ``in_contact`` is the paper's gate k̂ᵀΠ⁻¹k̂ > 1 AND a significant
-compressive normal force: the weighted mean force and the latest force must both satisfy
-−n̂·f > ``contact_force`` and the mean also −n̂·f̄ > ``force_significance`` · σ_n, σ_n being the
+section III search. Its ``in_contact`` is the paper's gate k̂ᵀΠ_c⁻¹k̂ > 1 (Π_c = c Π, c the
+residual correlation of the filtered data, see ``filter_cutoff``) AND a significant
+compressive normal force: the weighted mean force and the latest force (extrapolated over the
+sensor filter's group delay) must both satisfy −n̂·f > ``contact_force`` and the mean also
+−n̂·f̄ > ``force_significance`` · σ_n, σ_n being the
 rms fit residual along n̂ (the gate alone opens on free-space noise through the soft finger).
 ``valid`` additionally needs κ̂ larger than its bound (Φ_n > 1), ``min_segment_time`` of data
 since the last event, and finite numbers.
@@ -37,6 +41,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import signal
 from scipy.linalg.blas import dger as _dger
 
 from impenv.estimators.perception.detector import (
@@ -58,6 +63,17 @@ from impenv.estimators.perception.soft_finger import SoftFingerCoefficients
 from impenv.estimators.perception.surface import SurfaceEstimate, search_surface
 
 _RECENTRE_LIMIT = 20.0  # |p̄ − p_ref| / ℓ beyond which p_ref is moved (20 mm)
+
+
+def _filtered_noise_correlation(order: int, cutoff: float, dt: float) -> tuple[float, float]:
+    """Integrated autocorrelation time (samples, >= 1) of white noise through a digital
+    Butterworth low-pass, (Σh)² / Σh², and its DC group delay Σ k h_k / Σ h_k (samples);
+    h is the impulse response (long enough to decay)."""
+    sos = signal.butter(order, cutoff, fs=1.0 / dt, output="sos")
+    impulse = np.zeros(max(int(40.0 / (cutoff * dt)), 256))
+    impulse[0] = 1.0
+    h = signal.sosfilt(sos, impulse)
+    return max(1.0, float(np.sum(h) ** 2 / np.sum(h * h))), float(np.arange(h.size) @ h / h.sum())
 
 
 @dataclass(frozen=True)
@@ -96,6 +112,12 @@ class ImpedancePerception:
         contact_force: minimum compressive normal force (N) for ``in_contact``.
         force_significance: the mean normal force must exceed this many residual rms (σ_n).
         dof_correction: rescale S by Σw / (Σw − m) (see :func:`.rls.solve_sums`).
+        filter_cutoff: cutoff (Hz) of the Butterworth low-pass the sensor data went through
+            (the paper's 50 Hz), or None for unfiltered data; filter_order: its order.
+            Filtered noise makes the residuals correlated; the reported bounds and the gate
+            use S multiplied by their integrated autocorrelation time ``correlation`` =
+            (Σh)² / Σh² samples (h: the digital filter's impulse response; 4.87 for the
+            paper's filter), see :meth:`.surface.SearchResult.calibrated`.
         detect: run the discontinuity detector (False: never reset the sums).
         detector: :class:`DetectorConfig`.
         grid: grid points of each 1-D search; iterations: ascent iterations of step 3.
@@ -116,6 +138,8 @@ class ImpedancePerception:
         contact_force: float = 0.05,
         force_significance: float = 3.0,
         dof_correction: bool = True,
+        filter_cutoff: float | None = 50.0,
+        filter_order: int = 4,
         detect: bool = True,
         detector: DetectorConfig | None = None,
         grid: int = 180,
@@ -142,6 +166,16 @@ class ImpedancePerception:
         self.grid, self.iterations = int(grid), int(iterations)
         self.detect = bool(detect)
         self.dof_correction = bool(dof_correction)
+        self.correlation = 1.0
+        self._lag = 0.0  # s, group delay of the sensor filter
+        if filter_cutoff is not None:
+            fc = _check_positive("filter_cutoff", filter_cutoff)
+            if int(filter_order) != filter_order or filter_order < 1:
+                raise ValueError(f"filter_order must be an integer >= 1, got {filter_order!r}")
+            if not fc < 0.5 / self.dt:
+                raise ValueError(f"filter_cutoff must be below 1 / (2 dt), got {filter_cutoff!r}")
+            self.correlation, delay = _filtered_noise_correlation(int(filter_order), fc, self.dt)
+            self._lag = delay * self.dt
         self.detector_config = detector if detector is not None else DetectorConfig()
         d = self.dim
         self.m = 1 + 3 * d
@@ -263,8 +297,9 @@ class ImpedancePerception:
                 decay = self._det_time_decay
             event = self._detector.step(z[: self.m], z[self.m :], 2.0**-decay)
             if event != NO_EVENT:
-                self._on_event(event)
-                return event
+                event = self._on_event(event)
+                if event != NO_EVENT:
+                    return event
         g = self._g
         g *= lam
         _dger(1.0, z, z, a=g, overwrite_a=1)
@@ -282,27 +317,47 @@ class ImpedancePerception:
         self._p_ref = np.array(p_ref, dtype=np.float64)
         self._offset[1 : 1 + self.dim] = -self._p_ref / LENGTH_SCALE
 
-    def _on_event(self, event: int) -> None:
-        # label: "contact" if the force now exceeds the mean force of the segment just closed
-        # (free space has f̄ ≈ 0), else "separation"; the detector's own label is the fallback
+    def _on_event(self, event: int) -> int:
+        """Label and accept (reset the sums) or reject (re-arm the detector only) an alarm.
+
+        Label: "contact" if the force now exceeds the mean force of the segment just closed
+        (free space has f̄ ≈ 0), else "separation" (the detector's own label is the fallback).
+        Accepted only if physically possible: contacts and separations alternate, a contact
+        needs |f_k| > ``contact_force`` and a separation a closed segment with
+        |f̄| > ``contact_force``. A rejected alarm (a model change within one contact state, or
+        noise in free space) keeps the sums and restarts the detector's reference model.
+        """
         g = self._g
         y_now = self._z[self.m :]
-        if g[0, 0] > 0.0:
-            f_mean = g[0, self.m :] / g[0, 0]
+        f_mean = g[0, self.m :] / g[0, 0] if g[0, 0] > 0.0 else None
+        if f_mean is not None:
             event = CONTACT if float(y_now @ y_now) > float(f_mean @ f_mean) else SEPARATION
         kind = "contact" if event == CONTACT else "separation"
+        cf2 = self.contact_force**2
+        if event == CONTACT:
+            ok = float(y_now @ y_now) > cf2
+        else:
+            ok = f_mean is not None and float(f_mean @ f_mean) > cf2
+        if not ok or (self.events and self.events[-1].kind == kind):
+            self._detector.reset()
+            return NO_EVENT
         self.events.append(DetectedEvent(self.time, kind))
         self._g[...] = 0.0
         self._segment_samples = 0
         self._holdoff_until = self._k + self._holdoff_samples + 1
         self._fresh_segment = True
         self._detector.reset()
+        return event
 
     # ---------------------------------------------------------------- outputs
     def fit(self) -> ImpedanceFit:
         """Θ̂, K̂, B̂, M̂, ĉ, S (floored), P of the current sums (``valid=False`` if singular)."""
         return solve_sums(
-            self._g, self.dim, self._p_ref, self.noise_floor, dof_correction=self.dof_correction
+            self._g,
+            self.dim,
+            self._p_ref,
+            self.noise_floor,
+            dof_correction=self.dof_correction,
         )
 
     def surface(self) -> SurfaceEstimate:
@@ -327,17 +382,21 @@ class ImpedancePerception:
             res = None
         if res is None:
             return SurfaceEstimate.invalid(d)
-        res = res.oriented(fit.mean_force, fit.mean_velocity)
+        res = res.oriented(fit.mean_force, fit.mean_velocity).calibrated(self.correlation)
         n = res.normal
         sigma_n = math.sqrt(max(float(n @ fit.residual @ n) / fit.weight_sum, 0.0))
         fn_mean = -float(n @ fit.mean_force)
-        fn_now = -float(n @ y_now)
+        # latest normal force, extrapolated over the sensor filter's group delay: the filtered
+        # force lags the contact by that much, so a lift-off in progress is not reported valid
+        h = self._hist
+        rate = (h[0, d : 2 * d] - h[2, d : 2 * d]) * (0.5 / self.dt)
+        fn_now = -float(n @ y_now) - max(float(n @ rate), 0.0) * self._lag
         kb, mu, mub = res.stiffness_bound, res.friction, res.friction_bound
         numbers = np.array([res.kappa, kb, mu, mub, res.distance, *n, *res.tangent])
         finite = bool(np.all(np.isfinite(numbers)))
         in_contact = bool(
             finite
-            and res.gate > 1.0
+            and res.calibrated_gate > 1.0
             and fn_mean > max(self.contact_force, self.force_significance * sigma_n)
             and fn_now > self.contact_force
         )

@@ -23,6 +23,7 @@ minimising τᵀK̂ᵀS⁻¹K̂τ / τᵀPτ (a generalised eigenvector), then 1
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,10 +80,26 @@ class SearchResult:
     distance: float  # D̂_L
     criterion: float  # Φ
     gate: float  # k̂ᵀ Π⁻¹ k̂
+    correlation: float = 1.0  # c: bounds and gate use Π_c = c Π (see calibrated())
+
+    def calibrated(self, correlation: float) -> SearchResult:
+        """The same maximiser with its uncertainty evaluated for Π_c = c Π (c >= 1).
+
+        With correlated residuals (low-pass filtered data) Π = P ⊗ S understates the spread of
+        K̂ by their integrated autocorrelation time c. Scaling S by c maps D̂_L → D̂_L / c and
+        V_L → c V_L, so the bound of eq. (20) becomes (κ − κ̂_L)² <= (c + D̂_L) V_L[0, 0] (and
+        likewise for μ) and the gate k̂ᵀΠ_c⁻¹k̂ = gate / c. The search itself keeps the paper's
+        Φ (eqs. 21-23) on the unscaled Π."""
+        return dataclasses.replace(self, correlation=float(correlation))
+
+    @property
+    def calibrated_gate(self) -> float:
+        """k̂ᵀ Π_c⁻¹ k̂."""
+        return self.gate / self.correlation
 
     @property
     def stiffness_bound(self) -> float:
-        return float(np.sqrt((1.0 + self.distance) * self.v_l[0, 0]))
+        return float(np.sqrt((self.correlation + self.distance) * self.v_l[0, 0]))
 
     @property
     def friction(self) -> float:
@@ -92,7 +109,7 @@ class SearchResult:
     def friction_bound(self) -> float:
         if self.kappa == 0.0:
             return float("inf")
-        return float(np.sqrt((1.0 + self.distance) * self.v_l[1, 1]) / abs(self.kappa))
+        return float(np.sqrt((self.correlation + self.distance) * self.v_l[1, 1]) / abs(self.kappa))
 
     def oriented(
         self, mean_force: np.ndarray | None, mean_velocity: np.ndarray | None = None
@@ -113,7 +130,7 @@ class SearchResult:
         if flip:
             t, g = -t, -g
             v = v * np.array([[1.0, -1.0], [-1.0, 1.0]])
-        return SearchResult(n, t, self.kappa, g, v, self.distance, self.criterion, self.gate)
+        return dataclasses.replace(self, normal=n, tangent=t, gamma=g, v_l=v)
 
 
 class SurfaceCriterion:
