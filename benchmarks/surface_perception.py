@@ -294,7 +294,7 @@ def figure(recs: dict, path: Path) -> None:
             for te, kind in r["detected"]:
                 ax.axvline(te, color="tab:green" if kind == "contact" else "tab:orange", lw=0.8)
             ax.set_ylim(0, 2 * truth)
-            ax.set_xlim(1.5, 3.5)
+            ax.set_xlim(2.0, 4.7)
             ax.set_ylabel(name)
         axes[i, 2].set_xlabel("t (s)")
     fig.tight_layout()
