@@ -1,0 +1,40 @@
+"""Impedance-based Gaussian processes for the human's interaction force and intention.
+
+Medina, Endo & Hirche, "Impedance-based Gaussian Processes for Predicting Human Behavior during
+Physical Interaction" (sections III–V), with the errata of ``shared/papers/NOTES.md``.
+
+- :mod:`~impenv.estimators.gp.kernels`: SE kernel (ARD) and its time derivatives through θ(t).
+- :mod:`~impenv.estimators.gp.impedance`: the impedance model's mean, covariance and
+  cross-covariance with the desired trajectory x_d (one output axis per model).
+- :mod:`~impenv.estimators.gp.naive`: the naive GP(0, SE) baseline on ξ = [x, ẋ].
+- :mod:`~impenv.estimators.gp.regression`: exact GP and the x_d posterior (eq. 17 corrected).
+- :mod:`~impenv.estimators.gp.learning`: hyperparameters by the log marginal likelihood.
+- :mod:`~impenv.estimators.gp.metrics`: SMSE and MSLL (Rasmussen & Williams §2.5).
+- :mod:`~impenv.estimators.gp.sparse`: local sparse online GPs (KRLS-T on fixed inducing inputs).
+- :mod:`~impenv.estimators.gp.estimator`: the :class:`IntentionEstimator` facade.
+"""
+
+from impenv.estimators.gp.estimator import AxisParameters, IntentionEstimator
+from impenv.estimators.gp.impedance import ImpedanceModel
+from impenv.estimators.gp.kernels import GPInputs, SquaredExponential
+from impenv.estimators.gp.learning import fit_impedance_hyperparameters
+from impenv.estimators.gp.metrics import msll, smse
+from impenv.estimators.gp.naive import NaiveModel
+from impenv.estimators.gp.regression import ExactGP, cholesky_jitter
+from impenv.estimators.gp.sparse import LocalSparseGP, make_local_grid
+
+__all__ = [
+    "AxisParameters",
+    "ExactGP",
+    "GPInputs",
+    "ImpedanceModel",
+    "IntentionEstimator",
+    "LocalSparseGP",
+    "NaiveModel",
+    "SquaredExponential",
+    "cholesky_jitter",
+    "fit_impedance_hyperparameters",
+    "make_local_grid",
+    "msll",
+    "smse",
+]

@@ -31,10 +31,14 @@ axes with identical covariance share one local sparse GP (and its Σ). ``sparse=
 ``max_points`` samples, refitted lazily before the next prediction (O(n³)).
 
 Defaults are sized for the paper's 4 cm paths (NOTES.md), standard SE convention
-``exp(−Σ (z − z')² / (2 l²))``: under the equilibrium prior k_xd variance 1e-4 m² (|x_d − x| of
-about 1 cm) with length scales 0.02 m (position) and 0.3 m/s (velocity); for θ = t variance
-1e-2 m² (x_d itself, ±10 cm) and 0.1 s; force noise 1e-2 N²; no k_îint term (it can absorb the
-signal and leave x_d unidentified).
+``exp(−Σ (z − z')² / (2 l²))``: under the equilibrium prior the k_xd variance is
+``(force_scale / μ_k)²`` with ``force_scale = 0.8 N`` (quasi-statically |x_d − x| ≈ |u| / k, so
+≈ 2.7 mm for μ_k = 300 N/m) and the length scales are 0.02 m (position) and 0.3 m/s (velocity);
+for θ = t variance 1e-2 m² (x_d itself, ±10 cm) and 0.1 s; force noise 1e-2 N²; no k_îint
+term (it can absorb the signal and leave x_d unidentified). The local sparse grid is 5 × 5
+models over (−0.15, 0.15)² m with (3 × 3) × (3 × 3) inducing inputs (velocities ±0.12 m/s),
+weights of length scale half the centre spacing, models below half the largest weight untouched
+(≈ 1.8 models per sample on the paper's paths).
 """
 
 from __future__ import annotations
@@ -55,9 +59,9 @@ __all__ = ["MODELS", "THETAS", "AxisParameters", "IntentionEstimator"]
 
 MODELS = ("impedance", "naive")
 THETAS = ("state", "position", "time")
-_DEFAULT_XD = {  # (variance m², length scales: position m / velocity m/s / time s)
-    "state": (1e-4, (0.02, 0.3)),
-    "position": (1e-4, (0.02,)),
+_DEFAULT_XD = {  # (variance m² (None: from force_scale), length scales: m / m/s / s)
+    "state": (None, (0.02, 0.3)),
+    "position": (None, (0.02,)),
     "time": (1e-2, (0.1,)),
 }
 
@@ -76,8 +80,11 @@ class AxisParameters:
 
 
 def _per_axis(name: str, value: float | Sequence[float], dim: int) -> np.ndarray:
-    arr = np.broadcast_to(np.asarray(value, dtype=float), (dim,)).copy() if np.ndim(value) == 0 \
+    arr = (
+        np.broadcast_to(np.asarray(value, dtype=float), (dim,)).copy()
+        if np.ndim(value) == 0
         else np.asarray(value, dtype=float).reshape(-1)
+    )
     if arr.shape != (dim,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
         raise ValueError(f"{name} must be a finite value >= 0 or {dim} such values, got {value!r}")
     return arr
@@ -112,7 +119,9 @@ class IntentionEstimator:
             one value per axis.
         xd_prior: ``"equilibrium"`` (eq. 18, μ_xd = x) or a constant μ_xd (m); ``None``: the
             equilibrium for state/position, 0 m for time.
-        xd_variance: k_xd signal variance (m²); ``None``: 1e-4 (equilibrium) or 1e-2 (time).
+        xd_variance: k_xd signal variance (m²); ``None``: ``(force_scale / μ_k)²`` per axis under
+            the equilibrium prior (quasi-statically |x_d − x| ≈ |u| / k), 1e-2 for θ = t.
+        force_scale: typical interaction force (N) that sets the default ``xd_variance``.
         xd_length_scale: k_xd length scales (standard convention): (position m, velocity m/s)
             for state, (position m,) for position, (time s,) for time; ``None``: the defaults.
         noise_variance: force noise σ_τ² (N²).
@@ -145,6 +154,7 @@ class IntentionEstimator:
         mu_k: float | Sequence[float] = 300.0,
         xd_prior: str | float | None = None,
         xd_variance: float | None = None,
+        force_scale: float = 0.8,
         xd_length_scale: Sequence[float] | None = None,
         noise_variance: float = 1e-2,
         residual_variance: float = 0.0,
@@ -156,7 +166,7 @@ class IntentionEstimator:
         n_velocity: int = 3,
         velocity_range: tuple[float, float] = (-0.12, 0.12),
         weight_lengthscale: float | None = None,
-        threshold: float = 0.2,
+        threshold: float = 0.5,
         forgetting: float = 1.0,
         max_points: int = 2000,
         optimize_points: int = 400,
@@ -181,10 +191,18 @@ class IntentionEstimator:
         dvar, dls = _DEFAULT_XD[self.theta]
         if xd_prior is None:
             xd_prior = 0.0 if self.theta == "time" else "equilibrium"
-        if not (xd_prior == "equilibrium" or np.isscalar(xd_prior) and np.isfinite(xd_prior)):
+        if not (xd_prior == "equilibrium" or (np.isscalar(xd_prior) and np.isfinite(xd_prior))):
             raise ValueError(f"xd_prior must be 'equilibrium' or a finite float, got {xd_prior!r}")
         self.xd_prior = xd_prior if xd_prior == "equilibrium" else float(xd_prior)
-        self.xd_variance = _positive("xd_variance", dvar if xd_variance is None else xd_variance)
+        self.force_scale = _positive("force_scale", force_scale)
+        if xd_variance is not None:
+            self.xd_variance = np.full(self.dim, _positive("xd_variance", xd_variance))
+        elif dvar is not None:
+            self.xd_variance = np.full(self.dim, dvar)
+        else:
+            if np.any(self.mu_k <= 0):
+                raise ValueError("mu_k must be > 0 unless xd_variance is given")
+            self.xd_variance = (self.force_scale / self.mu_k) ** 2
         ls = dls if xd_length_scale is None else tuple(xd_length_scale)
         if len(ls) != len(dls):
             raise ValueError(f"xd_length_scale for theta={self.theta!r} has {len(dls)} entries")
@@ -245,21 +263,24 @@ class IntentionEstimator:
     def _default_models(self) -> list:
         d = self.dim
         if self.model == "naive":
-            ls = np.concatenate([np.full(d, self.naive_length_scale[0]),
-                                 np.full(d, self.naive_length_scale[1])])
+            ls = np.concatenate(
+                [np.full(d, self.naive_length_scale[0]), np.full(d, self.naive_length_scale[1])]
+            )
             kernel = SquaredExponential(self.naive_variance, ls, length_scale_bounds=(1e-3, 1e2))
             return [NaiveModel(d, kernel, self.noise_variance) for _ in range(d)]
         if self.theta == "state":
-            ls = np.concatenate([np.full(d, self.xd_length_scale[0]),
-                                 np.full(d, self.xd_length_scale[1])])
+            ls = np.concatenate(
+                [np.full(d, self.xd_length_scale[0]), np.full(d, self.xd_length_scale[1])]
+            )
         elif self.theta == "position":
             ls = np.full(d, self.xd_length_scale[0])
         else:
             ls = np.array([self.xd_length_scale[0]])
         k_hat = None
         if self.residual_variance > 0:
-            nls = np.concatenate([np.full(d, self.naive_length_scale[0]),
-                                  np.full(d, self.naive_length_scale[1])])
+            nls = np.concatenate(
+                [np.full(d, self.naive_length_scale[0]), np.full(d, self.naive_length_scale[1])]
+            )
             k_hat = SquaredExponential(self.residual_variance, nls)
         return [
             ImpedanceModel(
@@ -269,7 +290,7 @@ class IntentionEstimator:
                 mu_m=self.mu_m[i],
                 mu_d=self.mu_d[i],
                 mu_k=self.mu_k[i],
-                k_xd=SquaredExponential(self.xd_variance, ls.copy()),
+                k_xd=SquaredExponential(float(self.xd_variance[i]), ls.copy()),
                 k_hat=k_hat,
                 noise_variance=self.noise_variance,
                 xd_prior=self.xd_prior,
@@ -283,8 +304,15 @@ class IntentionEstimator:
         if isinstance(m, NaiveModel):
             return ("naive", tuple(np.round(m.theta, 12)), m.noise_variance)
         kh = None if m.k_hat is None else tuple(np.round(m.k_hat.theta, 12))
-        return (m.mu_m, m.mu_d, m.mu_k, m.k_xd.variance,
-                tuple(np.atleast_1d(m.k_xd.length_scale)), kh, m.noise_variance)
+        return (
+            m.mu_m,
+            m.mu_d,
+            m.mu_k,
+            m.k_xd.variance,
+            tuple(np.atleast_1d(m.k_xd.length_scale)),
+            kh,
+            m.noise_variance,
+        )
 
     def _build(self) -> None:
         """Group axes by covariance and build their (empty) sparse GPs; reset the data."""
@@ -339,13 +367,29 @@ class IntentionEstimator:
         for m in self.models:
             if isinstance(m, NaiveModel):
                 k = m.kernel
-                out.append(AxisParameters(np.nan, np.nan, np.nan, np.nan,
-                                          tuple(np.atleast_1d(k.length_scale)), k.variance,
-                                          m.noise_variance))
+                out.append(
+                    AxisParameters(
+                        np.nan,
+                        np.nan,
+                        np.nan,
+                        np.nan,
+                        tuple(np.atleast_1d(k.length_scale)),
+                        k.variance,
+                        m.noise_variance,
+                    )
+                )
             else:
-                out.append(AxisParameters(m.mu_m, m.mu_d, m.mu_k, m.k_xd.variance,
-                                          tuple(np.atleast_1d(m.k_xd.length_scale)), np.nan,
-                                          m.noise_variance))
+                out.append(
+                    AxisParameters(
+                        m.mu_m,
+                        m.mu_d,
+                        m.mu_k,
+                        m.k_xd.variance,
+                        tuple(np.atleast_1d(m.k_xd.length_scale)),
+                        np.nan,
+                        m.noise_variance,
+                    )
+                )
         return out
 
     # ------------------------------------------------------------------ inputs
@@ -405,12 +449,22 @@ class IntentionEstimator:
         for i, m in enumerate(self.models):
             try:
                 if isinstance(m, NaiveModel):
-                    m.fit_hyperparameters(A, U[idx, i], n_restarts=self.n_restarts,
-                                          random_state=rng, max_points=self.optimize_points)
+                    m.fit_hyperparameters(
+                        A,
+                        U[idx, i],
+                        n_restarts=self.n_restarts,
+                        random_state=rng,
+                        max_points=self.optimize_points,
+                    )
                 else:
-                    fit_impedance_hyperparameters(m, A, U[idx, i], n_restarts=self.n_restarts,
-                                                  random_state=rng,
-                                                  max_points=self.optimize_points)
+                    fit_impedance_hyperparameters(
+                        m,
+                        A,
+                        U[idx, i],
+                        n_restarts=self.n_restarts,
+                        random_state=rng,
+                        max_points=self.optimize_points,
+                    )
             except (ValueError, np.linalg.LinAlgError):
                 pass  # uninformative data: keep the current hyperparameters
         self._build()
@@ -470,11 +524,16 @@ class IntentionEstimator:
             return mean, var
         Zo = Z[ok]
         if self.sparse:
+            rows = np.flatnonzero(ok)
             for g in self._groups:
                 f = g.sparse.predict_desired if desired else g.sparse.predict
                 m, v = f(Zo)
-                mean[np.ix_(ok, g.axes)] = m
-                var[np.ix_(ok, g.axes)] = v
+                if n == 1:
+                    mean[0, g.axes] = m[0]
+                    var[0, g.axes] = v[0]
+                else:
+                    mean[np.ix_(rows, g.axes)] = m
+                    var[np.ix_(rows, g.axes)] = v
         else:
             S = self._to_inputs(Zo)
             for i, m in enumerate(self.models):
@@ -509,4 +568,14 @@ class IntentionEstimator:
         if not self.has_intention:
             raise ValueError("model='naive' has no desired trajectory; use model='impedance'")
         x = np.asarray(x, dtype=float).reshape(-1, self.dim)
+        if self.sparse and x.shape[0] == 1 and not self.uses_acceleration:  # per-sample path
+            z = np.concatenate([x[0], np.asarray(xdot, dtype=float).reshape(-1)])[None]
+            if z.shape[1] == self._ncols and np.isfinite(z).all():
+                mean = np.empty((1, self.dim))
+                var = np.empty((1, self.dim))
+                for g in self._groups:
+                    m, v = g.sparse.predict_desired(z)
+                    mean[0, g.axes] = m[0]
+                    var[0, g.axes] = v[0]
+                return mean, var
         return self._predict(self._rows(x, xdot, np.zeros_like(x), t), True, False)

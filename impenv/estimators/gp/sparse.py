@@ -19,6 +19,12 @@ given f_U, with ``c = Cov[f(U), x_d(θ*)]``:
 
 With inducing inputs equal to the training inputs (γ² = 0 there) all of this is the exact GP.
 
+Stored per model, as in KRLS-T: ``α = Q a`` and ``C = Q − QΣQ`` (so a prediction is one
+matrix-vector product): with ``q = Q k``, ``v = q − C k``, ``s = σ_n² + k(z, z) − kᵀ C k``,
+``α ← α + v (y − m(z) − kᵀα)/s``, ``C ← C + v vᵀ/s``; forgetting ``C ← λC``, ``α ← √λ α``;
+mean ``m(z*) + k*ᵀα``, variance ``k** − k*ᵀ C k*``; x_d: ``μ_xd* + cᵀα``, ``k_xd** − cᵀ C c``.
+``a`` and ``Σ`` are available as properties.
+
 Local models: centres ``c_l`` on a grid over the workspace (positions), weight
 ``w_l(z) = exp(−½ |p(z) − c_l|² / λ_w²)`` on the position columns ``p(z)``; a sample updates every
 model with normalised weight ``w_l / max_l w_l ≥ threshold`` (at least the nearest one), and
@@ -106,14 +112,16 @@ def jittered_inverse(K: np.ndarray, jitter: float = 1e-10, max_tries: int = 8) -
     return np.linalg.pinv(K, hermitian=True)
 
 
-def columns_to_inputs(dim: int) -> Callable[[np.ndarray], GPInputs]:
+class columns_to_inputs:
     """``z = [x, ẋ]`` (n, 2·dim) or ``[x, ẋ, ẍ]`` (n, 3·dim) rows → :class:`GPInputs`."""
 
-    def to_inputs(z: np.ndarray) -> GPInputs:
-        xdd = z[:, 2 * dim : 3 * dim] if z.shape[1] >= 3 * dim else None
-        return GPInputs(z[:, :dim], z[:, dim : 2 * dim], xdd)
+    def __init__(self, dim: int) -> None:
+        self.dim = int(dim)
 
-    return to_inputs
+    def __call__(self, z: np.ndarray) -> GPInputs:
+        d = self.dim
+        xdd = z[:, 2 * d : 3 * d] if z.shape[1] >= 3 * d else None
+        return GPInputs(z[:, :d], z[:, d : 2 * d], xdd)
 
 
 class StateImpedanceRows:
@@ -150,8 +158,18 @@ class StateImpedanceRows:
             and isinstance(getattr(model, "k_xd", None), SquaredExponential)
         )
 
-    def rows(self, U: np.ndarray, z1: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
-        """``(cov(U, z), cov(z, z), cross_xd(U, z))`` for rows ``U`` (n, ≥2D) and one ``z1``."""
+    def beta(self, U: np.ndarray) -> np.ndarray:
+        """β = −2 Σ ẋ_U w ẋ_U of input rows ``U`` (depends on U only; precomputable)."""
+        D = self.dim
+        a = U[..., D : 2 * D]
+        return -2.0 * ((a * a) @ self.w[:D])
+
+    def rows(
+        self, U: np.ndarray, z1: np.ndarray, be: np.ndarray | None = None
+    ) -> tuple[np.ndarray, float, np.ndarray]:
+        """``(cov(U, z), cov(z, z), cross_xd(U, z))`` for rows ``U`` (n, ≥2D) and one ``z1``.
+
+        ``be``: :meth:`beta` of ``U`` if precomputed."""
         D = self.dim
         w = self.w
         wp = w[:D]
@@ -162,27 +180,17 @@ class StateImpedanceRows:
         rp = r[:, :D] * wp
         al = -2.0 * (a * rp).sum(1)
         alp = 2.0 * (rp @ b)
-        be = -2.0 * ((a * a) @ wp)
+        be = self.beta(U) if be is None else be
         bep = -2.0 * float((b * b) @ wp)
         ga = 2.0 * (a @ (wp * b))
         mk, md, mm = self.mu
-        p10, p01 = al, alp
-        p20, p02 = al * al + be, alp * alp + bep
-        p11 = al * alp + ga
-        cross = mk + md * al + mm * p20
-        k = mk * mk + mk * md * (p10 + p01) + md * md * p11
-        if mm != 0.0:
-            p21 = al * al * alp + 2.0 * al * ga + be * alp
-            p12 = al * alp * alp + 2.0 * alp * ga + bep * al
-            p22 = (
-                al * al * alp * alp
-                + al * al * bep
-                + be * alp * alp
-                + 4.0 * al * alp * ga
-                + 2.0 * ga * ga
-                + be * bep
-            )
-            k = k + mk * mm * (p20 + p02) + md * mm * (p21 + p12) + mm * mm * p22
+        # Σ_ij μ_i μ_j P_ij factorises as A·B' + γ·(md² + 2 md mm (α + α') + mm² (4αα' + 2γ))
+        # with A = Σ_i μ_i P_i0 (the x_d cross term) and B' = Σ_j μ_j P_0j.
+        cross = mk + md * al + mm * (al * al + be)
+        other = mk + md * alp + mm * (alp * alp + bep)
+        k = cross * other + ga * (
+            md * md + mm * (2.0 * md * (al + alp) + mm * (4.0 * al * alp + 2.0 * ga))
+        )
         bw = 2.0 * float((b * b) @ wp)  # γ at coincident points; α = α' = 0 there
         kzz = self.var * (
             mk * mk + md * md * bw + mm * mk * (-2.0 * bw) + mm * mm * (bw * bw + 2.0 * bw * bw)
@@ -282,7 +290,7 @@ class LocalSparseGP:
         to_inputs: Callable[[np.ndarray], Any] | None = None,
         weight_lengthscale: float | Sequence[float] = 0.03,
         weight_columns: Sequence[int] | None = None,
-        threshold: float = 0.2,
+        threshold: float = 0.5,
         forgetting: float = 1.0,
         jitter: float = 1e-8,
     ) -> None:
@@ -300,7 +308,7 @@ class LocalSparseGP:
         self.inducing = np.asarray(inducing, dtype=float)
         if self.inducing.ndim != 3 or self.inducing.shape[0] != self.centres.shape[0]:
             raise ValueError("inducing must have shape (L, B, D) with L = len(centres)")
-        L, B, D = self.inducing.shape
+        L, B, _ = self.inducing.shape
         p = self.centres.shape[1]
         self.to_inputs = columns_to_inputs(p) if to_inputs is None else to_inputs
         self.weight_columns = np.arange(p) if weight_columns is None else np.asarray(weight_columns)
@@ -313,32 +321,47 @@ class LocalSparseGP:
         self.forgetting = float(forgetting)
         self.n_outputs = len(self.models)
         cov_model = self.models[0]
-        self._fast = (
-            StateImpedanceRows(cov_model) if StateImpedanceRows.supports(cov_model) else None
+        # the closed-form rows assume the column layout z = [x, ẋ] of columns_to_inputs
+        fast_ok = isinstance(self.to_inputs, columns_to_inputs) and StateImpedanceRows.supports(
+            cov_model
         )
+        self._fast = StateImpedanceRows(cov_model) if fast_ok else None
         self._has_xd = hasattr(cov_model, "cross_xd")
+        # equilibrium-prior shortcuts of the fast path: E[u] = 0, E[x_d] = x_axis
+        self._axes = [int(m.axis) for m in self.models] if self._fast is not None else None
         self._kuu = np.empty((L, B, B))
-        self._q = np.empty((L, B, B))
+        # Q = K_UU⁻¹ and C stacked per model so that one product gives both Q k and C k
+        self._qc = np.zeros((L, 2 * B, B))
+        self._q = self._qc[:, :B]
+        self.C = self._qc[:, B:]
         for l_ in range(L):
             Ul = self.to_inputs(self.inducing[l_])
             kuu = cov_model.cov(Ul, Ul)
             self._kuu[l_] = 0.5 * (kuu + kuu.T)
             self._q[l_] = jittered_inverse(self._kuu[l_], jitter)
-        U_all = self.to_inputs(self.inducing.reshape(L * B, D))
-        # prior means at the inducing inputs, (L, B, P)
-        self._m_u = np.stack([m.mean(U_all).reshape(L, B) for m in self.models], axis=-1)
+        self._be = self._fast.beta(self.inducing) if self._fast is not None else None
         self.n_updates = np.zeros(L, dtype=np.int64)
-        self._cache: tuple[bytes, np.ndarray, np.ndarray] | None = None
+        self._cache: tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.reset()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
-        """Back to the prior: Σ_l = K_UU, a_l = 0."""
+        """Back to the prior: Σ_l = K_UU, a_l = 0 (α = 0, C = 0)."""
         L, B = self.inducing.shape[:2]
-        self.sigma = self._kuu.copy()
-        self.a = np.zeros((L, B, self.n_outputs))
+        self.alpha = np.zeros((L, B, self.n_outputs))
+        self.C[...] = 0.0
         self.n_updates[:] = 0
         self._cache = None
+
+    @property
+    def a(self) -> np.ndarray:
+        """Posterior mean of f(U) minus its prior mean, (L, B, P): ``K_UU α``."""
+        return self._kuu @ self.alpha
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """Posterior covariance of f(U), (L, B, B): ``K_UU − K_UU C K_UU``."""
+        return self._kuu - self._kuu @ self.C @ self._kuu
 
     @property
     def n_models(self) -> int:
@@ -366,11 +389,11 @@ class LocalSparseGP:
     def _rows(
         self, idx: np.ndarray, z: np.ndarray, need_k: bool, need_c: bool
     ) -> tuple[np.ndarray | None, float, np.ndarray | None]:
-        """Kernel rows (nt, B), prior variance and x_d cross rows (nt, B) of one sample ``z`` (1, D)."""
+        """Kernel rows (nt, B), prior variance and x_d cross rows (nt, B) of one sample z (1, D)."""
         B, D = self.inducing.shape[1:]
         U = self.inducing[idx].reshape(-1, D)
         if self._fast is not None:
-            k, kzz, c = self._fast.rows(U, z[0])
+            k, kzz, c = self._fast.rows(U, z[0], self._be[idx].reshape(-1))
             return k.reshape(idx.size, B), kzz, c.reshape(idx.size, B)
         model = self.models[0]
         Ui, zi = self.to_inputs(U), self.to_inputs(z)
@@ -384,33 +407,37 @@ class LocalSparseGP:
         """One observation: ``z`` (D,), ``y`` (P,) in N. O(B²) per used local model."""
         z = np.asarray(z, dtype=float).reshape(1, -1)
         y = np.asarray(y, dtype=float).reshape(-1)
-        idx, _ = self._touched(z[0])
+        idx, w = self._touched(z[0])
         k, kzz, c = self._rows(idx, z, need_k=True, need_c=False)
         if c is not None:  # reused by predict_desired at the same input
-            self._cache = (z.tobytes(), idx, c)
-        zi = self.to_inputs(z)
-        r0 = y - np.array([float(m.mean(zi)[0]) for m in self.models])
+            self._cache = (z.tobytes(), idx, w, c)
+        if self._axes is None:
+            zi = self.to_inputs(z)
+            r0 = y - np.array([float(m.mean(zi)[0]) for m in self.models])
+        else:
+            r0 = y
         lam = self.forgetting
+        B = k.shape[1]
         for j, l_ in enumerate(idx):
-            S = self.sigma[l_]
-            a = self.a[l_]
+            C = self.C[l_]
+            al = self.alpha[l_]
+            kj = k[j]
             if lam < 1.0:
-                S *= lam
-                S += (1.0 - lam) * self._kuu[l_]
-                a *= np.sqrt(lam)
-            q = self._q[l_] @ k[j]
-            h = S @ q
-            gamma2 = max(kzz - k[j] @ q, 0.0)
-            s = self.noise_var + gamma2 + q @ h
-            a += h[:, None] * ((r0 - q @ a) / s)
-            S -= h[:, None] * (h / s)
+                C *= lam
+                al *= np.sqrt(lam)
+            qc = self._qc[l_] @ kj  # [Q k; C k]
+            ck = qc[B:]
+            v = qc[:B] - ck
+            s = self.noise_var + max(kzz - kj @ ck, 0.0)
+            al += v[:, None] * ((r0 - kj @ al) / s)
+            C += v[:, None] * (v / s)
         self.n_updates[idx] += 1
 
     def update_batch(self, Z: np.ndarray, Y: np.ndarray, chunk: int = 256) -> None:
         """Observations ``Z`` (n, D), ``Y`` (n, P) in order; equal to :meth:`update` per row.
 
         Per local model and chunk of its samples: the exact Kalman update for a block of
-        observations that are independent given f_U (Woodbury on a chunk × chunk innovation).
+        observations that are independent given f_U (a chunk × chunk innovation matrix).
         """
         Z = np.atleast_2d(np.asarray(Z, dtype=float))
         Y = np.asarray(Y, dtype=float).reshape(Z.shape[0], self.n_outputs)
@@ -430,43 +457,49 @@ class LocalSparseGP:
                 sel = rows[start : start + chunk]
                 Zi = self.to_inputs(Z[sel])
                 Kxu = model.cov(Zi, Ul)  # (c, B)
-                Phi = Kxu @ self._q[l_]  # rows are qᵀ
-                gamma2 = np.maximum(model.diag(Zi) - np.einsum("ij,ij->i", Kxu, Phi), 0.0)
-                M = np.stack([m.mean(Zi) for m in self.models], axis=-1)
-                S = self.sigma[l_]
-                PS = Phi @ S  # (c, B)
-                inn = PS @ Phi.T
+                C = self.C[l_]
+                qk = self._q[l_] @ Kxu.T  # (B, c)
+                V = qk - C @ Kxu.T  # columns v = q − C k
+                inn = Kxu @ V  # Kxu (Q − C) Kxuᵀ = Φ Σ Φᵀ
+                inn = 0.5 * (inn + inn.T)
+                gamma2 = np.maximum(model.diag(Zi) - np.einsum("ij,ji->i", Kxu, qk), 0.0)
                 inn[np.diag_indices_from(inn)] += self.noise_var + gamma2
-                G = PS.T @ jittered_inverse(inn, 1e-12)  # (B, c) Kalman gain
-                self.a[l_] += G @ (Y[sel] - M - Phi @ self.a[l_])
-                S = S - G @ PS
-                self.sigma[l_] = 0.5 * (S + S.T)
+                M = np.stack([m.mean(Zi) for m in self.models], axis=-1)
+                G = V @ jittered_inverse(inn, 1e-12)  # (B, c) gain
+                self.alpha[l_] += G @ (Y[sel] - M - Kxu @ self.alpha[l_])
+                Cn = C + G @ V.T
+                self.C[l_] = 0.5 * (Cn + Cn.T)
             self.n_updates[l_] += rows.size
 
     # ---------------------------------------------------------------- predict
     def _combine_one(self, z: np.ndarray, cross: bool) -> tuple[np.ndarray, np.ndarray]:
         """Single-row prediction: one kernel evaluation for all used models."""
-        zi = self.to_inputs(z)
+        zi = self.to_inputs(z) if self._axes is None else None
         if cross:
-            prior_mean = np.array([float(m.prior_mean_xd(zi)[0]) for m in self.models])
-            pv = float(self.models[0].prior_var_xd(zi)[0])
+            if zi is None:
+                prior_mean, pv = z[0, self._axes], self._fast.var
+            else:
+                prior_mean = np.array([float(m.prior_mean_xd(zi)[0]) for m in self.models])
+                pv = float(self.models[0].prior_var_xd(zi)[0])
             hit = self._cache is not None and self._cache[0] == z.tobytes()
             if hit:
-                _, idx, k = self._cache
-                w = self._touched(z[0])[1]
+                _, idx, w, k = self._cache
             else:
                 idx, w = self._touched(z[0])
                 k = self._rows(idx, z, need_k=False, need_c=True)[2]
         else:
-            prior_mean = np.array([float(m.mean(zi)[0]) for m in self.models])
+            if zi is None:
+                prior_mean = np.zeros(self.n_outputs)
+            else:
+                prior_mean = np.array([float(m.mean(zi)[0]) for m in self.models])
             idx, w = self._touched(z[0])
             k, pv, _ = self._rows(idx, z, need_k=True, need_c=False)
         mean = np.zeros(self.n_outputs)
         var = 0.0
         for j, l_ in enumerate(idx):
-            q = self._q[l_] @ k[j]
-            mean += w[j] * (q @ self.a[l_])
-            var += w[j] * (pv - k[j] @ q + q @ (self.sigma[l_] @ q))
+            kj = k[j]
+            mean += w[j] * (kj @ self.alpha[l_])
+            var += w[j] * (pv - kj @ (self.C[l_] @ kj))
         wsum = float(np.sum(w))
         var = max(var / wsum, 1e-12 * max(pv, 1e-300))
         return (prior_mean + mean / wsum).reshape(1, -1), np.full((1, self.n_outputs), var)
@@ -490,13 +523,8 @@ class LocalSparseGP:
             rows = np.flatnonzero(W[:, l_])
             Ul, zl = self.to_inputs(self.inducing[l_]), self.to_inputs(z[rows])
             k = model.cross_xd(Ul, zl).T if cross else model.cov(zl, Ul)
-            q = k @ self._q[l_]
-            v_l = (
-                prior_var[rows]
-                - np.einsum("ij,ij->i", k, q)
-                + np.einsum("ij,ij->i", q @ self.sigma[l_], q)
-            )
-            mean[rows] += W[rows, l_, None] * (q @ self.a[l_])
+            v_l = prior_var[rows] - np.einsum("ij,ij->i", k @ self.C[l_], k)
+            mean[rows] += W[rows, l_, None] * (k @ self.alpha[l_])
             var[rows] += W[rows, l_] * v_l
         wsum = W.sum(axis=1)
         mean = prior_mean + mean / wsum[:, None]
@@ -510,5 +538,7 @@ class LocalSparseGP:
     def predict_desired(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Desired-trajectory posterior at ``z`` (n, D): mean (n, P) in m, variance (n, P) in m²."""
         if not self._has_xd:
-            raise ValueError("this model has no desired trajectory (cross_xd); use an impedance model")
+            raise ValueError(
+                "this model has no desired trajectory (cross_xd); use an impedance model"
+            )
         return self._combine(np.atleast_2d(np.asarray(z, dtype=float)), cross=True)

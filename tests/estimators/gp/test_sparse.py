@@ -96,7 +96,7 @@ def test_inducing_at_training_inputs_equals_exact_gp(data):
 
 
 def test_online_equals_batch_and_closed_form_fitc(data):
-    X, y, Xs = data
+    X, y, _Xs = data
     model = LatentSE(ell=[0.5, 0.5])
     U = make_local_grid((1, 1), ((-1, 1), (-1, 1)), (4, 4), ()).inducing[0]
     online = one_model(model, U, noise=0.02)
@@ -215,8 +215,9 @@ def random_states(rng, n):
 @pytest.mark.parametrize("mu_m", [0.0, 3.0])
 @pytest.mark.parametrize("k_hat", [None, SquaredExponential(0.3, [0.02, 0.03, 0.1, 0.2])])
 def test_fast_rows_match_impedance_model(mu_m, k_hat):
-    model = ImpedanceModel(theta="state", zero_higher=True, mu_m=mu_m, mu_d=12.0, mu_k=250.0,
-                           k_hat=k_hat)
+    model = ImpedanceModel(
+        theta="state", zero_higher=True, mu_m=mu_m, mu_d=12.0, mu_k=250.0, k_hat=k_hat
+    )
     assert StateImpedanceRows.supports(model)
     rng = np.random.default_rng(3)
     U, z = random_states(rng, 40), random_states(rng, 1)
@@ -249,8 +250,9 @@ def test_sparse_impedance_at_training_inputs_equals_exact_gp(theta):
     Z, Y = _impedance_data(rng, 25)
     if theta == "position":  # the mass term needs ẍ: give the inputs an acceleration column
         Z = np.column_stack([Z, rng.uniform(-1, 1, (25, 2))])
-    models = [ImpedanceModel(theta=theta, zero_higher=True, axis=i, noise_variance=0.01)
-              for i in range(2)]
+    models = [
+        ImpedanceModel(theta=theta, zero_higher=True, axis=i, noise_variance=0.01) for i in range(2)
+    ]
     gp = LocalSparseGP(models, np.zeros((1, 2)), Z[None], threshold=0.0)
     assert (gp._fast is not None) == (theta == "state")
     for z, y in zip(Z, Y, strict=True):
@@ -287,3 +289,29 @@ def test_cached_cross_rows_give_same_prediction():
     np.testing.assert_allclose(cached[0], fresh[0], rtol=1e-12)
     np.testing.assert_allclose(batch[0][0], fresh[0][0], rtol=1e-9)
     np.testing.assert_allclose(batch[1][0], fresh[1][0], rtol=1e-9)
+
+
+def test_sparse_xd_posterior_is_calibrated_on_prior_samples():
+    """Draw (x_d, u) jointly from the prior; the sparse posterior z-scores of x_d are N(0, 1)."""
+    rng = np.random.default_rng(7)
+    model = LatentSE(ell=[0.4, 0.4], s2=1.0, c=3.0)
+    X = rng.uniform(-1, 1, size=(40, 2))
+    Xs = rng.uniform(-1, 1, size=(15, 2))
+    U = make_local_grid((1, 1), ((-1.2, 1.2), (-1.2, 1.2)), (7, 7), ()).inducing[0]
+    allx = np.vstack([X, Xs])
+    Kg = model.k(allx, allx) + 1e-9 * np.eye(len(allx))
+    Lg = np.linalg.cholesky(Kg)
+    noise = 0.1
+    z = []
+    for _ in range(60):
+        g = Lg @ rng.standard_normal(len(allx))  # e = x_d − x on all inputs
+        y = model.c * g[:40] + np.sqrt(noise) * rng.standard_normal(40)
+        xd_true = allx[40:, 0] + g[40:]
+        gp = one_model(model, U, noise=noise)
+        gp.update_batch(X, y[:, None])
+        m, v = gp.predict_desired(Xs)
+        z.append((m[:, 0] - xd_true) / np.sqrt(v[:, 0]))
+    z = np.concatenate(z)
+    assert abs(np.mean(z)) < 0.15
+    assert 0.8 < np.mean(z**2) < 1.25
+    assert 0.9 < np.mean(np.abs(z) < 2) < 0.99

@@ -1,0 +1,192 @@
+"""``HumanIntention``: append the impedance-GP estimate of the human's intention to observations."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from impenv.estimators.gp.estimator import MODELS, IntentionEstimator
+
+__all__ = ["UPDATE_MODES", "HumanIntention"]
+
+UPDATE_MODES = ("online", "first_repetition", "frozen")
+
+
+class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
+    """Feeds ``info["sensor"]`` to an :class:`IntentionEstimator` and appends its estimates.
+
+    Works on any env whose ``reset``/``step`` infos carry the sensor contract
+    ``info["sensor"]``: float64 ``t`` (n,) s, ``position`` (n, d) m, ``velocity`` (n, d) m/s,
+    ``force`` (n, d) N (the force the human applies to the handle) and optionally
+    ``acceleration`` (n, d) m/s² (zeros if absent). Every ``stride``-th sensor sample (counted
+    across steps from the reset sample) updates the estimator; the estimates are evaluated at
+    the step's last sensor sample.
+
+    **Observation space**: the env's ``Box`` followed by ``4·d`` float32 entries (d = 2 for the
+    AdmittanceHandle), clipped to the bounds below:
+
+    | index (after the env's n) | observation                  | min         | max        | unit |
+    |---------------------------|------------------------------|-------------|------------|------|
+    | n + 0 … n + d − 1         | x̂_d − x (desired − handle)   | −max_offset | max_offset | m    |
+    | n + d … n + 2d − 1        | std of x̂_d                   | 0           | max_offset | m    |
+    | n + 2d … n + 3d − 1       | û_int (predicted force)       | −max_force  | max_force  | N    |
+    | n + 3d … n + 4d − 1       | std of û_int (latent)         | 0           | max_force  | N    |
+
+    With ``model="naive"`` (no desired trajectory) the two x̂_d blocks are 0. Non-finite
+    estimates (only possible for non-finite sensor data) are reported as 0.
+
+    Args:
+        env: the env to wrap (``Box`` observations).
+        model: ``"impedance"`` or ``"naive"`` (ignored when ``estimator`` is given).
+        update: ``"online"`` (every used sample), ``"first_repetition"`` (samples with path
+            phase < ``until_phase`` from ``info["path_phase"]``/``info["path_duration"]``, or
+            with t < ``until_time`` s if given) or ``"frozen"`` (never; needs ``estimator``).
+        stride: use every ``stride``-th sensor sample (1 = all, 10 = 100 Hz at 1 kHz). The
+            default 10 is deliberate: consecutive 1 kHz samples carry strongly correlated
+            (low-pass neural) noise that the GP's white-noise model over-trusts; on the flower
+            path every sample gave an x̂_d RMSE of 0.53 × the trivial one against 0.33 × at
+            100 Hz, at ten times the cost.
+        estimator: a (pre-fitted) estimator to use instead of a new one.
+        reset_estimator: forget the estimator's data on every ``reset`` (never in "frozen").
+        until_phase, until_time: end of the "first_repetition" updates (phase, or s).
+        max_offset, max_force: observation bounds (m, N).
+        **estimator_kwargs: passed to :class:`IntentionEstimator` (e.g. ``mu_k``, ``theta``).
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        model: str = "impedance",
+        update: str = "online",
+        stride: int = 10,
+        estimator: IntentionEstimator | None = None,
+        reset_estimator: bool = True,
+        until_phase: float = 1.0,
+        until_time: float | None = None,
+        max_offset: float = 0.3,
+        max_force: float = 500.0,
+        **estimator_kwargs: Any,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            model=model,
+            update=update,
+            stride=stride,
+            estimator=estimator,
+            reset_estimator=reset_estimator,
+            until_phase=until_phase,
+            until_time=until_time,
+            max_offset=max_offset,
+            max_force=max_force,
+            **estimator_kwargs,
+        )
+        gym.ObservationWrapper.__init__(self, env)
+        if update not in UPDATE_MODES:
+            raise ValueError(f"update must be one of {UPDATE_MODES}, got {update!r}")
+        if estimator is None and model not in MODELS:
+            raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+        if update == "frozen" and estimator is None:
+            raise ValueError("update='frozen' needs a pre-fitted estimator (estimator=...)")
+        if not (isinstance(stride, int | np.integer) and stride >= 1):
+            raise ValueError(f"stride must be an integer >= 1, got {stride!r}")
+        for name, v in (("max_offset", max_offset), ("max_force", max_force)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite value > 0, got {v!r}")
+        if until_time is not None and not np.isfinite(until_time):
+            raise ValueError(f"until_time must be finite or None, got {until_time!r}")
+        base = env.observation_space
+        if not isinstance(base, spaces.Box) or len(base.shape) != 1:
+            raise ValueError("HumanIntention needs a 1-D Box observation space")
+        self.estimator = (
+            IntentionEstimator(model=model, **estimator_kwargs) if estimator is None else estimator
+        )
+        d = self.estimator.dim
+        self.update_mode = update
+        self.stride = int(stride)
+        self.reset_estimator = bool(reset_estimator) and update != "frozen"
+        self.until_phase = float(until_phase)
+        self.until_time = None if until_time is None else float(until_time)
+        self.max_offset = float(max_offset)
+        self.max_force = float(max_force)
+        zeros = np.zeros(d, dtype=np.float32)
+        off, frc = np.full(d, max_offset, np.float32), np.full(d, max_force, np.float32)
+        self._low = np.concatenate([-off, zeros, -frc, zeros])
+        self._high = np.concatenate([off, off, frc, frc])
+        self.observation_space = spaces.Box(
+            np.concatenate([base.low.astype(np.float32), self._low]),
+            np.concatenate([base.high.astype(np.float32), self._high]),
+            dtype=np.float32,
+        )
+        self._count = 0
+        self._features = np.zeros(4 * d, dtype=np.float32)
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        if self.reset_estimator:
+            self.estimator.reset()
+        self._count = 0
+        self._consume(info)
+        return self.observation(obs), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._consume(info)
+        return self.observation(obs), reward, terminated, truncated, info
+
+    def observation(self, observation):
+        return np.concatenate([np.asarray(observation, dtype=np.float32), self._features])
+
+    # ------------------------------------------------------------------ internals
+    def _consume(self, info: dict[str, Any]) -> None:
+        sensor = info.get("sensor")
+        if sensor is None:
+            raise ValueError("HumanIntention needs info['sensor'] (t, position, velocity, force)")
+        t = np.asarray(sensor["t"], dtype=float).reshape(-1)
+        n = t.shape[0]
+        if n == 0:
+            return
+        d = self.estimator.dim
+        x = np.asarray(sensor["position"], dtype=float).reshape(n, d)
+        v = np.asarray(sensor["velocity"], dtype=float).reshape(n, d)
+        u = np.asarray(sensor["force"], dtype=float).reshape(n, d)
+        acc = sensor.get("acceleration")
+        a = np.zeros((n, d)) if acc is None else np.asarray(acc, dtype=float).reshape(n, d)
+        first = (-self._count) % self.stride
+        used = np.arange(first, n, self.stride)
+        self._count += n
+        if self.update_mode != "frozen":
+            if self.update_mode == "first_repetition":
+                used = used[self._before_limit(info, t)[used]]
+            est = self.estimator
+            for k in used:
+                est.update(x[k], v[k], a[k], u[k], t=t[k])
+        self._features = self._estimate(x[-1], v[-1], a[-1], t[-1])
+
+    def _before_limit(self, info: dict[str, Any], t: np.ndarray) -> np.ndarray:
+        if self.until_time is not None:
+            return t < self.until_time
+        if "path_phase" not in info or "path_duration" not in info:
+            raise ValueError(
+                "update='first_repetition' needs info['path_phase'] and info['path_duration'] "
+                "or until_time=..."
+            )
+        phase = float(info["path_phase"]) - (t[-1] - t) / float(info["path_duration"])
+        return phase < self.until_phase
+
+    def _estimate(self, x: np.ndarray, v: np.ndarray, a: np.ndarray, t: float) -> np.ndarray:
+        est = self.estimator
+        d = est.dim
+        tt = np.array([t])
+        fm, fv = est.predict_force(x[None], v[None], a[None], t=tt)
+        if est.has_intention:
+            dm, dv = est.predict_desired(x[None], v[None], t=tt)
+            off, off_std = dm[0] - x, np.sqrt(np.maximum(dv[0], 0.0))
+        else:
+            off, off_std = np.zeros(d), np.zeros(d)
+        feats = np.concatenate([off, off_std, fm[0], np.sqrt(np.maximum(fv[0], 0.0))])
+        feats = np.nan_to_num(feats, nan=0.0, posinf=0.0, neginf=0.0)
+        return np.clip(feats, self._low, self._high).astype(np.float32)

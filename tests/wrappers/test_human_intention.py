@@ -1,0 +1,208 @@
+"""HumanIntention on the AdmittanceHandle and on a minimal env following the sensor contract."""
+
+from __future__ import annotations
+
+import pickle
+import warnings
+from typing import ClassVar
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from impenv.envs.admittance_handle import AdmittanceHandleEnv
+from impenv.estimators.gp.estimator import IntentionEstimator
+from impenv.wrappers.human_intention import HumanIntention
+
+
+class ContractEnv(gym.Env):
+    """1 kHz impedance human (m ë + d ė + k e) on an admittance handle, 10 samples per step.
+
+    x_d is a 4 cm circle of period 2.4 s; ``path_phase`` counts its repetitions.
+    """
+
+    metadata: ClassVar[dict] = {"render_modes": [], "render_fps": 100}
+
+    def __init__(self, n_sub=10):
+        self.n_sub = n_sub
+        self.observation_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.period = 2.4
+
+    def _xd(self, t):
+        w = 2 * np.pi / self.period
+        xd = 0.04 * np.array([np.cos(w * t), np.sin(w * t)])
+        vd = 0.04 * w * np.array([-np.sin(w * t), np.cos(w * t)])
+        return xd, vd, -(w**2) * xd
+
+    def _sample(self):
+        xd, vd, ad = self._xd(self.t)
+        a = (1.5 * ad + 10 * (vd - self.v) + 130 * (xd - self.x) - 6 * self.v) / 3.5
+        u = 2.0 * a + 6 * self.v
+        return a, u, xd
+
+    def _info(self, rows):
+        arr = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+        sensor = {k: arr[k] for k in ("t", "position", "velocity", "acceleration", "force")}
+        return {
+            "sensor": sensor,
+            "x_d": arr["x_d"][-1],
+            "path_duration": self.period,
+            "path_phase": self.t / self.period,
+        }
+
+    def _record(self, a, u, xd):
+        return {
+            "t": self.t,
+            "position": self.x.copy(),
+            "velocity": self.v.copy(),
+            "acceleration": a,
+            "force": u,
+            "x_d": xd,
+        }
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.k = 0
+        self.t = 0.0
+        self.x, self.v, _ = self._xd(0.0)
+        a, u, xd = self._sample()
+        return self.x.astype(np.float32), self._info([self._record(a, u, xd)])
+
+    def step(self, action):
+        rows = []
+        for _ in range(self.n_sub):
+            a, u, _ = self._sample()
+            self.v = self.v + 1e-3 * a
+            self.x = self.x + 1e-3 * self.v
+            self.k += 1
+            self.t = self.k * 1e-3
+            a, u, xd = self._sample()
+            rows.append(self._record(a, u, xd))
+        return self.x.astype(np.float32), 0.0, False, False, self._info(rows)
+
+
+def _quiet(fn):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # gymnasium always notes that a wrapped env is not its unwrapped version; that notice
+        # is about check_env itself, every other warning fails the test
+        warnings.filterwarnings("ignore", message=".*different from the unwrapped version")
+        fn()
+
+
+@pytest.mark.parametrize("update", ["online", "first_repetition"])
+def test_check_env_passes_on_wrapped_admittance_handle(update):
+    _quiet(
+        lambda: check_env(
+            HumanIntention(AdmittanceHandleEnv(), update=update), skip_render_check=True
+        )
+    )
+    _quiet(lambda: sb3_check_env(HumanIntention(AdmittanceHandleEnv(), update=update)))
+
+
+def test_observation_layout_and_intention_on_admittance_handle():
+    # priors near Table I "low" (the env draws the human within ±10 % of it)
+    env = HumanIntention(
+        AdmittanceHandleEnv(human="impedance", preset="low"),
+        stride=5,
+        mu_m=1.5,
+        mu_d=(9.9, 12.4),
+        mu_k=(118.7, 148.4),
+    )
+    assert env.observation_space.shape == (14,)
+    obs, info = env.reset(seed=3)
+    assert obs.dtype == np.float32 and env.observation_space.contains(obs)
+    offsets, truth = [], []
+    for i in range(400):
+        obs, _, _, _, info = env.step(np.zeros(2, np.float32))
+        assert env.observation_space.contains(obs)
+        if i >= 200:
+            offsets.append(obs[6:8])
+            truth.append(info["x_d"] - obs[:2])
+    offsets, truth = np.array(offsets), np.array(truth)
+    err = np.sqrt(np.mean((offsets - truth) ** 2))
+    assert err < 0.5 * np.sqrt(np.mean(truth**2))  # far better than x̂_d = x
+    assert np.all(obs[8:10] > 0) and np.all(obs[12:14] > 0)
+
+
+def test_stride_counts_samples_across_steps():
+    env = HumanIntention(ContractEnv(), stride=3)
+    env.reset(seed=0)
+    for _ in range(7):
+        env.step(env.action_space.sample())
+    total = 1 + 7 * 10
+    assert env.estimator.n_samples == len(range(0, total, 3))
+
+
+def test_first_repetition_stops_updating_and_frozen_never_updates():
+    env = HumanIntention(ContractEnv(), update="first_repetition", stride=10)
+    env.reset(seed=0)
+    for _ in range(480):  # two periods
+        env.step(env.action_space.sample())
+    n_first = env.estimator.n_samples
+    assert n_first == len(range(0, 2400, 10))  # t < 2.4 s: samples 0 … 2399
+    fitted = env.estimator
+    frozen = HumanIntention(ContractEnv(), update="frozen", estimator=fitted)
+    obs, _ = frozen.reset(seed=0)
+    for _ in range(50):
+        obs, *_ = frozen.step(frozen.action_space.sample())
+    assert fitted.n_samples == n_first
+    assert np.any(obs[2:] != 0)
+    timed = HumanIntention(ContractEnv(), update="first_repetition", until_time=0.5)
+    timed.reset(seed=0)
+    for _ in range(100):
+        timed.step(timed.action_space.sample())
+    assert timed.estimator.n_samples == len(range(0, 500, 10))
+
+
+def test_naive_model_has_zero_intention_features_and_wrapper_pickles():
+    env = HumanIntention(ContractEnv(), model="naive")
+    env.reset(seed=0)
+    for _ in range(20):
+        obs, *_ = env.step(env.action_space.sample())
+    np.testing.assert_array_equal(obs[2:6], 0.0)
+    assert obs[6] != 0.0
+    clone = pickle.loads(pickle.dumps(env))
+    assert clone.estimator.n_samples == env.estimator.n_samples
+
+
+def test_non_finite_sensor_samples_do_not_crash():
+    class Broken(ContractEnv):
+        def _info(self, rows):
+            info = super()._info(rows)
+            info["sensor"]["force"][0] = np.nan
+            return info
+
+    env = HumanIntention(Broken(), stride=1)
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):
+        obs, *_ = env.step(env.action_space.sample())
+    assert np.all(np.isfinite(obs)) and env.estimator.n_skipped == 6
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"update": "sometimes"}, "update"),
+        ({"update": "frozen"}, "estimator"),
+        ({"stride": 0}, "stride"),
+        ({"model": "svm"}, "model"),
+        ({"max_force": -1.0}, "max_force"),
+        ({"mu_k": -3.0}, "mu_k"),
+    ],
+)
+def test_invalid_configuration(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        HumanIntention(ContractEnv(), **kwargs)
+
+
+def test_prefitted_estimator_is_kept_with_reset_estimator_false():
+    est = IntentionEstimator()
+    est.update([0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.5, 0.5])
+    env = HumanIntention(ContractEnv(), estimator=est, reset_estimator=False)
+    env.reset(seed=0)
+    assert est.n_samples == 2  # the old sample plus the reset sample
