@@ -130,6 +130,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
             "neural_noise": 0.02,  # signal-dependent noise coefficient (relative std)
             "neural_noise_tau": 0.02,  # s, low-pass time constant of the neural noise
             "u_cns": ARM_U_CNS,  # co-contraction of the two-link arm's six muscles
+            "handle_model": 0.0,  # fraction of the handle's dynamics in the arm's feedforward
             "shoulder": ARM_SHOULDER,  # m, two-link shoulder position in the workspace frame
             "waypoint_speed": 0.1,  # m/s, mean speed along a waypoint path
             "path_smoothing": 5e-3,  # m, arc-length smoothing of the paper path's corners
@@ -226,6 +227,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
             "neural_noise_tau",
             "u_cns",
             "path_smoothing",
+            "handle_model",
         ):
             require_nonnegative(key, cfg[key])
         require_nonnegative("human_param_range", cfg["human_param_range"])

@@ -205,7 +205,11 @@ class TwoLinkArmHuman:
     ``K_q = Aᵀ diag(K_λ) A`` (Nm/rad) and damping ``D_q = K_q / 12``. Joint torque
     ``τ = (1 + ff_error) τ_FF + K_q (q_d - q) + D_q (q̇_d - q̇)`` times the signal-dependent noise,
     with ``τ_FF`` the arm's inverse dynamics along ``q_d`` (inverse kinematics of x_d, elbow out)
-    plus ``Jᵀ (M_r ẍ_d + D_r ẋ_d)``, the human's internal model of the handle (paper eq. 3).
+    plus ``handle_model · Jᵀ (M_r ẍ_d + D_r ẋ_d)``, the human's learned internal model of the
+    handle (paper eq. 3, τ̂_int). ``handle_model`` = 0 (default) is a human who has not learned
+    the handle: like the impedance human, the handle's dynamics then show up as tracking error
+    that the arm's impedance corrects, which is what the intention estimators must infer;
+    1 is a fully adapted human who tracks x_d almost perfectly with feedforward alone.
     Parameters: ``u_cns`` (co-contraction, same for all muscles), ``ff_error`` (2,) per joint,
     ``noise`` (scalar).
     """
@@ -220,6 +224,7 @@ class TwoLinkArmHuman:
         self.shoulder = np.asarray(cfg["shoulder"], dtype=float)
         self.robot_mass = np.asarray(cfg["robot_mass"], dtype=float)
         self.robot_damping = np.asarray(cfg["robot_damping"], dtype=float)
+        self.handle_model = float(cfg["handle_model"])
 
     def sample_params(self, rng: np.random.Generator, overrides: dict[str, Any]) -> dict:
         """Draw this episode's parameters; ``overrides`` fix any of :attr:`param_keys`."""
@@ -306,8 +311,9 @@ class TwoLinkArmHuman:
         h = ARM_MASSES[1] * l1 * ARM_COM[1] * np.sin(q2)
         cor = np.stack([-h * (2 * dq[:, 0] * dq[:, 1] + dq[:, 1] ** 2), h * dq[:, 0] ** 2], -1)
         tau = np.einsum("nij,nj->ni", self.mass_matrix(q2), ddq) + cor
-        f_handle = self.robot_mass * ad + self.robot_damping * vd
-        tau += np.einsum("nji,nj->ni", j, f_handle)
+        if self.handle_model:
+            f_handle = self.handle_model * (self.robot_mass * ad + self.robot_damping * vd)
+            tau += np.einsum("nji,nj->ni", j, f_handle)
         return np.stack([q1, q2], -1), dq, tau * self._ff_scale
 
     # --- simulation ----------------------------------------------------------------------

@@ -88,7 +88,9 @@ def test_arm_inverse_dynamics_matches_pymunk():
     moves the pymunk arm and the handle along the path: at the lowest stiffness the hand stays
     well under a millimetre from x_d — a check of the inverse dynamics (arm + handle model)
     against pymunk's rigid-body simulation."""
-    env = AdmittanceHandleEnv(human="two_link", preset="low", config={"neural_noise": 0.0})
+    env = AdmittanceHandleEnv(
+        human="two_link", preset="low", config={"neural_noise": 0.0, "handle_model": 1.0}
+    )
     env.reset(seed=0, options={"human_params": {"ff_error": (0.0, 0.0), "u_cns": 0.0}})
     err = []
     for _ in range(300):
@@ -103,6 +105,27 @@ def test_arm_inverse_dynamics_matches_pymunk():
         *_, info = env.step(np.zeros(2))
         err.append(info["sensor"]["position"] - info["truth"]["x_d"])
     assert np.sqrt(np.mean(np.sum(np.concatenate(err) ** 2, axis=1))) > 2 * rms
+
+
+def test_unadapted_arm_deviates_like_an_impedance_under_the_handle_load():
+    """Without the handle in its internal model (the default) the arm's impedance must absorb
+    the handle's dynamics: the deviation from x_d is of the order of the quasi-static
+    |M_r ẍ_d + D_r ẋ_d| / k and far larger than for the adapted arm."""
+    rms = {}
+    for handle_model in (0.0, 1.0):
+        env = AdmittanceHandleEnv(
+            human="two_link",
+            preset="low",
+            config={"neural_noise": 0.0, "handle_model": handle_model},
+        )
+        env.reset(seed=0, options={"human_params": {"ff_error": (0.0, 0.0)}})
+        err = []
+        for _ in range(300):
+            *_, info = env.step(np.zeros(2))
+            err.append(info["sensor"]["position"] - info["truth"]["x_d"])
+        rms[handle_model] = np.sqrt(np.mean(np.sum(np.concatenate(err) ** 2, axis=1)))
+    assert rms[0.0] > 5 * rms[1.0]
+    assert 5e-4 < rms[0.0] < 1e-2
 
 
 @pytest.mark.parametrize("human", ["impedance", "two_link"])
