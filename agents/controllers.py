@@ -107,10 +107,11 @@ class AssistGains:
     with ``x_d, v_d, a_d`` the (estimated or true) desired position, velocity and acceleration.
     """
 
-    stiffness: float = 150.0  # N/m, compliant pull toward x_d
+    stiffness: float = 50.0  # N/m, compliant pull toward x_d
     damping: float = 0.0  # Ns/m, on the desired-velocity error
     feedforward: float = 0.8  # [-], fraction of the handle dynamics M_r a_d + D_r v_d compensated
-    velocity_filter: float = 0.03  # s, time constant of the low-pass on estimated derivatives
+    velocity_filter: float = 0.03  # s, low-pass time constant on d(x_d - x)/dt
+    acceleration_filter: float = 0.03  # s, low-pass time constant on the desired acceleration
     lookahead: float = 0.005  # s, the action is held for one agent step: aim at its middle
 
 
@@ -146,8 +147,8 @@ class _AssistController(Controller):
     def __init__(self, handle: HandleModel | None = None, gains: AssistGains | None = None) -> None:
         self.handle = handle or HandleModel()
         self.gains = gains or AssistGains()
-        self._prev_xd: np.ndarray | None = None
-        self._vd: np.ndarray | None = None
+        self._prev_offset: np.ndarray | None = None
+        self._doffset: np.ndarray | None = None
         self._prev_vd: np.ndarray | None = None
         self._ad: np.ndarray | None = None
 
@@ -162,22 +163,32 @@ class _AssistController(Controller):
         )
         return u / h.max_assist_force
 
-    def _differentiate(self, xd: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Low-passed backward differences of ``xd``: estimated desired velocity, acceleration."""
-        n = len(xd)
-        if self._prev_xd is None or self._prev_xd.shape != xd.shape:
-            self._prev_xd = xd.copy()
-            self._vd = np.zeros_like(xd)
-            self._prev_vd = np.zeros_like(xd)
-            self._ad = np.zeros_like(xd)
+    def _differentiate(
+        self, v: np.ndarray, offset: np.ndarray, starts: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Desired velocity ``v + d(offset)/dt`` and acceleration ``d(v_d)/dt`` (low-passed
+        backward differences over agent steps; both derivatives start at 0 on an episode start).
+
+        ``offset`` is ``x_d - x``: differentiating only the small offset and adding the measured
+        handle velocity keeps the lag and the noise of the finite difference off the dominant
+        part of the desired velocity.
+        """
+        n = len(v)
+        if self._prev_offset is None or self._prev_offset.shape != offset.shape:
+            self._prev_offset = offset.copy()
+            self._doffset = np.zeros_like(offset)
+            self._prev_vd = v.copy()
+            self._ad = np.zeros_like(offset)
             starts = np.ones(n, dtype=bool)
-        dt = self.handle.agent_dt
-        alpha = dt / (dt + self.gains.velocity_filter)
-        vd_raw = (xd - self._prev_xd) / dt
-        vd = self._vd + alpha * (vd_raw - self._vd)
-        ad = self._ad + alpha * ((vd - self._prev_vd) / dt - self._ad)
-        vd[starts], ad[starts] = 0.0, 0.0
-        self._prev_xd, self._prev_vd, self._vd, self._ad = xd.copy(), vd.copy(), vd, ad
+        dt, g = self.handle.agent_dt, self.gains
+        alpha = dt / (dt + g.velocity_filter)
+        beta = dt / (dt + g.acceleration_filter)
+        doffset = self._doffset + alpha * ((offset - self._prev_offset) / dt - self._doffset)
+        doffset[starts] = 0.0
+        vd = v + doffset
+        ad = self._ad + beta * ((vd - self._prev_vd) / dt - self._ad)
+        ad[starts] = 0.0
+        self._prev_offset, self._doffset, self._prev_vd, self._ad = offset.copy(), doffset, vd, ad
         return vd, ad
 
 
@@ -185,8 +196,10 @@ class IntentionController(_AssistController):
     """Assistance along the HumanIntention estimate of the desired position.
 
     Needs the HumanIntention observation (14 values): ``x̂_d = x + obs[6:8]``. The desired
-    velocity and acceleration are low-passed finite differences of ``x̂_d`` over agent steps
-    (time constant ``gains.velocity_filter``); the force is the :class:`AssistGains` law.
+    velocity is the measured handle velocity plus the low-passed finite difference of the
+    offset ``x̂_d - x``, the desired acceleration the low-passed difference of that velocity
+    (time constants ``gains.velocity_filter``, ``gains.acceleration_filter``); the force is the
+    :class:`AssistGains` law.
     """
 
     def _act(self, obs: np.ndarray, starts: np.ndarray) -> np.ndarray:
@@ -195,21 +208,26 @@ class IntentionController(_AssistController):
                 "the intention controller needs the HumanIntention observation "
                 f"(at least 8 values), got {obs.shape[1]}"
             )
-        x, v = obs[:, HANDLE_POS], obs[:, HANDLE_VEL]
-        xd = x + obs[:, INTENTION_ERR]
-        vd, ad = self._differentiate(xd, starts)
-        return self._law(x, v, xd, vd, ad)
+        x, v, offset = obs[:, HANDLE_POS], obs[:, HANDLE_VEL], obs[:, INTENTION_ERR]
+        vd, ad = self._differentiate(v, offset, starts)
+        return self._law(x, v, x + offset, vd, ad)
+
+
+#: Oracle defaults: exact derivatives and no estimation noise allow the full feedforward and a
+#: stiffer pull than the intention controller can afford on noisy estimates.
+ORACLE_GAINS = AssistGains(stiffness=150.0, feedforward=1.0)
 
 
 class OracleController(_AssistController):
     """The same law with the simulator's TRUE desired trajectory: the upper bound.
 
     The truth arrives only through :meth:`observe_info` (``info["x_d"]``, ``info["xdot_d"]``,
-    ``info["xddot_d"]``), called by the evaluation loop; works on a single env.
+    ``info["xddot_d"]``), called by the evaluation loop; works on a single env. Default gains:
+    :data:`ORACLE_GAINS`.
     """
 
     def __init__(self, handle: HandleModel | None = None, gains: AssistGains | None = None) -> None:
-        super().__init__(handle, gains)
+        super().__init__(handle, gains or ORACLE_GAINS)
         self._truth: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def observe_info(self, info: dict) -> None:

@@ -170,8 +170,8 @@ def episode_metrics(ep: Episode, env: gym.Env) -> dict[str, float]:
             normal_force=-np.sum(s["force"] * s["normal"], axis=1),
             tangential_speed=np.sum(s["velocity"] * s["tangent"], axis=1),
             in_contact=s["gap"] < 0.0,
-            force_setpoint=float(cfg.get("force_setpoint", 1.0)),
-            speed_setpoint=float(cfg.get("speed_setpoint", 0.0)),
+            force_setpoint=float(cfg.get("force_setpoint", np.nan)),  # NaN: no set point
+            speed_setpoint=float(cfg.get("speed_setpoint", np.nan)),
             episode_return=ret,
             settle_time=SURFACE_SETTLE_TIME,
         )
@@ -264,12 +264,13 @@ def write_outputs(evaluation: Evaluation, out: Path, meta: dict) -> None:
 
 
 def write_video(frames: Sequence[np.ndarray], path: Path, fps: float) -> Path:
-    """Write ``frames`` (uint8 H×W×3) as a GIF (imageio) and return the path."""
-    import imageio.v2 as imageio
+    """Write ``frames`` (uint8 H×W×3) as a looping GIF at ``fps`` (imageio) and return the path."""
+    import imageio.v3 as iio
 
     if not frames or frames[0] is None:
         raise ValueError("no frames to write: the env returned none from render()")
-    imageio.mimsave(path, [np.asarray(f, dtype=np.uint8) for f in frames], duration=1.0 / fps)
+    stack = np.stack([np.asarray(f, dtype=np.uint8) for f in frames])
+    iio.imwrite(path, stack, duration=round(1000.0 / fps), loop=0)  # duration: ms per frame
     return path
 
 

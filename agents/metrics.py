@@ -105,7 +105,8 @@ def surface_metrics(
 ) -> dict[str, float]:
     """SurfaceForce metrics over the steps in contact, from ``settle_time`` (s) after the first
     contact on (the approach and the impact transient are the controller's to choose, the
-    regulation while sliding is what is scored). Errors are NaN if the probe never touched."""
+    regulation while sliding is what is scored). Errors are NaN if the probe never touched
+    or the set point is NaN (SlidingProbe has none)."""
     in_contact = np.asarray(in_contact, dtype=bool)
     scored = np.zeros_like(in_contact)
     if in_contact.any():

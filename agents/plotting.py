@@ -2,7 +2,8 @@
 
 AdmittanceHandle: ``trajectory.png`` (handle path, true desired path, HumanIntention estimate if
 observed), ``forces.png`` (true interaction force and assistive force per axis), and with a
-HumanIntention observation ``estimates.png`` (x̂_d and û_int with ±2σ bands against the truth).
+HumanIntention observation ``estimates.png`` (the intention offset x̂_d - x and û_int with ±2σ
+bands against the truth).
 SurfaceForce/SlidingProbe: ``trajectory.png``, ``forces.png`` (normal force), and with a
 SurfacePerception observation ``estimates.png`` (stiffness and friction with their bounds, normal
 angle, against the truth).
@@ -64,17 +65,17 @@ def plot_handle(ep: Episode, out: Path, max_assist_force: float = 20.0) -> list[
     paths.append(_save(fig, out / "forces.png"))
 
     if has_est:
-        xh, sx = x + obs[:, 6:8], obs[:, 8:10]
+        off, sx = obs[:, 6:8], obs[:, 8:10]
+        true_off = xd - x
         uh, su = obs[:, 10:12], obs[:, 12:14]
         fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
         for k, name in enumerate("xy"):
             a = axes[0, k]
-            a.fill_between(
-                t, xh[:, k] - 2 * sx[:, k], xh[:, k] + 2 * sx[:, k], alpha=0.3, label="±2σ"
-            )
-            a.plot(t, xh[:, k], lw=0.8, label="x̂_d")
-            a.plot(t, xd[:, k], "k--", lw=0.8, label="true x_d")
-            a.set(ylabel=f"{name}_d (m)")
+            lo, hi = (off[:, k] - 2 * sx[:, k]) * 1e3, (off[:, k] + 2 * sx[:, k]) * 1e3
+            a.fill_between(t, lo, hi, alpha=0.3, label="±2σ")
+            a.plot(t, off[:, k] * 1e3, lw=0.8, label="x̂_d - x")
+            a.plot(t, true_off[:, k] * 1e3, "k--", lw=0.8, label="true x_d - x")
+            a.set(ylabel=f"offset {name} (mm)")
             a.legend(fontsize=8, loc="upper right")
             a = axes[1, k]
             a.fill_between(

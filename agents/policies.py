@@ -20,11 +20,13 @@ Wrapper names (``impenv-train --wrappers``): ``intention`` (HumanIntention) and 
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import json
 import pickle
+import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +34,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.controllers import (
+    ORACLE_GAINS,
     AssistGains,
     Controller,
     HandleModel,
@@ -40,6 +43,7 @@ from agents.controllers import (
     PassiveController,
     SurfaceForceController,
     SurfaceForceGains,
+    env_config,
 )
 
 #: Wrapper name -> (module, class).
@@ -51,6 +55,22 @@ SCRIPTED = ("passive", "intention", "oracle", "surface_force")
 ALGOS = ("ppo", "sac")
 CONFIG_NAME = "config.json"
 VECNORM_NAME = "vecnormalize.pkl"
+
+
+def source_digest() -> str:
+    """SHA-256 over the source of the ``impenv`` package (envs, estimators, wrappers).
+
+    Saved with every trained model: a policy is only valid for the observations it was trained
+    on, and the estimator wrappers define those observations.
+    """
+    import impenv
+
+    root = Path(impenv.__file__).parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.relative_to(root).as_posix().encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
 
 
 class PolicyError(ValueError):
@@ -77,12 +97,13 @@ def parse_wrappers(names: Sequence[str], kwargs: Mapping[str, Any] | None = None
     return [{"name": n, "kwargs": dict(kwargs.get(n, {}))} for n in names]
 
 
-def _split_kwargs(cls: type, kwargs: Mapping[str, Any], what: str) -> Any:
-    names = {f.name for f in fields(cls)}
+def _gains(base: Any, kwargs: Mapping[str, Any], what: str) -> Any:
+    """``base`` (a gains dataclass) with ``kwargs`` replaced; unknown names raise."""
+    names = {f.name for f in fields(base)}
     unknown = sorted(set(kwargs) - names)
     if unknown:
         raise PolicyError(f"unknown {what} gain(s) {unknown}; allowed: {sorted(names)}")
-    return cls(**kwargs)
+    return replace(base, **kwargs)
 
 
 class SB3Policy(Controller):
@@ -140,12 +161,32 @@ def load_sb3(path: str, env: gym.Env) -> tuple[SB3Policy, gym.Env]:
             f"model expects observations of shape {model.observation_space.shape}, the wrapped "
             f"env gives {env.observation_space.shape} (trained on {cfg.get('env_id')})"
         )
+    if cfg.get("source_digest") not in (None, source_digest()):
+        warnings.warn(
+            f"impenv's source changed since {model_path} was trained: its observations (env, "
+            "estimator wrappers) may differ from the training ones",
+            stacklevel=2,
+        )
     normalizer = None
     vecnorm = model_path.parent / VECNORM_NAME
     if cfg.get("normalize") and vecnorm.is_file():
         with vecnorm.open("rb") as fh:
             normalizer = pickle.load(fh)
     return SB3Policy(model, normalizer), env
+
+
+def _check_env(spec: str, env: gym.Env) -> None:
+    """Reject a scripted controller on an env whose observation or action it does not fit."""
+    shape = env.observation_space.shape
+    if spec in ("intention", "oracle") and shape != (6,):
+        raise PolicyError(
+            f"policy {spec!r} needs the AdmittanceHandle observation (6 values), got shape {shape}"
+        )
+    if spec == "surface_force" and (shape != (8,) or "target_speed" not in env_config(env)):
+        raise PolicyError(
+            "policy 'surface_force' needs impenv/SurfaceForce-v0 (target-velocity actions), got "
+            f"{env.spec.id if env.spec else type(env.unwrapped).__name__}"
+        )
 
 
 def build_policy(
@@ -156,9 +197,9 @@ def build_policy(
 ) -> tuple[Controller, gym.Env]:
     """Build the policy named by ``spec`` for ``env``; return it and the env it must run on.
 
-    ``policy_kwargs`` override the controller gains (:class:`AssistGains` for intention/oracle,
-    :class:`SurfaceForceGains` for surface_force); ``wrapper_kwargs`` go to the wrapper the
-    policy applies (HumanIntention / SurfacePerception).
+    ``policy_kwargs`` override the controller gains (:class:`AssistGains` for intention,
+    :data:`ORACLE_GAINS` for oracle, :class:`SurfaceForceGains` for surface_force);
+    ``wrapper_kwargs`` go to the wrapper the policy applies (HumanIntention / SurfacePerception).
     """
     policy_kwargs = dict(policy_kwargs or {})
     wrapper_kwargs = dict(wrapper_kwargs or {})
@@ -172,11 +213,12 @@ def build_policy(
         if policy_kwargs or wrapper_kwargs:
             raise PolicyError("the passive policy takes no gains and no wrapper")
         return PassiveController(int(np.prod(env.action_space.shape))), env
+    _check_env(spec, env)
     if spec == "surface_force":
-        gains = _split_kwargs(SurfaceForceGains, policy_kwargs, "surface_force")
+        gains = _gains(SurfaceForceGains(), policy_kwargs, "surface_force")
         env = apply_wrappers(env, [{"name": "perception", "kwargs": wrapper_kwargs}])
         return SurfaceForceController.from_env(env, gains), env
-    gains = _split_kwargs(AssistGains, policy_kwargs, spec)
+    gains = _gains(ORACLE_GAINS if spec == "oracle" else AssistGains(), policy_kwargs, spec)
     handle = HandleModel.from_env(env)
     if spec == "oracle":
         if wrapper_kwargs:

@@ -27,7 +27,14 @@ from typing import Any
 import gymnasium as gym
 
 import impenv
-from agents.policies import ALGOS, CONFIG_NAME, VECNORM_NAME, PolicyError, apply_wrappers
+from agents.policies import (
+    ALGOS,
+    CONFIG_NAME,
+    VECNORM_NAME,
+    PolicyError,
+    apply_wrappers,
+    source_digest,
+)
 from agents.policies import parse_wrappers as _parse_wrappers
 
 #: Per algorithm: SB3 constructor keyword arguments used unless ``--hyperparams`` overrides.
@@ -158,6 +165,7 @@ def train(
         verbose=0,
         **params,
     )
+    digest = source_digest()  # at the start: the code the env workers import
     start = time.perf_counter()
     try:
         model.learn(total_timesteps=timesteps, callback=callbacks, progress_bar=progress_bar)
@@ -180,6 +188,7 @@ def train(
             "hyperparams": params,
             "wall_time_s": round(wall, 1),
             "impenv_version": impenv.__version__,
+            "source_digest": digest,
             "sb3_version": sb3.__version__,
         }
         (out / CONFIG_NAME).write_text(json.dumps(config, indent=2))

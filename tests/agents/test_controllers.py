@@ -50,15 +50,15 @@ def test_intention_recovers_a_constant_desired_velocity():
         stiffness=80.0, damping=0.0, feedforward=1.0, lookahead=0.0, velocity_filter=0.02
     )
     pol = IntentionController(HANDLE, gains)
-    vd, e = np.array([0.04, -0.03]), np.array([0.002, 0.001])
-    for k in range(200):  # x_hat_d = x + e moves at vd; the filter settles in ~0.1 s
-        x = vd * 0.01 * k
-        a, _ = pol.predict(handle_obs(x, vd, e), episode_start=k == 0)
-    expected = (HANDLE.robot_damping * vd + 80.0 * e) / 20.0
+    v, rate, e0 = np.array([0.04, -0.03]), np.array([0.01, 0.02]), np.array([0.002, 0.001])
+    for k in range(200):  # the offset grows at `rate`: desired velocity v + rate, after ~0.1 s
+        e = e0 + rate * 0.01 * k
+        a, _ = pol.predict(handle_obs(v * 0.01 * k, v, e), episode_start=k == 0)
+    expected = (HANDLE.robot_damping * (v + rate) + 80.0 * e) / 20.0
     np.testing.assert_allclose(a, expected, rtol=1e-4, atol=1e-6)
-    # an episode start forgets the motion: the first action has no feedforward
-    a0, _ = pol.predict(handle_obs(np.array([0.1, 0.1]), vd, e), episode_start=True)
-    np.testing.assert_allclose(a0, 80.0 * e / 20.0, rtol=1e-5)
+    # an episode start forgets the offset's motion: the first action has no d(offset)/dt term
+    a0, _ = pol.predict(handle_obs(np.array([0.1, 0.1]), v, e0), episode_start=True)
+    np.testing.assert_allclose(a0, (HANDLE.robot_damping * v + 80.0 * e0) / 20.0, rtol=1e-5)
 
 
 def test_intention_rejects_the_raw_observation():
@@ -94,3 +94,17 @@ def test_effort_ordering_oracle_intention_passive():
     """4 s (400 steps, 40 % of one path repetition) with the impedance human, `low` preset."""
     passive, intention, oracle = (_effort(p) for p in ("passive", "intention", "oracle"))
     assert oracle < intention < passive
+
+
+@pytest.mark.parametrize("surface", ["acrylic", "file", "sponge"])
+@pytest.mark.parametrize("angle", [0.0, 30.0])
+def test_surface_force_regulates_the_normal_force(surface, angle):
+    """The six paper cases, 2.5 s each: RMS normal-force error <= 0.1 N once in contact."""
+    env = gym.make("impenv/SurfaceForce-v0", surface=surface, angle=angle)
+    policy, env = build_policy("surface_force", env)
+    ep = run_episode(env, policy, seed=7, max_steps=250)
+    m = episode_metrics(ep, env)
+    env.close()
+    assert m["contact_fraction"] > 0.8
+    assert m["normal_force_rms_error"] <= 0.1
+    assert abs(m["mean_normal_force"] - 1.0) < 0.05

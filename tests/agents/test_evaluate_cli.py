@@ -66,6 +66,11 @@ def test_oracle_plot_and_video(tmp_path, capsys):
     frames = imageio.mimread(tmp_path / "episode.gif")
     assert len(frames) == 7  # reset frame + every 4th of 24 steps
     assert not np.array_equal(frames[0], frames[-1])
+    from PIL import Image
+
+    with Image.open(tmp_path / "episode.gif") as gif:
+        gif.seek(1)
+        assert gif.info["duration"] == 40  # ms: every 4th 10 ms step, played in real time
 
 
 def test_intention_eval_plots_estimates(tmp_path):
@@ -109,6 +114,12 @@ def test_surface_force_eval(tmp_path, capsys):
     assert (tmp_path / "estimates.png").is_file()
 
 
+def test_sliding_probe_has_no_set_point_errors(tmp_path):
+    assert main(["--env", "impenv/SlidingProbe-v0", "--out", str(tmp_path)]) == 0
+    rec = json.loads((tmp_path / "metrics.json").read_text())["episodes"][0]
+    assert np.isnan(rec["normal_force_rms_error"]) and rec["contact_fraction"] > 0.0
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -120,6 +131,8 @@ def test_surface_force_eval(tmp_path, capsys):
         (["--env-kwargs", '{"human": "robot"}'], "human"),
         (["--policy", "intention", "--policy-kwargs", '{"stifness": 1}'], "stifness"),
         (["--max-steps", "0"], "--max-steps"),
+        (["--env", "impenv/SurfaceForce-v0", "--policy", "intention"], "AdmittanceHandle"),
+        (["--policy", "surface_force"], "SurfaceForce-v0"),
     ],
 )
 def test_bad_input_exits_nonzero_with_one_line(args, message, capsys):

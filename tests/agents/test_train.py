@@ -8,7 +8,7 @@ import pytest
 
 import impenv  # noqa: F401
 from agents import evaluate, train
-from agents.policies import PolicyError, build_policy
+from agents.policies import PolicyError, build_policy, source_digest
 
 
 @pytest.mark.slow
@@ -56,6 +56,7 @@ def test_train_save_reload_evaluate(tmp_path, capsys):
     assert list((out / "tb").rglob("events.out.tfevents.*"))
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["algo"] == "ppo" and cfg["trained_timesteps"] >= 2048
+    assert cfg["source_digest"] == source_digest()
     assert cfg["env_kwargs"] == {"human": "impedance"} and cfg["hyperparams"]["n_steps"] == 512
 
     # reload through the registry: same env stack, deterministic actions inside the space
@@ -66,6 +67,14 @@ def test_train_save_reload_evaluate(tmp_path, capsys):
     a2, _ = policy.predict(obs)
     np.testing.assert_array_equal(a1, a2)
     assert env.action_space.contains(np.asarray(a1, dtype=np.float32))
+
+    # a model trained on other impenv source (other observations) loads with a warning
+    cfg["source_digest"] = "0" * 64
+    (out / "config.json").write_text(json.dumps(cfg))
+    with pytest.warns(UserWarning, match="source changed"):
+        build_policy(f"sb3:{out}", gym.make("impenv/AdmittanceHandle-v0", human="impedance"))
+    cfg["source_digest"] = source_digest()
+    (out / "config.json").write_text(json.dumps(cfg))
 
     capsys.readouterr()
     rc = evaluate.main(
