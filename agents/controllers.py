@@ -41,12 +41,9 @@ PERC_VALID = 15  # estimate valid flag (0/1)
 
 
 def env_config(env: Any) -> dict:
-    """The configuration dict of ``env``'s base env (``config``, or ``cfg``), else ``{}``."""
+    """The configuration dict of ``env``'s base env (its ``config`` attribute), else ``{}``."""
     base = getattr(env, "unwrapped", env)
-    cfg = getattr(base, "config", None)
-    if cfg is None:
-        cfg = getattr(base, "cfg", None)
-    return dict(cfg or {})
+    return dict(getattr(base, "config", None) or {})
 
 
 def _as_batch(obs: Any) -> tuple[np.ndarray, bool]:

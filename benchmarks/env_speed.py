@@ -53,8 +53,8 @@ ROWS = [
 def agent_dt(env: gym.Env) -> float:
     """Simulated seconds per env step."""
     base = env.unwrapped
-    if hasattr(base, "cfg") and "agent_dt" in base.cfg:
-        return float(base.cfg["agent_dt"])
+    if "agent_dt" in getattr(base, "config", {}):
+        return float(base.config["agent_dt"])
     if hasattr(base, "dt"):
         return float(base.dt)
     return 1.0 / float(base.metadata["render_fps"])

@@ -151,7 +151,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         if isinstance(path, str):
             require_choice("path", path, PATH_NAMES)
         cfg = merge_config(self.default_config(), config)
-        self.cfg = cfg
+        self.config = cfg
         self._validate(cfg)
         self.render_mode = render_mode
         self.human_name = human
@@ -255,10 +255,10 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
 
     def _check_reach(self) -> None:
         l1, l2 = ARM_LENGTHS
-        dist = np.linalg.norm(self.path.outline(2000) - np.asarray(self.cfg["shoulder"]), axis=1)
+        dist = np.linalg.norm(self.path.outline(2000) - np.asarray(self.config["shoulder"]), axis=1)
         if dist.max() >= 0.98 * (l1 + l2) or dist.min() <= 1.2 * abs(l1 - l2):
             raise ValueError(
-                f"shoulder {self.cfg['shoulder']!r}: the two-link arm cannot reach the whole "
+                f"shoulder {self.config['shoulder']!r}: the two-link arm cannot reach the whole "
                 f"path comfortably (hand distance {dist.min():.3f}..{dist.max():.3f} m, "
                 f"allowed ({1.2 * abs(l1 - l2):.3f}, {0.98 * (l1 + l2):.3f}) m)"
             )
@@ -291,7 +291,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         self._action = np.zeros(2)
         rx, ry, rvx, rvy = float(x0[0]), float(x0[1]), float(v0[0]), float(v0[1])
         hx, hy, hvx, hvy = self.human.hand_state()
-        kg, dg = self.cfg["grasp_stiffness"], self.cfg["grasp_damping"]
+        kg, dg = self.config["grasp_stiffness"], self.config["grasp_damping"]
         fcx = kg * (hx - rx) + dg * (hvx - rvx)
         fcy = kg * (hy - ry) + dg * (hvy - rvy)
         self._state = (rx, ry, rvx, rvy, fcx, fcy)
@@ -299,7 +299,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         sample = np.array(
             [[rx, ry, rvx, rvy, (fcx - d[0] * rvx) / m[0], (fcy - d[1] * rvy) / m[1], fcx, fcy]]
         )
-        noise = self.np_random.normal(0.0, self.cfg["force_noise_std"], size=(1, 2))
+        noise = self.np_random.normal(0.0, self.config["force_noise_std"], size=(1, 2))
         obs, _, info = self._finish(sample, noise, np.zeros(1), x0[None], v0[None], a0[None])
         if self.render_mode == "human":
             self.render()
@@ -310,7 +310,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
             raise RuntimeError("call reset() before step()")
         a = check_action(action, (2,))
         self._action = a
-        u = a * self.cfg["max_assist_force"]
+        u = a * self.config["max_assist_force"]
         self._u = u
         n, dt = self._n_sub, self._dt
         times = (self._k + self._sub) * dt
@@ -320,7 +320,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         human.prepare(xd[:n], vd[:n], ad[:n], rnd[:, :2])
 
         space, handle = self._space, self._handle
-        kg, dg, w = self.cfg["grasp_stiffness"], self.cfg["grasp_damping"], self._w
+        kg, dg, w = self.config["grasp_stiffness"], self.config["grasp_damping"], self._w
         mx, my = float(self._m[0]), float(self._m[1])
         dx, dy = float(self._d[0]), float(self._d[1])
         yscale = mx / my  # the body has mass m_x; y forces are scaled to give a_y = F_y / m_y
@@ -357,7 +357,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         self._state = (rx, ry, rvx, rvy, fcx, fcy)
         self._k += n
         samples = np.array(rows)
-        noise = rnd[:, 2:] * self.cfg["force_noise_std"]
+        noise = rnd[:, 2:] * self.config["force_noise_std"]
         obs, reward, info = self._finish(samples, noise, times[1:], xd[1:], vd[1:], ad[1:])
         if self.render_mode == "human":
             self.render()
@@ -376,7 +376,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         force_true = samples[:, 6:8]
         force = force_true + noise
         pos = samples[:, 0:2]
-        cfg = self.cfg
+        cfg = self.config
         n = len(samples)
         effort = cfg["w_effort"] * float((force_true * force_true).sum()) / n
         dev = pos - xd
@@ -420,7 +420,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         w = self._w + 0.01
         x0, x1, y0, y1 = -w, w, -w, w
         if self.human_name == "two_link":
-            sx, sy = (float(v) for v in self.cfg["shoulder"])
+            sx, sy = (float(v) for v in self.config["shoulder"])
             q1, _ = self.human.inverse_kinematics(self.path.outline(200))
             ex = sx + ARM_LENGTHS[0] * np.cos(q1)
             ey = sy + ARM_LENGTHS[0] * np.sin(q1)
@@ -535,7 +535,7 @@ def perturbation_test(
     for perturbed in (False, True):
         env = AdmittanceHandleEnv(human=human, preset=preset, config=cfg)
         _, info = env.reset(seed=seed, options={"human_params": params})
-        scale = force_amplitude / env.cfg["max_assist_force"]
+        scale = force_amplitude / env.config["max_assist_force"]
         keys = ("position", "velocity", "acceleration", "force")
         rec: dict[str, list] = {k: [] for k in keys}
         for i in range(n_steps):
