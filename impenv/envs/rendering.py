@@ -41,7 +41,6 @@ class Canvas:
         self.bounds = bounds
         self.size = size
         self.fps = fps
-        pygame.init()
         if render_mode == "human":
             pygame.display.init()
             pygame.display.set_caption(title)
