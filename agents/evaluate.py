@@ -30,7 +30,7 @@ import numpy as np
 import impenv  # noqa: F401  (registers the environments)
 from agents import metrics as M
 from agents.controllers import env_config
-from agents.policies import build_policy
+from agents.policies import build_policy, json_object_arg
 
 #: SurfaceForce scoring starts this long after the first true contact (s): the approach and the
 #: force build-up are transients; the regulation while sliding is what is scored.
@@ -274,18 +274,6 @@ def write_video(frames: Sequence[np.ndarray], path: Path, fps: float) -> Path:
     return path
 
 
-def _json_arg(text: str | None, name: str) -> dict:
-    if text is None:
-        return {}
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{name} is not valid JSON ({exc.msg} at position {exc.pos})") from None
-    if not isinstance(value, dict):
-        raise ValueError(f"{name} must be a JSON object, got {type(value).__name__}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The ``impenv-eval`` argument parser."""
     p = argparse.ArgumentParser(
@@ -317,9 +305,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.max_steps is not None and args.max_steps < 1:
             raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
-        env_kwargs = _json_arg(args.env_kwargs, "--env-kwargs")
-        policy_kwargs = _json_arg(args.policy_kwargs, "--policy-kwargs")
-        wrapper_kwargs = _json_arg(args.wrapper_kwargs, "--wrapper-kwargs")
+        env_kwargs = json_object_arg(args.env_kwargs, "--env-kwargs")
+        policy_kwargs = json_object_arg(args.policy_kwargs, "--policy-kwargs")
+        wrapper_kwargs = json_object_arg(args.wrapper_kwargs, "--wrapper-kwargs")
         evaluation = evaluate(
             args.env,
             args.policy,

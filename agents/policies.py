@@ -73,6 +73,20 @@ def source_digest() -> str:
     return h.hexdigest()
 
 
+def json_object_arg(text: str | None, name: str) -> dict:
+    """Parse a CLI argument that holds a JSON object (``None`` gives ``{}``); ``ValueError``
+    naming the option otherwise."""
+    if text is None:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{name} is not valid JSON ({exc.msg} at position {exc.pos})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{name} must be a JSON object, got {type(value).__name__}")
+    return value
+
+
 class PolicyError(ValueError):
     """A policy spec that cannot be built (unknown name, missing model, bad configuration)."""
 

@@ -33,6 +33,7 @@ from agents.policies import (
     VECNORM_NAME,
     PolicyError,
     apply_wrappers,
+    json_object_arg,
     source_digest,
 )
 from agents.policies import parse_wrappers as _parse_wrappers
@@ -77,18 +78,6 @@ def make_env(
     if max_episode_steps is not None:
         kwargs["max_episode_steps"] = max_episode_steps
     return Monitor(apply_wrappers(gym.make(env_id, **kwargs), wrappers))
-
-
-def _json_arg(text: str | None, name: str) -> dict:
-    if text is None:
-        return {}
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{name} is not valid JSON ({exc.msg} at position {exc.pos})") from None
-    if not isinstance(value, dict):
-        raise ValueError(f"{name} must be a JSON object, got {type(value).__name__}")
-    return value
 
 
 def train(
@@ -226,7 +215,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         wrappers = _parse_wrappers(
-            args.wrappers, _json_arg(args.wrapper_kwargs, "--wrapper-kwargs")
+            args.wrappers, json_object_arg(args.wrapper_kwargs, "--wrapper-kwargs")
         )
         path = train(
             args.env,
@@ -235,9 +224,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.out,
             seed=args.seed,
             n_envs=args.n_envs,
-            env_kwargs=_json_arg(args.env_kwargs, "--env-kwargs"),
+            env_kwargs=json_object_arg(args.env_kwargs, "--env-kwargs"),
             wrappers=wrappers,
-            hyperparams=_json_arg(args.hyperparams, "--hyperparams"),
+            hyperparams=json_object_arg(args.hyperparams, "--hyperparams"),
             normalize=not args.no_normalize,
             eval_freq=args.eval_freq,
             eval_episodes=args.eval_episodes,

@@ -31,6 +31,8 @@ from typing import Any
 import numpy as np
 import pymunk
 
+from impenv.envs.config import require_nonnegative, require_positive
+
 # Table I of Medina et al.: average hand damping (Ns/m) and stiffness (N/m), (x, y).
 TABLE_I = {
     "high": {"damping": (48.07, 60.29), "stiffness": (576.8, 723.5)},
@@ -82,6 +84,13 @@ def _check_keys(given: dict[str, Any], allowed: tuple[str, ...]) -> None:
         raise ValueError(f"unknown human_params key(s) {unknown}; allowed keys are {list(allowed)}")
 
 
+def _check_common_params(p: dict[str, Any]) -> None:
+    """Validate the parameters both humans share: ``ff_error`` (2,) finite, ``noise`` >= 0."""
+    if not np.all(np.isfinite(p["ff_error"])):
+        raise ValueError(f"human_params['ff_error'] must be finite, got {p['ff_error']}")
+    require_nonnegative("human_params['noise']", p["noise"])
+
+
 class _NoiseFilter:
     """Unit-variance first-order low-pass Gaussian noise, advanced one physics step at a time."""
 
@@ -126,12 +135,8 @@ class ImpedanceHuman:
                 else np.broadcast_to(np.asarray(val, dtype=float), (2,)).copy()
             )
         for key in ("mass", "damping", "stiffness"):
-            if not np.all(np.isfinite(p[key])) or np.any(p[key] <= 0):
-                raise ValueError(f"human_params[{key!r}] must be finite and > 0, got {p[key]}")
-        if not np.all(np.isfinite(p["ff_error"])):
-            raise ValueError("human_params['ff_error'] must be finite")
-        if not (math.isfinite(p["noise"]) and p["noise"] >= 0):
-            raise ValueError("human_params['noise'] must be finite and >= 0")
+            require_positive(f"human_params[{key!r}]", p[key])
+        _check_common_params(p)
         return p
 
     def build(
@@ -241,12 +246,8 @@ class TwoLinkArmHuman:
                 if key == "ff_error"
                 else float(val)
             )
-        if not (math.isfinite(p["u_cns"]) and p["u_cns"] >= 0):
-            raise ValueError(f"human_params['u_cns'] must be finite and >= 0, got {p['u_cns']}")
-        if not np.all(np.isfinite(p["ff_error"])):
-            raise ValueError("human_params['ff_error'] must be finite")
-        if not (math.isfinite(p["noise"]) and p["noise"] >= 0):
-            raise ValueError("human_params['noise'] must be finite and >= 0")
+        require_nonnegative("human_params['u_cns']", p["u_cns"])
+        _check_common_params(p)
         return p
 
     # --- kinematics (vectorised over leading axes) -------------------------------------------
