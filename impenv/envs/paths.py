@@ -31,8 +31,20 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from impenv.envs.config import require_nonnegative, require_positive
+
 PAPER_RADIUS = 0.04  # m, radius of the central circle and of the four arcs
 PAPER_RATE = 2.618  # rad/s, angular rate of the traversal along every arc
+
+
+def _as_points(points: np.ndarray, name: str) -> np.ndarray:
+    """``points`` as a finite float64 (N >= 3, 2) array (m), else ``ValueError`` naming it."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 3:
+        raise ValueError(f"{name} must have shape (N >= 3, 2), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError(f"{name} must be finite")
+    return pts
 
 
 class PeriodicPath:
@@ -61,15 +73,9 @@ class PeriodicPath:
         name: str = "path",
         n_table: int = 4096,
     ) -> None:
-        pts = np.asarray(points, dtype=np.float64)
-        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 3:
-            raise ValueError(f"path points must have shape (N >= 3, 2), got {pts.shape}")
-        if not np.all(np.isfinite(pts)):
-            raise ValueError("path points must be finite")
-        if not (np.isfinite(duration) and duration > 0):
-            raise ValueError(f"path duration must be finite and > 0, got {duration!r}")
-        if not (np.isfinite(smoothing) and smoothing >= 0):
-            raise ValueError(f"path smoothing must be finite and >= 0, got {smoothing!r}")
+        pts = _as_points(points, "path points")
+        require_positive("path duration", duration)
+        require_nonnegative("path smoothing", smoothing)
         self.name = name
         self.duration = float(duration)
         closed = np.vstack([pts, pts[:1]])
@@ -217,13 +223,8 @@ def waypoint_path(waypoints: np.ndarray, speed: float = 0.1) -> PeriodicPath:
     position, velocity and acceleration are continuous; a 1 mm arc-length smoothing removes the
     resampling's high-frequency content.
     """
-    wp = np.asarray(waypoints, dtype=np.float64)
-    if wp.ndim != 2 or wp.shape[1] != 2 or wp.shape[0] < 3:
-        raise ValueError(f"path waypoints must have shape (N >= 3, 2), got {wp.shape}")
-    if not np.all(np.isfinite(wp)):
-        raise ValueError("path waypoints must be finite")
-    if not (np.isfinite(speed) and speed > 0):
-        raise ValueError(f"waypoint_speed must be finite and > 0, got {speed!r}")
+    wp = _as_points(waypoints, "path waypoints")
+    require_positive("waypoint_speed", speed)
     closed = np.vstack([wp, wp[:1]])
     chord = np.linalg.norm(np.diff(closed, axis=0), axis=1)
     if np.any(chord <= 1e-9):
