@@ -19,6 +19,19 @@ This detector is designed here and uses the data alone:
    a-priori residual of an unfitted model is meaningless). The caller resets it after an
    alarm and holds it off while the filtered impact transient passes.
 
+5. A complementary force-level test runs in :class:`.perception.ImpedancePerception` (its
+   parameters are here): with u the unit compressive direction of the current contact (the
+   force at the contact alarm, then the segment's mean force every 16 samples), a contact ends
+   when u·f stays below ``release_force`` for ``release_samples`` samples (a soft lift-off
+   where the force fades out; also a rigid bounce, whose filtered impulse returns to zero
+   within the hold-off). During the bounce window after a separation (hold-off plus arming,
+   when the CUSUM is blind), once u·f has fallen below ``release_force``, a re-contact is
+   reported when u·f exceeds max(contact_force, ``recontact_margin`` · ring · peak), ring
+   being the sensor filter's ring ratio and peak the largest u·f of the closed contact, so
+   the filter's ringing is never taken for a contact. A CUSUM contact alarm rejected because
+   the force was still below contact_force is confirmed if the force exceeds it within
+   ``arm_samples`` samples (slow, soft touchdowns).
+
 An alarm is labelled "contact" when the measured force is larger than the predicted one
 (|y| > |ŷ|) and "separation" otherwise. No np.linalg call: the inverse is propagated with
 Sherman-Morrison rank-one updates (re-symmetrised every 16 samples, re-initialised if round-off
@@ -51,6 +64,12 @@ class DetectorConfig:
         p_cap: trace of P above which forgetting is suspended (anti wind-up).
         variance_forgetting: per-sample forgetting of the residual variance average.
         clip: cap of one sample's contribution to σ̂², in units of the current σ̂².
+        release_force: N; a contact ends (force test) when the compressive force along the
+            contact direction stays below this level for ``release_samples`` samples.
+        release_samples: persistence of the release condition (samples).
+        recontact_margin: a re-contact within the bounce window needs the compressive force
+            above ``recontact_margin`` × (filter ring ratio) × (peak force of the closed
+            contact), and above the estimator's ``contact_force``.
     """
 
     halving_distance: float = 1e-2
@@ -62,6 +81,9 @@ class DetectorConfig:
     p_cap: float = 1e6
     variance_forgetting: float = 0.99
     clip: float = 9.0
+    release_force: float = 0.02
+    release_samples: int = 5
+    recontact_margin: float = 2.0
 
 
 class DiscontinuityDetector:

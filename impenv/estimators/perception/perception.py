@@ -18,7 +18,15 @@ Per sample (:meth:`ImpedancePerception.update`, no np.linalg call):
    reset, the event is recorded, and no sample is accumulated during ``holdoff`` seconds (the
    filtered impact transient). Alarms that are physically impossible (two contacts or two
    separations in a row, a contact without a force above ``contact_force``) only restart the
-   detector's model.
+   detector's model (a weak contact alarm is accepted if the force exceeds ``contact_force``
+   within the arming time);
+5. the force-level test of :mod:`.detector` (item 5 there), from the smoothed force
+   y_k = (f_k + 2 f_k-1 + f_k-2)/4 alone, runs even during the hold-off: a lift-off is
+   reported when the compressive force along the contact direction has stayed at the noise
+   level (``release_force``) for ``release_samples`` samples, which also covers the filter's
+   ≈ 8 ms delay; a rigid bounce (separation and re-contact 20-40 ms after touchdown, inside
+   the hold-off) is reported as a separation and a contact. Either test may report an event
+   first; the other's later alarm is then rejected (two of a kind in a row).
 
 :meth:`ImpedancePerception.surface` solves the sums (Θ̂, K̂, B̂, M̂, ĉ, S, P, Π) and runs the
 section III search. Its ``in_contact`` is the paper's gate k̂ᵀΠ_c⁻¹k̂ > 1 (Π_c = c Π, c the
@@ -65,15 +73,23 @@ from impenv.estimators.perception.surface import SurfaceEstimate, search_surface
 _RECENTRE_LIMIT = 20.0  # |p̄ − p_ref| / ℓ beyond which p_ref is moved (20 mm)
 
 
-def _filtered_noise_correlation(order: int, cutoff: float, dt: float) -> tuple[float, float]:
+def _filtered_noise_correlation(order: int, cutoff: float, dt: float) -> tuple[float, float, float]:
     """Integrated autocorrelation time (samples, >= 1) of white noise through a digital
-    Butterworth low-pass, (Σh)² / Σh², and its DC group delay Σ k h_k / Σ h_k (samples);
-    h is the impulse response (long enough to decay)."""
+    Butterworth low-pass, (Σh)² / Σh², its DC group delay Σ k h_k / Σ h_k (samples), and its
+    ring ratio: the largest |h_k| after the first negative lobe of h, over max h (how far a
+    filtered impact pulse or force step rings back); h is the impulse response."""
     sos = signal.butter(order, cutoff, fs=1.0 / dt, output="sos")
     impulse = np.zeros(max(int(40.0 / (cutoff * dt)), 256))
     impulse[0] = 1.0
     h = signal.sosfilt(sos, impulse)
-    return max(1.0, float(np.sum(h) ** 2 / np.sum(h * h))), float(np.arange(h.size) @ h / h.sum())
+    neg = np.flatnonzero(h < 0.0)
+    ring = 0.0
+    if neg.size:  # end of the first negative lobe: the next non-negative sample after it
+        after = np.flatnonzero(h[neg[0] :] >= 0.0)
+        if after.size:
+            ring = float(np.max(np.abs(h[neg[0] + after[0] :])) / np.max(h))
+    corr = max(1.0, float(np.sum(h) ** 2 / np.sum(h * h)))
+    return corr, float(np.arange(h.size) @ h / h.sum()), ring
 
 
 @dataclass(frozen=True)
@@ -168,13 +184,16 @@ class ImpedancePerception:
         self.dof_correction = bool(dof_correction)
         self.correlation = 1.0
         self._lag = 0.0  # s, group delay of the sensor filter
+        self._ring = 0.0  # ring ratio of the sensor filter's impulse response
         if filter_cutoff is not None:
             fc = _check_positive("filter_cutoff", filter_cutoff)
             if int(filter_order) != filter_order or filter_order < 1:
                 raise ValueError(f"filter_order must be an integer >= 1, got {filter_order!r}")
             if not fc < 0.5 / self.dt:
                 raise ValueError(f"filter_cutoff must be below 1 / (2 dt), got {filter_cutoff!r}")
-            self.correlation, delay = _filtered_noise_correlation(int(filter_order), fc, self.dt)
+            self.correlation, delay, self._ring = _filtered_noise_correlation(
+                int(filter_order), fc, self.dt
+            )
             self._lag = delay * self.dt
         self.detector_config = detector if detector is not None else DetectorConfig()
         d = self.dim
@@ -195,6 +214,15 @@ class ImpedancePerception:
         _check_positive("detector.halving_time", self.detector_config.halving_time)
         self._det_time_decay = self.dt / self.detector_config.halving_time
         self._det_halving_distance = self.detector_config.halving_distance
+        _check_nonnegative("detector.release_force", self.detector_config.release_force)
+        _check_nonnegative("detector.recontact_margin", self.detector_config.recontact_margin)
+        if int(self.detector_config.release_samples) < 1:
+            raise ValueError(
+                "detector.release_samples must be an integer >= 1, "
+                f"got {self.detector_config.release_samples!r}"
+            )
+        self._release_samples = int(self.detector_config.release_samples)
+        self._bounce_samples = self._holdoff_samples + int(self.detector_config.arm_samples)
         self._detector = DiscontinuityDetector(self.m, d, self.noise_floor, self.detector_config)
         self.reset()
 
@@ -216,6 +244,16 @@ class ImpedancePerception:
         self._fresh_segment = True
         self.events: list[DetectedEvent] = []
         self._detector.reset()
+        # force test state: contact state (NO_EVENT until the first event), compressive
+        # direction u (unit), peak of u·f in the current contact, release counter, bounce window
+        self._state = NO_EVENT
+        self._u = np.zeros(d)
+        self._peak = 0.0
+        self._below = 0
+        self._bounce_until = -1
+        self._released = False
+        self._pending_until = -1  # a contact alarm awaits force confirmation until this sample
+        self._recontact_force = math.inf
 
     @property
     def n_samples(self) -> int:
@@ -275,13 +313,21 @@ class ImpedancePerception:
         if self._nhist < 2:
             self._nhist = 2
             return NO_EVENT
+        zx = self._map @ h.ravel()
+        y = zx[self.m : self._mz]  # (f_k + 2 f_k-1 + f_k-2) / 4, N (no offset on y)
+        if self.detect:
+            if self._k < self._pending_until and float(y @ y) > self.contact_force**2:
+                return self._accept(CONTACT, y)  # a weak contact alarm, now confirmed
+            if self._state != NO_EVENT:
+                event = self._force_test(y)
+                if event != NO_EVENT:
+                    return event
         if self._k < self._holdoff_until:
             return NO_EVENT
         if self._fresh_segment:
             self._fresh_segment = False
             pv = h[:, :d] + h[:, 2 * d :]
             self._set_reference(0.25 * pv[0] + 0.5 * pv[1] + 0.25 * pv[2])
-        zx = self._map @ h.ravel()
         zx[: self._mz] += self._offset
         z = zx[: self._mz]
         self._z = z
@@ -304,6 +350,11 @@ class ImpedancePerception:
         g *= lam
         _dger(1.0, z, z, a=g, overwrite_a=1)
         self._segment_samples += 1
+        if (self._segment_samples & 15) == 0 and self._state == CONTACT:
+            fm = g[0, self.m :]  # contact direction u follows the segment's mean force
+            nf = math.sqrt(float(fm @ fm))
+            if nf > 0.0:
+                self._u = fm * (1.0 / nf)
         if (self._segment_samples & 15) == 0 and np.max(np.abs(z[1 : 1 + d])) > _RECENTRE_LIMIT:
             shift = z[1 : 1 + d] * LENGTH_SCALE
             recentre(g, d, shift)
@@ -339,14 +390,64 @@ class ImpedancePerception:
         else:
             ok = f_mean is not None and float(f_mean @ f_mean) > cf2
         if not ok or (self.events and self.events[-1].kind == kind):
+            if event == CONTACT and not (self.events and self.events[-1].kind == kind):
+                # the model changed but the force is still weak (a soft, slow touchdown):
+                # accept the contact if the force exceeds contact_force within the arming time
+                self._pending_until = self._k + self.detector_config.arm_samples + 1
             self._detector.reset()
             return NO_EVENT
-        self.events.append(DetectedEvent(self.time, kind))
+        return self._accept(event, y_now)
+
+    def _force_test(self, y: np.ndarray) -> int:
+        """Force-level test, complementary to the CUSUM (see the module docstring).
+
+        In contact: a separation when u·y (the compressive force along the contact direction
+        u) stays below ``release_force`` for ``release_samples`` samples. Within the bounce
+        window after a separation (while the CUSUM is held off or arming): a contact when u·y
+        exceeds the re-contact level (above the filter's ringing of the closed contact).
+        """
+        fn = float(self._u @ y)
+        if self._state == CONTACT:
+            if fn > self._peak:
+                self._peak = fn
+            if fn < self.detector_config.release_force:
+                self._below += 1
+                if self._below >= self._release_samples:
+                    return self._accept(SEPARATION, y)
+            else:
+                self._below = 0
+        elif self._k < self._bounce_until:
+            if fn < self.detector_config.release_force:
+                self._released = True  # the force has vanished since the separation
+            elif self._released and fn > self._recontact_force:
+                return self._accept(CONTACT, y)
+        return NO_EVENT
+
+    def _accept(self, event: int, y: np.ndarray) -> int:
+        """Record an event at the current sample, reset the sums, hold off, set the state."""
+        self.events.append(
+            DetectedEvent(self.time, "contact" if event == CONTACT else "separation")
+        )
         self._g[...] = 0.0
         self._segment_samples = 0
         self._holdoff_until = self._k + self._holdoff_samples + 1
         self._fresh_segment = True
         self._detector.reset()
+        self._pending_until = -1
+        # re-contact is armed once the force has vanished (at once for a force-test release)
+        self._released = float(self._u @ y) < self.detector_config.release_force
+        self._state = event
+        self._below = 0
+        if event == CONTACT:
+            ny = math.sqrt(float(y @ y))
+            self._u = y * (1.0 / ny)  # ny > contact_force >= 0 (checked by the caller)
+            self._peak = ny
+        else:
+            self._bounce_until = self._k + self._bounce_samples + 1
+            cfg = self.detector_config
+            self._recontact_force = max(
+                self.contact_force, cfg.recontact_margin * self._ring * self._peak
+            )
         return event
 
     # ---------------------------------------------------------------- outputs
