@@ -11,7 +11,11 @@ human only), sensor samples at 1 kHz, the estimator inputs stated per table. Tab
 2. Table II — local sparse GPs (5 × 5 models × 81 inducing inputs), θ = [x, ẋ], 10 repetitions of
    the flower path: (A) online, each sample predicted before it is absorbed; (B) updated during
    the first repetition only, scored on repetitions 2–10. Priors within ±20 % of the truth
-   (μ_m ×1.2, μ_d ×0.8, μ_k ×1.2). Naive hyperparameters learned on the first repetition.
+   (μ_m ×1.2, μ_d ×0.8, μ_k ×1.2), the truth being the episode mean of the human's full (2, 2)
+   Cartesian impedance (diagonal for the impedance human; ``J⁻ᵀ X J⁻¹`` for the two-link arm,
+   read from the env's arm since ``info["human_*"]`` carries only the diagonals). For the arm
+   the paper's diagonal model with the truth's diagonals is also reported ("diag").
+   Naive hyperparameters learned on the first repetition.
 3. Transfer — trained on a D_r = 6 Ns/m episode, tested on a D_r = 4 Ns/m episode of the same
    human: θ = t with a constant prior (exact), the state-θ sparse model, and the naive GP.
 4. Intention — x_d RMSE vs the trivial x̂_d = x and 2σ coverage (Table II runs), with given
@@ -64,9 +68,29 @@ class Episode:
     u: np.ndarray
     xd: np.ndarray
     phase: np.ndarray
-    mass: np.ndarray  # (2,) episode means of the human's hand impedance (truth)
+    mass: np.ndarray  # (2, 2) episode means of the human's Cartesian hand impedance (truth)
     damping: np.ndarray
     stiffness: np.ndarray
+
+    def diagonal(self, name: str) -> np.ndarray:
+        """(2,) diagonal of a truth matrix: what ``info["human_<name>"]`` reports."""
+        return np.diag(getattr(self, name)).copy()
+
+
+def cartesian_impedance(human) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Full (2, 2) Cartesian mass, damping, stiffness of the env's human right now (truth).
+
+    ``info["human_*"]`` gives only the diagonals; the two-link arm's ``J⁻ᵀ X J⁻¹`` (X = M_q,
+    D_q, K_q) is strongly coupled (off-diagonal stiffness ≈ −0.45 of the diagonal on the paper
+    path), so a diagonal prior misdescribes it whatever its values.
+    """
+    if human.kind != "two_link":
+        return tuple(np.diag(v) for v in human.impedance())
+    q1, q2, _, _ = human.joint_state()
+    jinv = np.linalg.inv(human.jacobian(np.array(q1), np.array(q2)))
+    return tuple(
+        jinv.T @ x @ jinv for x in (human.mass_matrix(np.array(q2)), human.dq_gain, human.kq)
+    )
 
 
 def run_episode(human, preset, path, reps, robot_damping=6.0, seed=0) -> Episode:
@@ -77,7 +101,7 @@ def run_episode(human, preset, path, reps, robot_damping=6.0, seed=0) -> Episode
         config={"robot_damping": (robot_damping, robot_damping)},
     )
     _, info = env.reset(seed=seed)
-    n_steps = round(reps * info["path_duration"] / env.cfg["agent_dt"])
+    n_steps = round(reps * info["path_duration"] / env.default_config()["agent_dt"])
     rows, imp = [], []
 
     def grab(info):
@@ -93,19 +117,18 @@ def run_episode(human, preset, path, reps, robot_damping=6.0, seed=0) -> Episode
     for _ in range(n_steps):
         _, _, _, _, info = env.step(zero)
         grab(info)
-        imp.append((info["human_mass"], info["human_damping"], info["human_stiffness"]))
+        imp.append(cartesian_impedance(env.unwrapped.human))
     cols = [np.concatenate(c) for c in zip(*rows, strict=True)]
     m, d, k = (np.mean([i[j] for i in imp], axis=0) for j in range(3))
     env.close()
     return Episode(*cols, mass=m, damping=d, stiffness=k)
 
 
-def priors(ep: Episode, factors=PRIOR_FACTORS) -> dict[str, np.ndarray]:
-    return {
-        "mu_m": factors["mu_m"] * ep.mass,
-        "mu_d": factors["mu_d"] * ep.damping,
-        "mu_k": factors["mu_k"] * ep.stiffness,
-    }
+def priors(ep: Episode, coupled: bool = True, factors=PRIOR_FACTORS) -> dict[str, np.ndarray]:
+    """Truth x factors: (2, 2) matrices (``coupled``) or their diagonals (the paper's model)."""
+    get = (lambda n: getattr(ep, n)) if coupled else ep.diagonal
+    names = {"mu_m": "mass", "mu_d": "damping", "mu_k": "stiffness"}
+    return {mu: factors[mu] * get(name) for mu, name in names.items()}
 
 
 def inputs(ep: Episode, idx) -> GPInputs:
@@ -186,9 +209,9 @@ def fig3(episodes: dict, quick: bool) -> None:
             grid_l.append(rl)
         hdr = ["mu_k \\ mu_d", *[f"{d:g}" for d in mu_ds]]
         table(
-            f"Fig. 3 ({human}/{preset}, truth k={np.round(ep.stiffness, 1)}, "
-            f"d={np.round(ep.damping, 1)}): SMSE of the impedance GP; naive GP SMSE = "
-            f"{s_naive:.4f}",
+            f"Fig. 3 ({human}/{preset}, truth k={np.round(ep.diagonal('stiffness'), 1)} "
+            f"(k_xy {ep.stiffness[0, 1]:.1f}), d={np.round(ep.diagonal('damping'), 1)}): "
+            f"SMSE of the impedance GP; naive GP SMSE = {s_naive:.4f}",
             hdr,
             [[f"{k:g}", *map(lambda v: f"{v:.4f}", r)] for k, r in zip(mu_ks, grid_s, strict=True)],
         )
@@ -208,8 +231,11 @@ def table2(episodes: dict, stride: int) -> dict:
         rep1 = idx[ep.phase[idx] < 1.0]
         later = idx[ep.phase[idx] >= 1.0]
         res = {}
-        for model in ("impedance", "naive"):
-            kw = priors(ep) if model == "impedance" else {}
+        coupled = bool(np.any(ep.stiffness[0, 1] != 0))
+        variants = {"impedance": ("impedance", priors(ep)), "naive": ("naive", {})}
+        if coupled:  # the paper's diagonal model with the truth's diagonals, for comparison
+            variants["impedance-diag"] = ("impedance", priors(ep, coupled=False))
+        for name, (model, kw) in variants.items():
             est = IntentionEstimator(model=model, **kw)
             if model == "naive":  # hyperparameters from the first repetition (paper)
                 est.fit(ep.x[rep1], ep.v[rep1], ep.a[rep1], ep.u[rep1], optimize=True)
@@ -226,26 +252,27 @@ def table2(episodes: dict, stride: int) -> dict:
                 if est.has_intention:
                     m, v = est.predict_desired(ep.x[k], ep.v[k])
                     dm[j], dv[j] = m[0], v[0]
-            res[model, "A"] = (
+            res[name, "A"] = (
                 float(np.mean(smse(ep.u[idx], fm))),
                 float(np.mean(msll(ep.u[idx], fm, fv, ep.u[rep1]))),
             )
             if est.has_intention:
-                intention[human, preset, "A"] = xd_scores(dm, dv, ep, idx)
+                intention[human, preset, name, "A"] = xd_scores(dm, dv, ep, idx)
             # (B) first repetition only
             est.fit(ep.x[rep1], ep.v[rep1], ep.a[rep1], ep.u[rep1])
             fm, fv = est.predict_force(ep.x[later], ep.v[later], ep.a[later], include_noise=True)
-            res[model, "B"] = (
+            res[name, "B"] = (
                 float(np.mean(smse(ep.u[later], fm))),
                 float(np.mean(msll(ep.u[later], fm, fv, ep.u[rep1]))),
             )
             if est.has_intention:
                 dm, dv = est.predict_desired(ep.x[later], ep.v[later])
-                intention[human, preset, "B"] = xd_scores(dm, dv, ep, later)
-                intention[human, preset, "est"] = (est, later)
+                intention[human, preset, name, "B"] = xd_scores(dm, dv, ep, later)
+                intention[human, preset, name, "est"] = (est, later)
         for cond in ("A", "B"):
             si, li = res["impedance", cond]
             sn, ln = res["naive", cond]
+            sdiag = res.get(("impedance-diag", cond), (float("nan"),))[0]
             rows.append(
                 [
                     f"{human}/{preset}",
@@ -255,12 +282,23 @@ def table2(episodes: dict, stride: int) -> dict:
                     f3(li),
                     f3(ln),
                     "yes" if si <= sn else "NO",
+                    f"{sdiag:.4f}" if coupled else "",
                 ]
             )
     table(
         f"Table II: local sparse GPs, theta = [x, xdot], flower path x 10, samples every "
-        f"{stride} ms (paper: impedance 0.08/0.10, naive 0.11/0.13)",
-        ["human", "cond", "SMSE imp", "SMSE naive", "MSLL imp", "MSLL naive", "imp<=naive"],
+        f"{stride} ms (paper: impedance 0.08/0.10, naive 0.11/0.13); impedance priors = truth "
+        "matrices x (1.2, 0.8, 1.2); SMSE imp diag: the paper's diagonal model (truth diagonals)",
+        [
+            "human",
+            "cond",
+            "SMSE imp",
+            "SMSE naive",
+            "MSLL imp",
+            "MSLL naive",
+            "imp<=naive",
+            "SMSE imp diag",
+        ],
         rows,
     )
     return intention
@@ -321,15 +359,17 @@ def transfer(pairs: dict, quick: bool) -> None:
 # --------------------------------------------------------------------------- 4. intention
 def intention_table(intention: dict, episodes: dict, stride: int, quick: bool) -> None:
     rows = []
-    for human, preset in episodes:
+    keys = sorted({k[:3] for k in intention}, key=lambda k: (list(episodes).index(k[:2]), k[2]))
+    for human, preset, name in keys:
         for cond in ("A", "B"):
-            r, triv, cov = intention[human, preset, cond]
+            r, triv, cov = intention[human, preset, name, cond]
             target = 0.5 if human == "impedance" else 2 / 3
             met = "yes" if (r / triv <= target and cov >= 0.8) else "NO"
+            label = "given diag" if name == "impedance-diag" else "given"
             rows.append(
                 [
                     f"{human}/{preset}",
-                    f"given ({cond})",
+                    f"{label} ({cond})",
                     f"{1e3 * r:.3f}",
                     f"{1e3 * triv:.3f}",
                     f3(r / triv),
@@ -366,11 +406,11 @@ def intention_table(intention: dict, episodes: dict, stride: int, quick: bool) -
             [
                 f"{human}/{preset}",
                 " / ".join(f"{q.mu_m:.2f}" for q in p)
-                + f"  ({' / '.join(f'{v:.2f}' for v in ep.mass)})",
+                + f"  ({' / '.join(f'{v:.2f}' for v in ep.diagonal('mass'))})",
                 " / ".join(f"{q.mu_d:.1f}" for q in p)
-                + f"  ({' / '.join(f'{v:.1f}' for v in ep.damping)})",
+                + f"  ({' / '.join(f'{v:.1f}' for v in ep.diagonal('damping'))})",
                 " / ".join(f"{q.mu_k:.0f}" for q in p)
-                + f"  ({' / '.join(f'{v:.0f}' for v in ep.stiffness)})",
+                + f"  ({' / '.join(f'{v:.0f}' for v in ep.diagonal('stiffness'))})",
                 " / ".join(f"{q.noise_variance:.2e}" for q in p),
                 " / ".join("(" + ", ".join(f"{v:.3f}" for v in q.length_scale) + ")" for q in p),
                 f"{dt:.1f}",
@@ -378,7 +418,9 @@ def intention_table(intention: dict, episodes: dict, stride: int, quick: bool) -
         )
     table(
         "Intention: RMSE of E[x_d] vs the true x_d (mm) next to the trivial x_hat_d = x; "
-        "given priors = truth x (1.2, 0.8, 1.2) for (mu_m, mu_d, mu_k); "
+        "given priors = truth (2, 2) matrices x (1.2, 0.8, 1.2) for (mu_m, mu_d, mu_k) (the "
+        "model runs in the principal axes of mu_k), given diag = the truth's diagonals only "
+        "(info['human_*'], the paper's diagonal model); "
         "(A) online, (B) first repetition only, scored on repetitions 2-10",
         ["human", "priors", "RMSE", "trivial", "ratio", "2sigma cov", "target (low)"],
         rows,
@@ -386,7 +428,8 @@ def intention_table(intention: dict, episodes: dict, stride: int, quick: bool) -
     table(
         "Learned priors (fit(optimize=True) on the first repetition, start mu = 3 / 15 / 300; the "
         "k_xd variance stays fixed at its default (0.8 N / 300 N/m)^2, since the likelihood only "
-        "sees mu * sigma_xd); truth in parentheses, x / y",
+        "sees mu * sigma_xd); the learned model is diagonal, truth diagonals in parentheses, "
+        "x / y",
         ["human", "mu_m kg", "mu_d Ns/m", "mu_k N/m", "noise N^2", "k_xd length scales", "fit s"],
         learned_rows,
     )
@@ -441,8 +484,8 @@ def fig4(ep: Episode, est: IntentionEstimator, idx: np.ndarray, path: Path) -> s
 
 
 # --------------------------------------------------------------------------- 5. speed
-def speed(ep: Episode) -> None:
-    est = IntentionEstimator(mu_m=ep.mass, mu_d=ep.damping, mu_k=ep.stiffness)
+def per_sample_time(ep: Episode, est: IntentionEstimator) -> tuple[list, list]:
+    """Wall and CPU seconds per update + predict_desired, per block of 200 samples."""
     n = min(4000, ep.t.size)
     X, V, A, U = ep.x[:n], ep.v[:n], ep.a[:n], ep.u[:n]
     for k in range(200):  # warm-up
@@ -457,27 +500,41 @@ def speed(ep: Episode) -> None:
         m = min(block + 200, n) - block
         wall.append((time.perf_counter() - w0) / m)
         cpu.append((time.process_time() - c0) / m)
-    n_used = np.mean(
-        [
-            np.count_nonzero(est._groups[0].sparse.weights(np.hstack([X[k : k + 1], V[k : k + 1]])))
-            for k in range(0, n, 50)
+    return wall, cpu
+
+
+def speed(ep: Episode, ep_coupled: Episode) -> None:
+    rows = []
+    for label, e in (("diagonal mu", ep), ("coupled mu_k (rotated)", ep_coupled)):
+        est = IntentionEstimator(**priors(e, factors={"mu_m": 1.0, "mu_d": 1.0, "mu_k": 1.0}))
+        wall, cpu = per_sample_time(e, est)
+        rows += [
+            [
+                f"sparse 5x5x81, {label}: update + predict_desired (median of 200-sample blocks)",
+                f"{1e3 * np.median(wall):.3f}",
+                f"{1e3 * np.median(cpu):.3f}",
+                "0.200",
+                "yes" if np.median(cpu) <= 2e-4 else "NO",
+            ],
+            ["   (best block)", f"{1e3 * np.min(wall):.3f}", f"{1e3 * np.min(cpu):.3f}", "", ""],
         ]
-    )
-    rows = [
-        [
-            "sparse 5x5x81: update + predict_desired (median of 200-sample blocks)",
-            f"{1e3 * np.median(wall):.3f}",
-            f"{1e3 * np.median(cpu):.3f}",
-            "0.200",
-            "yes" if np.median(cpu) <= 2e-4 else "NO",
-        ],
-        ["   (best block)", f"{1e3 * np.min(wall):.3f}", f"{1e3 * np.min(cpu):.3f}", "", ""],
-        ["   mean local models touched per sample", f"{n_used:.2f}", "", "", ""],
-    ]
+        if label == "diagonal mu":
+            n = min(4000, ep.t.size)
+            n_used = np.mean(
+                [
+                    np.count_nonzero(
+                        est._groups[0].sparse.weights(np.hstack([ep.x[k : k + 1], ep.v[k : k + 1]]))
+                    )
+                    for k in range(0, n, 50)
+                ]
+            )
+            rows.append(["   mean local models touched per sample", f"{n_used:.2f}", "", "", ""])
     for n_ex in (500, 1000, 2000):
         idx = np.unique(np.linspace(0, ep.t.size - 1, n_ex).round().astype(int))
         ex = IntentionEstimator(
-            sparse=False, max_points=n_ex, mu_m=ep.mass, mu_d=ep.damping, mu_k=ep.stiffness
+            sparse=False,
+            max_points=n_ex,
+            **priors(ep, factors={"mu_m": 1.0, "mu_d": 1.0, "mu_k": 1.0}),
         )
         w0, c0 = time.perf_counter(), time.process_time()
         ex.fit(ep.x[idx], ep.v[idx], ep.a[idx], ep.u[idx])
@@ -546,11 +603,11 @@ def main() -> None:
     print(f"[transfer: {time.perf_counter() - t0:.1f} s]")
     t0 = time.perf_counter()
     intention_table(intention, flower, args.stride, args.quick)
-    est, later = intention["impedance", "low", "est"]
+    est, later = intention["impedance", "low", "impedance", "est"]
     png = fig4(flower["impedance", "low"], est, later, Path(args.out) / "fig4_intention.png")
     print(f"[intention: {time.perf_counter() - t0:.1f} s; Fig. 4-like plot: {png}]")
     t0 = time.perf_counter()
-    speed(flower["impedance", "low"])
+    speed(flower["impedance", "low"], flower["two_link", "low"])
     print(f"[speed: {time.perf_counter() - t0:.1f} s]")
     print(f"\ntotal runtime {time.perf_counter() - t_all:.1f} s")
 

@@ -53,7 +53,9 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         reset_estimator: forget the estimator's data on every ``reset`` (never in "frozen").
         until_phase, until_time: end of the "first_repetition" updates (phase, or s).
         max_offset, max_force: observation bounds (m, N).
-        **estimator_kwargs: passed to :class:`IntentionEstimator` (e.g. ``mu_k``, ``theta``).
+        **estimator_kwargs: passed to :class:`IntentionEstimator` (e.g. ``mu_k``, ``theta``;
+            ``mu_k`` may be a (d, d) matrix for a coupled hand impedance such as the two-link
+            arm's, whose Cartesian stiffness has off-diagonal terms ≈ −0.45 × the diagonal).
     """
 
     def __init__(

@@ -206,3 +206,36 @@ def test_prefitted_estimator_is_kept_with_reset_estimator_false():
     env = HumanIntention(ContractEnv(), estimator=est, reset_estimator=False)
     env.reset(seed=0)
     assert est.n_samples == 2  # the old sample plus the reset sample
+
+
+def test_coupled_prior_on_two_link_arm_beats_the_diagonal_model():
+    # the arm's Cartesian impedance J⁻ᵀ X J⁻¹ at the start posture (truth, coupled)
+    probe = AdmittanceHandleEnv(human="two_link", preset="low")
+    probe.reset(seed=3)
+    arm = probe.unwrapped.human
+    q1, q2, _, _ = arm.joint_state()
+    jinv = np.linalg.inv(arm.jacobian(np.array(q1), np.array(q2)))
+    m, d, k = (jinv.T @ x @ jinv for x in (arm.mass_matrix(np.array(q2)), arm.dq_gain, arm.kq))
+    assert abs(k[0, 1]) > 0.2 * k[0, 0]  # strongly coupled
+    ratios = {}
+    for name, kw in {
+        "coupled": {"mu_m": m, "mu_d": d, "mu_k": k},
+        "diagonal": {"mu_m": np.diag(m), "mu_d": np.diag(d), "mu_k": np.diag(k)},
+    }.items():
+        env = HumanIntention(AdmittanceHandleEnv(human="two_link", preset="low"), **kw)
+        env.reset(seed=3)
+        offsets, truth = [], []
+        for i in range(600):
+            obs, _, _, _, info = env.step(np.zeros(2, np.float32))
+            if i >= 300:
+                offsets.append(obs[6:8])
+                truth.append(info["x_d"] - obs[:2])
+        offsets, truth = np.array(offsets), np.array(truth)
+        ratios[name] = np.sqrt(np.mean((offsets - truth) ** 2) / np.mean(truth**2))
+    # measured 0.46 (coupled) vs 0.55 (diagonal) on the paper path, repetitions 1.25-2.5
+    assert ratios["coupled"] < 0.5 and ratios["coupled"] < 0.9 * ratios["diagonal"], ratios
+    _quiet(
+        lambda: check_env(
+            HumanIntention(AdmittanceHandleEnv(human="two_link"), mu_k=k), skip_render_check=True
+        )
+    )

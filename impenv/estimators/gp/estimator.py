@@ -24,6 +24,13 @@ naive                       ξ = [x, ẋ] (never ẍ)             none (``predic
 e(θ) = x_d − x, so its force prediction follows the test motion when the robot changes (the
 transfer study); equilibrium priors and the naive GP learn a state → force map instead.
 
+Coupled impedance: the paper's model is diagonal (one independent model per Cartesian axis). A
+real arm's Cartesian impedance ``J⁻ᵀ X J⁻¹`` is not: for the two-link arm in the env the
+off-diagonal stiffness is ≈ −0.45 × the diagonal, and a diagonal model with the true diagonals
+and the true x_d explains less of the force than zero (residual 0.41 N vs 0.36 N RMS force on
+the flower path). Given a symmetric (dim, dim) ``mu_k`` the estimator therefore runs its
+per-axis models along the principal axes of ``mu_k`` (see ``IntentionEstimator``).
+
 Each axis i has its own single-output model (``ImpedanceModel(axis=i)`` / ``NaiveModel``);
 axes with identical covariance share one local sparse GP (and its Σ). ``sparse=True`` uses
 :class:`~impenv.estimators.gp.sparse.LocalSparseGP` on a grid of local models (O(B²) per sample);
@@ -55,7 +62,7 @@ from impenv.estimators.gp.naive import NaiveModel
 from impenv.estimators.gp.regression import ExactGP
 from impenv.estimators.gp.sparse import LocalSparseGP, columns_to_inputs, make_local_grid
 
-__all__ = ["MODELS", "THETAS", "AxisParameters", "IntentionEstimator"]
+__all__ = ["MODELS", "THETAS", "AxisParameters", "IntentionEstimator", "principal_axes"]
 
 MODELS = ("impedance", "naive")
 THETAS = ("state", "position", "time")
@@ -79,15 +86,39 @@ class AxisParameters:
     noise_variance: float  # N²
 
 
-def _per_axis(name: str, value: float | Sequence[float], dim: int) -> np.ndarray:
-    arr = (
-        np.broadcast_to(np.asarray(value, dtype=float), (dim,)).copy()
-        if np.ndim(value) == 0
-        else np.asarray(value, dtype=float).reshape(-1)
+def _impedance_matrix(name: str, value, dim: int) -> np.ndarray:
+    """A scalar, ``dim`` per-axis values or a symmetric (dim, dim) matrix -> (dim, dim) matrix."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(dim, float(arr))
+    if arr.ndim == 1 and arr.shape == (dim,):
+        arr = np.diag(arr)
+    ok = (
+        arr.shape == (dim, dim)
+        and np.all(np.isfinite(arr))
+        and np.all(np.diag(arr) >= 0)
+        and np.allclose(arr, arr.T, rtol=1e-9, atol=1e-12)
     )
-    if arr.shape != (dim,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise ValueError(f"{name} must be a finite value >= 0 or {dim} such values, got {value!r}")
-    return arr
+    if not ok:
+        raise ValueError(
+            f"{name} must be a finite value >= 0, {dim} such values or a symmetric ({dim}, {dim}) "
+            f"matrix with a non-negative diagonal, got {value!r}"
+        )
+    return 0.5 * (arr + arr.T)
+
+
+def principal_axes(mu_k: np.ndarray) -> np.ndarray:
+    """Rows: the model axes for a stiffness prior matrix (N/m), (dim, dim) orthogonal.
+
+    The identity for a diagonal ``mu_k``; otherwise its eigenvectors (ascending eigenvalues,
+    each signed so that its largest component is positive, for reproducibility).
+    """
+    if np.count_nonzero(mu_k - np.diag(np.diag(mu_k))) == 0:
+        return np.eye(mu_k.shape[0])
+    _, vecs = np.linalg.eigh(mu_k)
+    rows = vecs.T
+    sign = np.sign(rows[np.arange(rows.shape[0]), np.abs(rows).argmax(1)])
+    return rows * sign[:, None]
 
 
 def _positive(name: str, value: float) -> float:
@@ -115,8 +146,15 @@ class IntentionEstimator:
         theta: ``"state"`` (θ = [x, ẋ], default, the paper's local sparse setting),
             ``"position"`` (θ = x) or ``"time"`` (θ = t, exact GP only; pass ``t``).
         sparse: local sparse online GP (default) or exact GP.
-        mu_m, mu_d, mu_k: expected human mass (kg), damping (Ns/m), stiffness (N/m); a scalar or
-            one value per axis.
+        mu_m, mu_d, mu_k: expected human mass (kg), damping (Ns/m), stiffness (N/m); a scalar,
+            one value per axis, or a symmetric (dim, dim) matrix for a coupled Cartesian
+            impedance (e.g. an arm's ``J⁻ᵀ K_q J⁻¹``). The paper's model is diagonal, so with a
+            non-diagonal ``mu_k`` each single-output model runs along one principal axis of
+            ``mu_k`` (rows of :attr:`rotation`): inputs and forces are rotated into that frame and
+            the estimates back (variances combine as independent axes); ``mu_d`` and ``mu_m``
+            enter as their diagonals in that frame (exact for D ∝ K, as for the arm's muscles).
+            The SE length scales are the same on every axis, so the kernels are unchanged by
+            the rotation.
         xd_prior: ``"equilibrium"`` (eq. 18, μ_xd = x) or a constant μ_xd (m); ``None``: the
             equilibrium for state/position, 0 m for time.
         xd_variance: k_xd signal variance (m²); ``None``: ``(force_scale / μ_k)²`` per axis under
@@ -139,6 +177,8 @@ class IntentionEstimator:
         seed: seed of those restarts.
 
     Attributes:
+        rotation: (dim, dim) orthogonal, rows = the model axes (identity unless ``mu_k`` is a
+            non-diagonal matrix); ``mu_m``, ``mu_d``, ``mu_k`` hold the per-model-axis values.
         n_samples: samples absorbed; n_skipped: non-finite samples skipped.
         valid: True once at least one sample was absorbed.
     """
@@ -149,9 +189,9 @@ class IntentionEstimator:
         model: str = "impedance",
         theta: str = "state",
         sparse: bool = True,
-        mu_m: float | Sequence[float] = 3.0,
-        mu_d: float | Sequence[float] = 15.0,
-        mu_k: float | Sequence[float] = 300.0,
+        mu_m: float | Sequence[float] | np.ndarray = 3.0,
+        mu_d: float | Sequence[float] | np.ndarray = 15.0,
+        mu_k: float | Sequence[float] | np.ndarray = 300.0,
         xd_prior: str | float | None = None,
         xd_variance: float | None = None,
         force_scale: float = 0.8,
@@ -183,9 +223,18 @@ class IntentionEstimator:
         self.model = model
         self.theta = theta
         self.sparse = bool(sparse)
-        self.mu_m = _per_axis("mu_m", mu_m, self.dim)
-        self.mu_d = _per_axis("mu_d", mu_d, self.dim)
-        self.mu_k = _per_axis("mu_k", mu_k, self.dim)
+        mats = {
+            n: _impedance_matrix(n, v, self.dim)
+            for n, v in (("mu_m", mu_m), ("mu_d", mu_d), ("mu_k", mu_k))
+        }
+        self.rotation = principal_axes(mats["mu_k"])
+        self.rotated = not np.array_equal(self.rotation, np.eye(self.dim))
+        R = self.rotation
+        self.mu_m, self.mu_d, self.mu_k = (
+            np.diag(R @ mats[n] @ R.T).copy() for n in ("mu_m", "mu_d", "mu_k")
+        )  # per model axis
+        if np.any(np.concatenate([self.mu_m, self.mu_d, self.mu_k]) < 0):
+            raise ValueError("mu_m, mu_d, mu_k must be >= 0 along the principal axes of mu_k")
         if self.theta == "time" and self.sparse and model == "impedance":
             raise ValueError("theta='time' needs sparse=False (the inducing grid is in x, ẋ)")
         dvar, dls = _DEFAULT_XD[self.theta]
@@ -256,6 +305,13 @@ class IntentionEstimator:
         self.uses_time = self.model == "impedance" and self.theta == "time"
         self._ncols = (3 if self.uses_acceleration else 2) * self.dim + int(self.uses_time)
         self._to_inputs = self._time_inputs if self.uses_time else columns_to_inputs(self.dim)
+        blocks = (self._ncols - int(self.uses_time)) // self.dim
+        self._rotate_row = np.eye(self._ncols)  # one update row -> model frame, block-diagonal
+        for j in range(blocks):
+            self._rotate_row[
+                j * self.dim : (j + 1) * self.dim, j * self.dim : (j + 1) * self.dim
+            ] = self.rotation
+        self._rotation_sq = self.rotation**2
         self.models = self._default_models()
         self._build()
 
@@ -276,6 +332,11 @@ class IntentionEstimator:
             ls = np.full(d, self.xd_length_scale[0])
         else:
             ls = np.array([self.xd_length_scale[0]])
+        xd_prior = (
+            [self.xd_prior] * d
+            if self.xd_prior == "equilibrium"
+            else list(self.rotation @ np.full(d, self.xd_prior))
+        )
         k_hat = None
         if self.residual_variance > 0:
             nls = np.concatenate(
@@ -293,7 +354,7 @@ class IntentionEstimator:
                 k_xd=SquaredExponential(float(self.xd_variance[i]), ls.copy()),
                 k_hat=k_hat,
                 noise_variance=self.noise_variance,
-                xd_prior=self.xd_prior,
+                xd_prior=xd_prior[i],
                 zero_higher=self.theta == "state",
             )
             for i in range(d)
@@ -397,17 +458,27 @@ class IntentionEstimator:
         d = self.dim
         return GPInputs(z[:, :d], z[:, d : 2 * d], z[:, 2 * d : 3 * d], t=z[:, 3 * d])
 
+    def _to_model(self, a: np.ndarray) -> np.ndarray:
+        """Cartesian rows (n, dim) -> model-axis rows (the principal axes of ``mu_k``)."""
+        return a @ self.rotation.T if self.rotated else a
+
+    def _to_cartesian(self, mean: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Model-axis (mean, var) rows -> Cartesian; the model axes are independent."""
+        if not self.rotated:
+            return mean, var
+        return mean @ self.rotation, var @ self._rotation_sq
+
     def _rows(self, x, xdot, xddot, t) -> np.ndarray:
         x = np.asarray(x, dtype=float).reshape(-1, self.dim)
         xdot = np.asarray(xdot, dtype=float).reshape(-1, self.dim)
         if x.shape != xdot.shape:
             raise ValueError(f"x and xdot must have the same shape, got {x.shape}, {xdot.shape}")
-        cols = [x, xdot]
+        cols = [self._to_model(x), self._to_model(xdot)]
         if self.uses_acceleration:
             xdd = np.zeros_like(x) if xddot is None else np.asarray(xddot, float)
             if xdd.size != x.size:
                 raise ValueError(f"xddot must have shape {x.shape}, got {xdd.shape}")
-            cols.append(xdd.reshape(x.shape))
+            cols.append(self._to_model(xdd.reshape(x.shape)))
         if self.uses_time:
             if t is None:
                 raise ValueError("theta='time' needs the sample times t (s)")
@@ -431,6 +502,7 @@ class IntentionEstimator:
         U = np.asarray(u, dtype=float).reshape(-1, self.dim)
         if U.shape[0] != Z.shape[0]:
             raise ValueError(f"u has {U.shape[0]} rows, expected {Z.shape[0]}")
+        U = self._to_model(U)
         ok = np.isfinite(Z).all(1) & np.isfinite(U).all(1)
         Z, U = Z[ok], U[ok]
         if optimize and Z.shape[0] >= 2:
@@ -498,6 +570,9 @@ class IntentionEstimator:
         if not (np.isfinite(z).all() and np.isfinite(u).all()):
             self.n_skipped += 1
             return False
+        if self.rotated:  # x, ẋ (, ẍ) blocks into the model frame (t unchanged)
+            z = self._rotate_row @ z
+            u = self.rotation @ u
         self.n_samples += 1
         if self.sparse:
             for g in self._groups:
@@ -557,7 +632,9 @@ class IntentionEstimator:
         θ = t. With ``include_noise`` the variance is that of a measured force (as MSLL needs).
         Rows with non-finite inputs give NaN.
         """
-        return self._predict(self._rows(x, xdot, xddot, t), False, include_noise)
+        return self._to_cartesian(
+            *self._predict(self._rows(x, xdot, xddot, t), False, include_noise)
+        )
 
     def predict_desired(self, x, xdot, t=None):
         """Posterior of the desired position x_d at (n, dim) states: mean (n, dim) m, var m².
@@ -571,11 +648,15 @@ class IntentionEstimator:
         if self.sparse and x.shape[0] == 1 and not self.uses_acceleration:  # per-sample path
             z = np.concatenate([x[0], np.asarray(xdot, dtype=float).reshape(-1)])[None]
             if z.shape[1] == self._ncols and np.isfinite(z).all():
+                if self.rotated:
+                    z = (self._rotate_row[: 2 * self.dim, : 2 * self.dim] @ z[0])[None]
                 mean = np.empty((1, self.dim))
                 var = np.empty((1, self.dim))
                 for g in self._groups:
                     m, v = g.sparse.predict_desired(z)
                     mean[0, g.axes] = m[0]
                     var[0, g.axes] = v[0]
-                return mean, var
-        return self._predict(self._rows(x, xdot, np.zeros_like(x), t), True, False)
+                return self._to_cartesian(mean, var)
+        return self._to_cartesian(
+            *self._predict(self._rows(x, xdot, np.zeros_like(x), t), True, False)
+        )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from impenv.estimators.gp.estimator import IntentionEstimator
+from impenv.estimators.gp.estimator import IntentionEstimator, principal_axes
 from impenv.estimators.gp.metrics import smse
 
 HUMAN = {"m": np.array([1.5, 1.5]), "d": np.array([10.0, 12.0]), "k": np.array([120.0, 150.0])}
@@ -203,3 +203,102 @@ def test_per_axis_priors_build_separate_models_and_learning_runs(episode):
     assert any(q.mu_k != 250.0 for q in p)  # something was learned
     ratio, _, _ = _xd_scores(learned, X[sl], V[sl], xd[sl])
     assert np.isfinite(ratio)
+
+
+# --------------------------------------------------------------------- coupled (matrix) priors
+COUPLED = {
+    "m": np.array([[2.0, -0.3], [-0.3, 1.2]]),
+    "k": np.array([[120.0, -55.0], [-55.0, 150.0]]),
+}
+COUPLED["d"] = COUPLED["k"] / 12.0  # D ∝ K, as for the two-link arm's muscles
+
+
+def simulate_coupled(periods=3.0, noise=0.05, seed=1, dt=1e-3):
+    """As ``simulate`` with a coupled Cartesian impedance: u = M ë + D ė + K e (2 × 2 matrices)."""
+    rng = np.random.default_rng(seed)
+    w = 2.618
+    n = int(periods * 2 * np.pi / w / dt)
+    t = np.arange(n) * dt
+    xd = 0.04 * np.column_stack([np.cos(w * t), np.sin(w * t)])
+    vd = 0.04 * w * np.column_stack([-np.sin(w * t), np.cos(w * t)])
+    ad = -(w**2) * xd
+    Mr, Dr = 2.0, 6.0
+    m, d, k = COUPLED["m"], COUPLED["d"], COUPLED["k"]
+    lhs = Mr * np.eye(2) + m
+    x, v = xd[0].copy(), vd[0].copy()
+    X, V, A, U = (np.empty((n, 2)) for _ in range(4))
+    for i in range(n):
+        a = np.linalg.solve(lhs, m @ ad[i] + d @ (vd[i] - v) + k @ (xd[i] - x) - Dr * v)
+        X[i], V[i], A[i], U[i] = x, v, a, Mr * a + Dr * v
+        v = v + dt * a
+        x = x + dt * v
+    return t, X, V, A, U + noise * rng.standard_normal((n, 2)), xd
+
+
+def test_principal_axes_diagonalise_the_stiffness_prior():
+    R = principal_axes(COUPLED["k"])
+    np.testing.assert_allclose(R @ R.T, np.eye(2), atol=1e-12)
+    inner = R @ COUPLED["k"] @ R.T
+    np.testing.assert_allclose(inner, np.diag(np.diag(inner)), atol=1e-9)
+    np.testing.assert_allclose(np.sort(np.diag(inner)), np.linalg.eigvalsh(COUPLED["k"]))
+    assert np.array_equal(principal_axes(np.diag([120.0, 150.0])), np.eye(2))
+    est = IntentionEstimator(mu_k=COUPLED["k"], mu_d=COUPLED["d"], mu_m=COUPLED["m"])
+    assert est.rotated
+    np.testing.assert_allclose(est.mu_k, np.diag(inner))
+    np.testing.assert_allclose(est.mu_d, np.diag(inner) / 12.0)
+
+
+def test_coupled_prior_equals_a_diagonal_model_in_rotated_coordinates():
+    _, X, V, A, U, _ = simulate_coupled(periods=1.0)
+    sl = slice(0, None, 10)
+    kw = {"mu_k": COUPLED["k"], "mu_d": COUPLED["d"], "mu_m": COUPLED["m"]}
+    coupled = IntentionEstimator(**kw).fit(X[sl], V[sl], A[sl], U[sl])
+    R = coupled.rotation
+    # independent construction: a diagonal estimator on data rotated by hand
+    diag = IntentionEstimator(mu_k=coupled.mu_k, mu_d=coupled.mu_d, mu_m=coupled.mu_m)
+    assert not diag.rotated
+    diag.fit(X[sl] @ R.T, V[sl] @ R.T, A[sl] @ R.T, U[sl] @ R.T)
+    S = slice(5, None, 37)
+    m_c, v_c = coupled.predict_desired(X[S], V[S])
+    m_d, v_d = diag.predict_desired(X[S] @ R.T, V[S] @ R.T)
+    np.testing.assert_allclose(m_c, m_d @ R, atol=1e-12)
+    np.testing.assert_allclose(v_c, v_d @ R**2, rtol=1e-9)
+    f_c, fv_c = coupled.predict_force(X[S], V[S], A[S])
+    f_d, fv_d = diag.predict_force(X[S] @ R.T, V[S] @ R.T, A[S] @ R.T)
+    np.testing.assert_allclose(f_c, f_d @ R, atol=1e-10)
+    np.testing.assert_allclose(fv_c, fv_d @ R**2, rtol=1e-9)
+    # the per-sample paths agree with the batch ones
+    one = IntentionEstimator(**kw)
+    for k in range(0, 600, 10):
+        one.update(X[k], V[k], A[k], U[k])
+    batch = IntentionEstimator(**kw).fit(X[0:600:10], V[0:600:10], A[0:600:10], U[0:600:10])
+    m1, v1 = one.predict_desired(X[300], V[300])
+    mb, vb = batch.predict_desired(X[300:301], V[300:301])
+    np.testing.assert_allclose(m1, mb, atol=1e-12)
+    np.testing.assert_allclose(v1, vb, rtol=1e-9)
+
+
+def test_coupled_prior_recovers_intention_where_the_diagonal_model_cannot():
+    t, X, V, A, U, xd = simulate_coupled()
+    idx = np.arange(0, t.size, 10)
+    first, later = idx[idx < t.size // 3], idx[idx >= t.size // 3]
+    scores = {}
+    for name, kw in {
+        "coupled": {"mu_k": COUPLED["k"], "mu_d": COUPLED["d"], "mu_m": COUPLED["m"]},
+        "diagonal": {
+            "mu_k": np.diag(COUPLED["k"]),
+            "mu_d": np.diag(COUPLED["d"]),
+            "mu_m": np.diag(COUPLED["m"]),
+        },
+    }.items():
+        est = IntentionEstimator(**kw).fit(X[first], V[first], A[first], U[first])
+        scores[name] = _xd_scores(est, X[later], V[later], xd[later])[:2]
+    assert scores["coupled"][0] < 0.3 and scores["coupled"][1] >= 0.8  # measured 0.17, 1.0
+    assert scores["diagonal"][0] > 2 * scores["coupled"][0]  # 0.46: the mismatch is what costs
+
+
+def test_non_symmetric_matrix_prior_is_rejected():
+    with pytest.raises(ValueError, match="mu_k"):
+        IntentionEstimator(mu_k=[[100.0, 10.0], [0.0, 100.0]])
+    with pytest.raises(ValueError, match="mu_d"):
+        IntentionEstimator(mu_d=np.ones((3, 3)))
