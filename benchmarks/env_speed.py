@@ -45,8 +45,8 @@ ROWS = [
         {"human": "two_link", "preset": "high"},
         2000,
     ),
-    Row("SlidingProbe-v0", "impenv/SlidingProbe-v0", {}, None),
-    Row("SurfaceForce-v0", "impenv/SurfaceForce-v0", {}, None),
+    Row("SlidingProbe-v0", "impenv/SlidingProbe-v0", {}, 2000),
+    Row("SurfaceForce-v0", "impenv/SurfaceForce-v0", {}, 2000),
 ]
 
 
