@@ -149,7 +149,9 @@ class _AssistController(Controller):
         self._prev_vd: np.ndarray | None = None
         self._ad: np.ndarray | None = None
 
-    def _law(self, x: np.ndarray, v: np.ndarray, xd: np.ndarray, vd: np.ndarray, ad: np.ndarray):
+    def _law(
+        self, x: np.ndarray, v: np.ndarray, xd: np.ndarray, vd: np.ndarray, ad: np.ndarray
+    ) -> np.ndarray:
         g, h = self.gains, self.handle
         xd_ahead = xd + vd * g.lookahead
         vd_ahead = vd + ad * g.lookahead
@@ -295,7 +297,9 @@ class SurfaceForceController(Controller):
       (v_ref - v_t)) dt`` along t̂ (friction is overcome by the lead this integrator builds).
     """
 
-    def __init__(self, probe: ProbeModel | None = None, gains: SurfaceForceGains | None = None):
+    def __init__(
+        self, probe: ProbeModel | None = None, gains: SurfaceForceGains | None = None
+    ) -> None:
         self.probe = probe or ProbeModel()
         self.gains = gains or SurfaceForceGains()
         self._normal: np.ndarray | None = None

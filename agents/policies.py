@@ -127,7 +127,13 @@ class SB3Policy(Controller):
         self.model = model
         self.obs_normalizer = obs_normalizer
 
-    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+    def predict(
+        self,
+        obs: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
         """Normalise ``obs`` as in training and defer to ``model.predict``."""
         obs = np.asarray(obs, dtype=np.float32)
         if self.obs_normalizer is not None:

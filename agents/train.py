@@ -110,9 +110,12 @@ def train(
         ("n_envs", n_envs),
         ("eval_freq", eval_freq),
         ("checkpoint_freq", checkpoint_freq),
+        ("eval_episodes", eval_episodes),
     ):
         if value < 1:
             raise ValueError(f"{name} must be >= 1, got {value}")
+    if max_episode_steps is not None and max_episode_steps < 1:
+        raise ValueError(f"max_episode_steps must be >= 1 or None, got {max_episode_steps}")
     env_kwargs, wrappers = dict(env_kwargs or {}), list(wrappers or [])
     params = {**DEFAULT_HYPERPARAMS[algo], **(hyperparams or {})}
     gym.spec(env_id)  # unknown ids fail here with gymnasium's message

@@ -29,9 +29,7 @@ def test_make_without_import_uses_module_prefix():
     assert out.stdout.strip() == "impenv/AdmittanceHandle-v0"
 
 
-@pytest.mark.parametrize(
-    "module", ["impenv.estimators.gp", "impenv.estimators.perception"]
-)
+@pytest.mark.parametrize("module", ["impenv.estimators.gp", "impenv.estimators.perception"])
 def test_estimators_import_neither_gymnasium_nor_pymunk(module):
     # ``import impenv`` itself registers the envs with gymnasium; the estimators add nothing of
     # gymnasium's and never load pymunk, so they run on logged data without the simulators.
@@ -40,9 +38,7 @@ def test_estimators_import_neither_gymnasium_nor_pymunk(module):
     assert "pymunk" not in _modules_after_import(module)
 
 
-@pytest.mark.parametrize(
-    "module", ["impenv.envs.admittance_handle", "impenv.envs.sliding_probe"]
-)
+@pytest.mark.parametrize("module", ["impenv.envs.admittance_handle", "impenv.envs.sliding_probe"])
 def test_envs_do_not_import_estimators(module):
     loaded = _modules_after_import(module)
     assert not any(m.startswith("impenv.estimators") for m in loaded)

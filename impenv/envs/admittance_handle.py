@@ -92,8 +92,12 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
     **Sensor contract** ``info["sensor"]`` (reset: one sample at t = 0; step: one per physics
     step since the previous step, at t_k = k·physics_dt): float64 arrays ``t`` (n,) s,
     ``position`` (n, 2) m, ``velocity`` (n, 2) m/s, ``acceleration`` (n, 2) m/s²
-    (= (u_int + u_assist − D_r ẋ)/M_r, the admittance's commanded acceleration, equal to the
-    simulated acceleration), ``force`` (n, 2) N (measured u_int with noise).
+    (the commanded admittance acceleration (u_int + u_assist − D_r ẋ)/M_r at t_k, from the
+    noise-free u_int and ẋ at t_k, with the assist u_assist of the step that produced the
+    sample, 0 at reset; not the simulated acceleration: the physics step that follows the
+    last sample of a step applies the next action, and at a workspace limit, where the
+    velocity into the wall is zeroed, it is still the commanded value), ``force`` (n, 2) N
+    (measured u_int with noise).
     ``info["truth"]``: ``x_d``, ``xdot_d``, ``force_true`` (n, 2) aligned with the sensor.
 
     **Other info**: ``x_d``, ``xdot_d``, ``xddot_d`` (2,) at the current time; ``human_mass``,

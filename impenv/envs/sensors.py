@@ -67,7 +67,7 @@ class ActuatorRipple:
     The output is scaled so that its stationary standard deviation per axis is ``std`` (N).
     """
 
-    def __init__(self, std: float, cutoff_hz: float, sample_rate_hz: float, axes: int = 2):
+    def __init__(self, std: float, cutoff_hz: float, sample_rate_hz: float, axes: int = 2) -> None:
         require_nonnegative("ripple_std", std)
         require_positive("ripple_cutoff", cutoff_hz)
         self.std = float(std)

@@ -39,7 +39,7 @@ from impenv.envs.config import (
     require_range,
 )
 from impenv.envs.sensors import ActuatorRipple, ProbeSensors
-from impenv.envs.surfaces import PRESET_NAMES, PRESETS, Surface, get_surface
+from impenv.envs.surfaces import PRESET_NAMES, PRESETS, Surface, get_surface, series_stiffness
 
 _OBS_HIGH = np.array([1.0, 1.0, 10.0, 10.0, 100.0, 100.0, 1.0, 1.0], dtype=np.float32)
 
@@ -201,6 +201,9 @@ class SlidingProbeEnv(gym.Env, EzPickle):
             "force_noise_std",
         ):
             require_nonnegative(key, c[key])
+        order = c["filter_order"]
+        if isinstance(order, bool) or not isinstance(order, int | np.integer) or order < 1:
+            raise ValueError(f"filter_order must be an integer >= 1, got {order!r}")
         if not isinstance(c["gravity_compensation"], bool):
             raise ValueError(
                 f"gravity_compensation must be True or False, got {c['gravity_compensation']!r}"
@@ -319,6 +322,14 @@ class SlidingProbeEnv(gym.Env, EzPickle):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start a new episode; ``seed`` seeds ``self.np_random``.
+
+        No reset options are accepted: ``options`` must be ``None`` or empty, any key raises
+        ``ValueError`` (so typos are not silently ignored).
+        """
+        unknown = sorted(str(k) for k in (options or {}))
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; allowed: [] (none)")
         super().reset(seed=seed)
         self._reset_task()
         c = self.config
@@ -491,9 +502,7 @@ class SlidingProbeEnv(gym.Env, EzPickle):
             "surface_point": self._q.copy(),
             "gap": self._gap,
             "in_contact": bool(self._gap < 0.0),
-            "stiffness": self._k
-            * self.config["finger_stiffness"]
-            / (self._k + self.config["finger_stiffness"]),
+            "stiffness": series_stiffness(self._k, self.config["finger_stiffness"]),
             "surface_stiffness": self.surface.nominal_stiffness,
             "contact_stiffness": self._k,
             "friction": self.surface.friction,
@@ -516,7 +525,7 @@ class SlidingProbeEnv(gym.Env, EzPickle):
             gym.logger.warn("render() called without a render_mode; set it at construction")
             return None
         if self._space is None:
-            return None
+            raise RuntimeError("call reset() before render()")
         if self._canvas is not None and self.render_mode == "human":
             display = self._canvas._pg.display
             if not display.get_init() or display.get_surface() is not self._canvas.window:

@@ -55,12 +55,23 @@ class Surface:
         """Material stiffness in N/m (``inf`` for rigid surfaces)."""
         return math.inf if self.rigid else float(self.stiffness)  # type: ignore[arg-type]
 
-    def series_stiffness(self, finger_stiffness: float) -> float:
-        """Stiffness seen through a virtual soft finger of ``finger_stiffness`` N/m (in series)."""
-        if self.rigid:
-            return float(finger_stiffness)
-        k = self.nominal_stiffness
-        return k * finger_stiffness / (k + finger_stiffness)
+
+def series_stiffness(k_a: float, k_b: float) -> float:
+    """Stiffness (N/m) of two springs ``k_a``, ``k_b`` (N/m, > 0, ``inf`` = rigid) in series.
+
+    ``k_a k_b / (k_a + k_b)``; a rigid spring (``inf``) in series with another gives the other.
+    ``SlidingProbeEnv`` reports ``info["stiffness"]`` as the simulated contact stiffness in
+    series with the virtual soft finger.
+    """
+    a, b = float(k_a), float(k_b)
+    for name, k in (("k_a", a), ("k_b", b)):
+        if math.isnan(k) or k <= 0.0:
+            raise ValueError(f"{name} must be > 0 (N/m) or inf, got {k!r}")
+    if math.isinf(a):
+        return b
+    if math.isinf(b):
+        return a
+    return a * b / (a + b)
 
 
 PRESETS: dict[str, Surface] = {

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -51,7 +51,8 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             100 Hz, at ten times the cost.
         estimator: a (pre-fitted) estimator to use instead of a new one.
         reset_estimator: forget the estimator's data on every ``reset`` (never in "frozen").
-        until_phase, until_time: end of the "first_repetition" updates (phase, or s).
+        until_phase, until_time: end of the "first_repetition" updates (phase, finite > 0,
+            or s).
         max_offset, max_force: observation bounds (m, N).
         **estimator_kwargs: passed to :class:`IntentionEstimator` (e.g. ``mu_k``, ``theta``;
             ``mu_k`` may be a (d, d) matrix for a coupled hand impedance such as the two-link
@@ -97,6 +98,8 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         for name, v in (("max_offset", max_offset), ("max_force", max_force)):
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite value > 0, got {v!r}")
+        if not (np.isfinite(until_phase) and until_phase > 0):
+            raise ValueError(f"until_phase must be a finite value > 0, got {until_phase!r}")
         if until_time is not None and not np.isfinite(until_time):
             raise ValueError(f"until_time must be finite or None, got {until_time!r}")
         base = env.observation_space
@@ -126,7 +129,9 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         self._features = np.zeros(4 * d, dtype=np.float32)
 
     # ------------------------------------------------------------------ gym API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
         if self.reset_estimator:
             self.estimator.reset()
@@ -134,12 +139,13 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         self._consume(info)
         return self.observation(obs), info
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._consume(info)
         return self.observation(obs), reward, terminated, truncated, info
 
-    def observation(self, observation):
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        """The env's observation followed by the latest estimate features (see class doc)."""
         return np.concatenate([np.asarray(observation, dtype=np.float32), self._features])
 
     # ------------------------------------------------------------------ internals

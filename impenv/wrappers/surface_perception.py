@@ -23,7 +23,7 @@ class SurfacePerception(gym.ObservationWrapper, RecordConstructorArgs):
     then runs the surface search once (the agent period, 10 ms on SlidingProbe).
 
     ## Observation space
-    The wrapped observation followed by 2 + d + 5 float32 entries (d = ``dim``):
+    The wrapped observation followed by d + 6 float32 entries (d = ``dim``):
 
     | idx (after the env's)  | entry                                    | unit | bounds      |
     |------------------------|------------------------------------------|------|-------------|

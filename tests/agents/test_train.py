@@ -134,6 +134,8 @@ def test_wrapped_training_records_the_wrapper(tmp_path):
         (["--wrappers", "magic"], "unknown or unused wrapper"),
         (["--wrapper-kwargs", "{bad"], "not valid JSON"),
         (["--timesteps", "0"], "timesteps must be >= 1"),
+        (["--eval-episodes", "0"], "eval_episodes must be >= 1"),
+        (["--max-episode-steps", "0"], "max_episode_steps must be >= 1"),
     ],
 )
 def test_bad_train_input_exits_with_one_line(args, message, capsys, tmp_path):

@@ -204,12 +204,29 @@ def test_workspace_hard_limits():
     np.testing.assert_allclose(obs[2:4], 0.0, atol=1e-12)
 
 
-def test_reward_terms_sum_to_reward():
+def test_reward_terms_recomputed_from_samples():
     env = AdmittanceHandleEnv(human="impedance")
+    cfg = env.config
     env.reset(seed=0)
-    _, r, term, trunc, info = env.step(np.array([0.3, 0.1]))
-    assert r == pytest.approx(sum(info["reward_terms"].values()))
-    assert info["reward_terms"]["action"] == pytest.approx(-0.01 * (0.09 + 0.01), rel=1e-6)
+    for _ in range(30):  # move off the start so the deviation term is not ~0
+        env.step(np.zeros(2))
+    action = np.array([0.3, -0.1])
+    _, r, term, trunc, info = env.step(action)
+    f = info["truth"]["force_true"]
+    e = info["sensor"]["position"] - info["truth"]["x_d"]
+    assert f.shape == e.shape == (env._n_sub, 2)
+    effort = cfg["w_effort"] * np.mean(np.sum(f**2, axis=1))
+    deviation = cfg["w_deviation"] * np.mean(np.sum(e**2, axis=1))
+    act = cfg["w_action"] * (0.3**2 + 0.1**2)
+    assert effort > 1e-6 and deviation > 1e-9  # both terms are informative here
+    terms = info["reward_terms"]
+    assert terms["effort"] == pytest.approx(-effort, rel=1e-9)
+    assert terms["deviation"] == pytest.approx(-deviation, rel=1e-9)
+    assert terms["action"] == pytest.approx(-act, rel=1e-9)
+    assert r == pytest.approx(-(effort + deviation + act), rel=1e-9)
+    # out-of-range actions are clipped before the action term
+    _, r, *_, info = env.step(np.array([3.0, 0.0]))
+    assert info["reward_terms"]["action"] == pytest.approx(-cfg["w_action"], rel=1e-12)
     assert not term and not trunc
 
 

@@ -110,6 +110,11 @@ def test_actions_validated_and_clipped(cls: type) -> None:
         ({"config": {"ripple_cutoff": -20.0}}, "ripple_cutoff"),
         ({"config": {"force_noise_std": -0.1}}, "force_noise_std"),
         ({"config": {"rigid_contact_stiffness": 0.0}}, "rigid_contact_stiffness"),
+        ({"config": {"filter_order": 0}}, "filter_order"),
+        ({"config": {"filter_order": -2}}, "filter_order"),
+        ({"config": {"filter_order": 2.5}}, "filter_order"),
+        ({"config": {"filter_order": "4"}}, "filter_order"),
+        ({"config": {"filter_order": True}}, "filter_order"),
         ({"config": {"no_such_key": 1}}, "no_such_key"),
         ({"render_mode": "ascii"}, "render_mode"),
     ],
@@ -117,6 +122,44 @@ def test_actions_validated_and_clipped(cls: type) -> None:
 def test_invalid_configuration_raises_naming_parameter(cls: type, kwargs: dict, name: str) -> None:
     with pytest.raises(ValueError, match=name):
         cls(**kwargs)
+
+
+@pytest.mark.parametrize("cls", [SlidingProbeEnv, SurfaceForceEnv])
+def test_reset_rejects_unknown_options(cls: type) -> None:
+    env = cls()
+    with pytest.raises(ValueError, match="human_params"):
+        env.reset(seed=0, options={"human_params": {}})
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(seed=0, options={"seed": 3})
+    env.reset(seed=0, options={})  # empty options are fine
+    env.reset(seed=0, options=None)
+
+
+@pytest.mark.parametrize("cls", [SlidingProbeEnv, SurfaceForceEnv])
+def test_filter_order_is_used(cls: type) -> None:
+    env = cls(config={"filter_order": 2})
+    env.reset(seed=0)
+    assert env._sensors.filter.sos.shape == (1, 6)  # one second-order section
+
+
+@pytest.mark.parametrize("cls", [SlidingProbeEnv, SurfaceForceEnv])
+def test_render_before_reset_raises(cls: type) -> None:
+    env = cls(render_mode="rgb_array")
+    with pytest.raises(RuntimeError, match="reset"):
+        env.render()
+    env.reset(seed=0)
+    assert env.render().shape == (500, 500, 3)
+    env.close()
+
+
+def test_info_stiffness_is_series_of_contact_and_finger() -> None:
+    env = SlidingProbeEnv(surface="acrylic")
+    _, info = env.reset(seed=0)
+    k, f = 5e4, 700.0  # default rigid penalty contact, soft finger
+    assert info["stiffness"] == pytest.approx(k * f / (k + f), rel=1e-12)
+    assert info["stiffness"] == pytest.approx(690.335, abs=1e-3)
+    _, info = SlidingProbeEnv(surface="sponge").reset(seed=0)
+    assert info["stiffness"] == pytest.approx(260.0 * 700.0 / 960.0, rel=1e-12)
 
 
 def test_surface_force_specific_validation() -> None:

@@ -9,6 +9,7 @@ import pytest
 from scipy import signal
 
 from impenv.estimators.perception import ImpedancePerception
+from impenv.estimators.perception.detector import DetectorConfig
 from impenv.estimators.perception.synthetic import linear_impedance, sliding_contact
 
 NO_FORGET = {"halving_distance": 1e9, "halving_time": 1e9}
@@ -141,6 +142,8 @@ def test_rotation_rotates_the_normal() -> None:
         s = est.surface()
         assert s.valid
         normals.append(s.normal)
+    # unrotated: the true outward normal (0, 1) within ≈ 1° (measured error 0.35°)
+    np.testing.assert_allclose(normals[0], [0.0, 1.0], atol=0.02)
     a = np.radians(40.0)
     rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
     np.testing.assert_allclose(normals[1], rot @ normals[0], atol=1e-6)
@@ -218,6 +221,29 @@ def test_invalid_configuration_raises() -> None:
         ImpedancePerception(2, 2e-3, soft_finger_stiffness=-1.0)
     with pytest.raises(ValueError, match="halving_distance"):
         ImpedancePerception(2, 2e-3, halving_distance=float("nan"))
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("threshold", -1.0),
+        ("threshold", 0.0),
+        ("drift", -0.5),
+        ("drift", float("nan")),
+        ("p_initial", 0.0),
+        ("p_cap", -1.0),
+        ("clip", 0.0),
+        ("variance_forgetting", 1.5),
+        ("variance_forgetting", 0.0),
+        ("arm_samples", 0),
+        ("arm_samples", 2.5),
+        ("release_samples", 0),
+    ],
+)
+def test_invalid_detector_config_raises_naming_field(field: str, value: float) -> None:
+    bad = dataclasses.replace(DetectorConfig(), **{field: value})
+    with pytest.raises(ValueError, match=f"detector.{field}"):
+        ImpedancePerception(2, 2e-3, detector=bad)
 
 
 @pytest.mark.parametrize(("cutoff", "order"), [(50.0, 4), (20.0, 2), (100.0, 1)])

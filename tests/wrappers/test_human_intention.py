@@ -193,6 +193,11 @@ def test_non_finite_sensor_samples_do_not_crash():
         ({"model": "svm"}, "model"),
         ({"max_force": -1.0}, "max_force"),
         ({"mu_k": -3.0}, "mu_k"),
+        ({"until_phase": float("nan")}, "until_phase"),
+        ({"until_phase": float("inf")}, "until_phase"),
+        ({"until_phase": 0.0}, "until_phase"),
+        ({"until_phase": -1.0}, "until_phase"),
+        ({"update": "first_repetition", "until_phase": float("nan")}, "until_phase"),
     ],
 )
 def test_invalid_configuration(kwargs, name):

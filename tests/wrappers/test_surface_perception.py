@@ -55,7 +55,7 @@ def test_observation_layout_and_space() -> None:
 def test_events_and_validity_on_sliding_probe(surface: str, angle: float) -> None:
     env = SurfacePerception(SlidingProbeEnv(surface=surface, angle=angle))
     _, info = env.reset(seed=1)
-    true_events, detected, normal_err, kappa = [], [], [], []
+    true_events, detected, normal_dot, kappa = [], [], [], []
     for _ in range(500):
         _, _, _, _, info = env.step(np.zeros(2))
         true_events += info["events"]
@@ -63,8 +63,8 @@ def test_events_and_validity_on_sliding_probe(surface: str, angle: float) -> Non
         est = info["surface_estimate"]
         if est["valid"]:
             assert info["in_contact"], "an estimate is valid while the probe is out of contact"
-            c = abs(float(est["normal"] @ info["surface_normal"]))
-            normal_err.append(np.degrees(np.arccos(min(1.0, c))))
+            # signed: the estimate must be the OUTWARD normal (toward the probe), as is the truth
+            normal_dot.append(float(est["normal"] @ info["surface_normal"]))
             kappa.append(est["stiffness"] / info["stiffness"])
     assert detected, "no event detected"
     for t, _ in detected:  # every detection lies within 30 ms after a true event
@@ -73,8 +73,10 @@ def test_events_and_validity_on_sliding_probe(surface: str, angle: float) -> Non
     last_separation = max(te for te, k in true_events if k == "separation")
     assert any(0.0 <= t - first_contact <= 0.03 and k == "contact" for t, k in detected)
     assert any(0.0 <= t - last_separation <= 0.03 for t, _ in detected)
-    assert len(normal_err) > 40
-    assert np.median(normal_err) < 2.0
+    assert len(normal_dot) > 40
+    assert np.median(normal_dot) > np.cos(np.radians(2.0))
+    # every valid estimate points outward; transients after touchdown stay within ≈ 10°
+    assert min(normal_dot) > np.cos(np.radians(15.0))
     assert np.median(kappa) == pytest.approx(1.0, abs=0.1)
 
 

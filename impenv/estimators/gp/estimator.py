@@ -54,6 +54,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from impenv.estimators.gp.impedance import ImpedanceModel
 from impenv.estimators.gp.kernels import GPInputs, SquaredExponential
@@ -173,13 +174,16 @@ class IntentionEstimator:
         forgetting: KRLS-T forgetting factor λ in (0, 1] (1 = none).
         max_points: exact GP: number of most recent samples kept.
         optimize_points: samples (evenly spaced) used to learn hyperparameters in ``fit``.
-        n_restarts: random restarts of the hyperparameter search.
+        n_restarts: random restarts of the hyperparameter search (integer >= 0).
         seed: seed of those restarts.
 
     Attributes:
         rotation: (dim, dim) orthogonal, rows = the model axes (identity unless ``mu_k`` is a
             non-diagonal matrix); ``mu_m``, ``mu_d``, ``mu_k`` hold the per-model-axis values.
         n_samples: samples absorbed; n_skipped: non-finite samples skipped.
+        n_fit_failed: axes whose hyperparameter fit in the last ``fit(optimize=True)`` raised
+            (ValueError / LinAlgError on uninformative data) and kept their previous
+            hyperparameters; 0 after ``reset()`` or a fit without ``optimize``.
         valid: True once at least one sample was absorbed.
     """
 
@@ -299,6 +303,10 @@ class IntentionEstimator:
             raise ValueError("max_points must be >= 1 and optimize_points >= 2")
         self.max_points = int(max_points)
         self.optimize_points = int(optimize_points)
+        if isinstance(n_restarts, bool) or not (
+            isinstance(n_restarts, int | np.integer) and n_restarts >= 0
+        ):
+            raise ValueError(f"n_restarts must be an integer >= 0, got {n_restarts!r}")
         self.n_restarts = int(n_restarts)
         self.seed = int(seed)
         self.uses_acceleration = self.model == "impedance" and self.theta != "state"
@@ -411,6 +419,7 @@ class IntentionEstimator:
         self._exact: list[ExactGP] | None = None
         self.n_samples = 0
         self.n_skipped = 0
+        self.n_fit_failed = 0
 
     @property
     def valid(self) -> bool:
@@ -468,7 +477,9 @@ class IntentionEstimator:
             return mean, var
         return mean @ self.rotation, var @ self._rotation_sq
 
-    def _rows(self, x, xdot, xddot, t) -> np.ndarray:
+    def _rows(
+        self, x: ArrayLike, xdot: ArrayLike, xddot: ArrayLike | None, t: ArrayLike | None
+    ) -> np.ndarray:
         x = np.asarray(x, dtype=float).reshape(-1, self.dim)
         xdot = np.asarray(xdot, dtype=float).reshape(-1, self.dim)
         if x.shape != xdot.shape:
@@ -489,13 +500,22 @@ class IntentionEstimator:
         return np.hstack(cols)
 
     # ------------------------------------------------------------------ data
-    def fit(self, x, xdot, xddot, u, optimize: bool = False, t=None) -> IntentionEstimator:
+    def fit(
+        self,
+        x: ArrayLike,
+        xdot: ArrayLike,
+        xddot: ArrayLike | None,
+        u: ArrayLike,
+        optimize: bool = False,
+        t: ArrayLike | None = None,
+    ) -> IntentionEstimator:
         """Forget previous data and absorb a batch (n, dim) of samples in order.
 
         With ``optimize=True`` the hyperparameters are first learned by the log marginal
         likelihood on ``optimize_points`` evenly spaced samples: the naive SE per axis, or for
         the impedance model μ_m, μ_d, μ_k, the k_xd length scales and the noise (the k_xd
-        variance stays fixed: the likelihood depends on μ·σ_xd only). Non-finite rows are
+        variance stays fixed: the likelihood depends on μ·σ_xd only); an axis whose fit fails
+        keeps its hyperparameters and is counted in ``n_fit_failed``. Non-finite rows are
         skipped and counted. ``t`` (n,) s is needed for ``theta="time"`` only.
         """
         Z = self._rows(x, xdot, xddot, t)
@@ -518,6 +538,7 @@ class IntentionEstimator:
         idx = np.unique(idx.round().astype(int))
         A = self._to_inputs(Z[idx])
         rng = np.random.default_rng(self.seed)
+        failed = 0
         for i, m in enumerate(self.models):
             try:
                 if isinstance(m, NaiveModel):
@@ -538,8 +559,9 @@ class IntentionEstimator:
                         max_points=self.optimize_points,
                     )
             except (ValueError, np.linalg.LinAlgError):
-                pass  # uninformative data: keep the current hyperparameters
-        self._build()
+                failed += 1  # uninformative data: keep this axis' current hyperparameters
+        self._build()  # resets the data and the counters
+        self.n_fit_failed = failed
 
     def _absorb(self, Z: np.ndarray, U: np.ndarray) -> None:
         if Z.shape[0] == 0:
@@ -553,8 +575,16 @@ class IntentionEstimator:
             self._U = np.vstack([self._U, U])[-self.max_points :]
             self._exact = None
 
-    def update(self, x, xdot, xddot, u, t: float | None = None) -> bool:
-        """Absorb one sample (each (dim,); ``t`` in s for θ = t).
+    def update(
+        self,
+        x: ArrayLike,
+        xdot: ArrayLike,
+        xddot: ArrayLike | None,
+        u: ArrayLike,
+        t: float | None = None,
+    ) -> bool:
+        """Absorb one sample: ``x`` m, ``xdot`` m/s, ``xddot`` m/s² (used with θ = x or t only,
+        else may be None), ``u`` N, each (dim,); ``t`` in s for θ = t.
 
         Returns False (and counts it in ``n_skipped``) if the sample is not finite.
         """
@@ -578,8 +608,8 @@ class IntentionEstimator:
             for g in self._groups:
                 g.sparse.update(z, u[g.axes])
         else:
-            self._Z = np.vstack([self._Z[-self.max_points + 1 :], z])
-            self._U = np.vstack([self._U[-self.max_points + 1 :], u])
+            self._Z = np.vstack([self._Z, z])[-self.max_points :]
+            self._U = np.vstack([self._U, u])[-self.max_points :]
             self._exact = None
         return True
 
@@ -590,7 +620,9 @@ class IntentionEstimator:
             self._exact = [ExactGP(m).fit(A, self._U[:, i]) for i, m in enumerate(self.models)]
         return self._exact
 
-    def _predict(self, Z: np.ndarray, desired: bool, include_noise: bool):
+    def _predict(
+        self, Z: np.ndarray, desired: bool, include_noise: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
         n = Z.shape[0]
         mean = np.full((n, self.dim), np.nan)
         var = np.full((n, self.dim), np.nan)
@@ -625,7 +657,14 @@ class IntentionEstimator:
             var[ok] += np.array([m.noise_variance for m in self.models])
         return mean, var
 
-    def predict_force(self, x, xdot, xddot=None, include_noise: bool = False, t=None):
+    def predict_force(
+        self,
+        x: ArrayLike,
+        xdot: ArrayLike,
+        xddot: ArrayLike | None = None,
+        include_noise: bool = False,
+        t: ArrayLike | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Posterior of u_int at (n, dim) states: mean (n, dim) N, variance (n, dim) N².
 
         ``xddot`` is used only by the impedance model with θ = x or t, ``t`` (n,) s only with
@@ -636,7 +675,9 @@ class IntentionEstimator:
             *self._predict(self._rows(x, xdot, xddot, t), False, include_noise)
         )
 
-    def predict_desired(self, x, xdot, t=None):
+    def predict_desired(
+        self, x: ArrayLike, xdot: ArrayLike, t: ArrayLike | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Posterior of the desired position x_d at (n, dim) states: mean (n, dim) m, var m².
 
         Only for the impedance model (``has_intention``); ``t`` (n,) s for θ = t. Rows with

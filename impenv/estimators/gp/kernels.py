@@ -352,28 +352,32 @@ class _Binary(Kernel):
 class Sum(_Binary):
     """``k1 + k2``."""
 
-    def __call__(self, X, Y=None, eval_gradient=False):
+    def __call__(
+        self, X: np.ndarray, Y: np.ndarray | None = None, eval_gradient: bool = False
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         if not eval_gradient:
             return self.k1(X, Y) + self.k2(X, Y)
         K1, G1 = self.k1(X, Y, eval_gradient=True)
         K2, G2 = self.k2(X, Y, eval_gradient=True)
         return K1 + K2, np.concatenate([G1, G2], axis=2)
 
-    def diag(self, X):
+    def diag(self, X: np.ndarray) -> np.ndarray:
         return self.k1.diag(X) + self.k2.diag(X)
 
 
 class Product(_Binary):
     """``k1 * k2`` (elementwise)."""
 
-    def __call__(self, X, Y=None, eval_gradient=False):
+    def __call__(
+        self, X: np.ndarray, Y: np.ndarray | None = None, eval_gradient: bool = False
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         if not eval_gradient:
             return self.k1(X, Y) * self.k2(X, Y)
         K1, G1 = self.k1(X, Y, eval_gradient=True)
         K2, G2 = self.k2(X, Y, eval_gradient=True)
         return K1 * K2, np.concatenate([G1 * K2[..., None], G2 * K1[..., None]], axis=2)
 
-    def diag(self, X):
+    def diag(self, X: np.ndarray) -> np.ndarray:
         return self.k1.diag(X) * self.k2.diag(X)
 
 
@@ -385,7 +389,7 @@ class ConstantKernel(Kernel):
         constant_value: float = 1.0,
         bounds: tuple[float, float] = (1e-8, 1e8),
         fixed: bool = False,
-    ):
+    ) -> None:
         self.constant_value = float(constant_value)
         self._bounds = bounds
         self._fixed = fixed
@@ -394,7 +398,9 @@ class ConstantKernel(Kernel):
     def hyperparameters(self) -> list[Hyperparameter]:
         return [Hyperparameter("constant_value", 1, self._bounds, self._fixed)]
 
-    def __call__(self, X, Y=None, eval_gradient=False):
+    def __call__(
+        self, X: np.ndarray, Y: np.ndarray | None = None, eval_gradient: bool = False
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         X = _x2(X)
         m = X.shape[0] if Y is None else _x2(Y).shape[0]
         K = np.full((X.shape[0], m), self.constant_value)
@@ -403,7 +409,7 @@ class ConstantKernel(Kernel):
             return K, G
         return K
 
-    def diag(self, X):
+    def diag(self, X: np.ndarray) -> np.ndarray:
         return np.full(_x2(X).shape[0], self.constant_value)
 
 
@@ -415,7 +421,7 @@ class WhiteKernel(Kernel):
         noise_level: float = 1e-2,
         bounds: tuple[float, float] = (1e-10, 1e4),
         fixed: bool = False,
-    ):
+    ) -> None:
         self.noise_level = float(noise_level)
         self._bounds = bounds
         self._fixed = fixed
@@ -424,7 +430,9 @@ class WhiteKernel(Kernel):
     def hyperparameters(self) -> list[Hyperparameter]:
         return [Hyperparameter("noise_level", 1, self._bounds, self._fixed)]
 
-    def __call__(self, X, Y=None, eval_gradient=False):
+    def __call__(
+        self, X: np.ndarray, Y: np.ndarray | None = None, eval_gradient: bool = False
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         X = _x2(X)
         if Y is None:
             K = self.noise_level * np.eye(X.shape[0])
@@ -435,7 +443,7 @@ class WhiteKernel(Kernel):
             return K, G
         return K
 
-    def diag(self, X):
+    def diag(self, X: np.ndarray) -> np.ndarray:
         return np.full(_x2(X).shape[0], self.noise_level)
 
 
@@ -537,7 +545,9 @@ class SquaredExponential(Kernel):
         d = (Xw * X).sum(1)[:, None] + (Y * w * Y).sum(1)[None, :] - 2.0 * Xw @ Y.T
         return np.maximum(d, 0.0)
 
-    def __call__(self, X, Y=None, eval_gradient=False):
+    def __call__(
+        self, X: np.ndarray, Y: np.ndarray | None = None, eval_gradient: bool = False
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         X = _x2(X)
         Yv = X if Y is None else _x2(Y)
         w = self.weights(X.shape[1])
@@ -555,7 +565,7 @@ class SquaredExponential(Kernel):
             grads.append(G if self.anisotropic else G.sum(-1, keepdims=True))
         return K, (np.concatenate(grads, axis=2) if grads else np.zeros((*K.shape, 0)))
 
-    def diag(self, X):
+    def diag(self, X: np.ndarray) -> np.ndarray:
         return np.full(_x2(X).shape[0], self.variance)
 
     def gradient_x1(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:

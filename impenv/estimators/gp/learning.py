@@ -78,6 +78,10 @@ def minimize_restarts(
 
     Random starts are uniform in the log-space box (``restart_scale=None``) or
     ``x0 + N(0, restart_scale^2)`` per coordinate, clipped to the box."""
+    if isinstance(n_restarts, bool) or not (
+        isinstance(n_restarts, int | np.integer) and n_restarts >= 0
+    ):
+        raise ValueError(f"n_restarts must be an integer >= 0, got {n_restarts!r}")
     rng = np.random.default_rng(random_state)
     bounds = np.asarray(bounds, dtype=np.float64).reshape(-1, 2)
 

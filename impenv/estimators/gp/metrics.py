@@ -33,16 +33,25 @@ def _neg_log_density(y: np.ndarray, mu: np.ndarray, var: np.ndarray) -> np.ndarr
 
 
 def smse(y_true: np.ndarray, y_pred: np.ndarray) -> float | np.ndarray:
-    """Standardised mean squared error (dimensionless; 1 = predicting the test mean)."""
+    """Standardised mean squared error (dimensionless; 1 = predicting the test mean).
+
+    Raises ``ValueError`` if the test targets (a column of them) have zero variance.
+    """
     y, mu = _prep(y_true, y_pred)
-    v = np.mean((y - mu) ** 2, axis=0) / np.var(y, axis=0)
+    var_y = np.var(y, axis=0)
+    if np.any(var_y == 0):
+        raise ValueError("smse is undefined: the test targets y_true have zero variance")
+    v = np.mean((y - mu) ** 2, axis=0) / var_y
     return float(v) if np.ndim(v) == 0 else v
 
 
 def msll(
     y_true: np.ndarray, y_mean: np.ndarray, y_var: np.ndarray, y_train: np.ndarray
 ) -> float | np.ndarray:
-    """Mean standardised log loss (nats; 0 = trivial Gaussian from the training targets)."""
+    """Mean standardised log loss (nats; 0 = trivial Gaussian from the training targets).
+
+    Raises ``ValueError`` if the training targets (a column of them) have zero variance.
+    """
     y, mu, var = _prep(y_true, y_mean, y_var)
     if np.any(var <= 0):
         raise ValueError("predictive variances must be positive")
@@ -50,5 +59,7 @@ def msll(
     if y_tr.ndim != y.ndim or (y.ndim == 2 and y_tr.shape[1] != y.shape[1]):
         raise ValueError("y_train must have the same number of columns as y_true")
     m0, v0 = np.mean(y_tr, axis=0), np.var(y_tr, axis=0)
+    if np.any(v0 == 0):
+        raise ValueError("msll is undefined: the training targets y_train have zero variance")
     v = np.mean(_neg_log_density(y, mu, var) - _neg_log_density(y, m0, v0), axis=0)
     return float(v) if np.ndim(v) == 0 else v

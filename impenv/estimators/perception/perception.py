@@ -214,13 +214,20 @@ class ImpedancePerception:
         _check_positive("detector.halving_time", self.detector_config.halving_time)
         self._det_time_decay = self.dt / self.detector_config.halving_time
         self._det_halving_distance = self.detector_config.halving_distance
-        _check_nonnegative("detector.release_force", self.detector_config.release_force)
-        _check_nonnegative("detector.recontact_margin", self.detector_config.recontact_margin)
-        if int(self.detector_config.release_samples) < 1:
+        dc = self.detector_config
+        _check_nonnegative("detector.release_force", dc.release_force)
+        _check_nonnegative("detector.recontact_margin", dc.recontact_margin)
+        _check_nonnegative("detector.drift", dc.drift)
+        for name in ("threshold", "p_initial", "p_cap", "clip"):
+            _check_positive(f"detector.{name}", getattr(dc, name))
+        if not 0.0 < float(dc.variance_forgetting) <= 1.0:
             raise ValueError(
-                "detector.release_samples must be an integer >= 1, "
-                f"got {self.detector_config.release_samples!r}"
+                f"detector.variance_forgetting must be in (0, 1], got {dc.variance_forgetting!r}"
             )
+        for name in ("release_samples", "arm_samples"):
+            v = getattr(dc, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
+                raise ValueError(f"detector.{name} must be an integer >= 1, got {v!r}")
         self._release_samples = int(self.detector_config.release_samples)
         self._bounce_samples = self._holdoff_samples + int(self.detector_config.arm_samples)
         self._detector = DiscontinuityDetector(self.m, d, self.noise_floor, self.detector_config)

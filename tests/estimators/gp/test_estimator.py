@@ -182,11 +182,56 @@ def test_prior_before_data_and_degenerate_input_never_raise():
         ({"theta": "time"}, "sparse"),
         ({"xd_length_scale": (0.02,)}, "xd_length_scale"),
         ({"dim": 0}, "dim"),
+        ({"n_restarts": -1}, "n_restarts"),
+        ({"n_restarts": 1.5}, "n_restarts"),
+        ({"n_restarts": True}, "n_restarts"),
     ],
 )
 def test_invalid_configuration_names_the_parameter(kwargs, name):
     with pytest.raises(ValueError, match=name):
         IntentionEstimator(**kwargs)
+
+
+@pytest.mark.parametrize("max_points", [1, 2, 5])
+def test_exact_window_keeps_the_most_recent_max_points_samples(episode, max_points):
+    _t, X, V, A, U, _ = episode
+    est = IntentionEstimator(sparse=False, max_points=max_points)
+    n = 8
+    for i in range(n):
+        assert est.update(X[i], V[i], A[i], U[i])
+    assert est.n_samples == n
+    assert est._Z.shape == (max_points, 4) and est._U.shape == (max_points, 2)
+    np.testing.assert_array_equal(est._Z, np.hstack([X, V])[n - max_points : n])
+    np.testing.assert_array_equal(est._U, U[n - max_points : n])
+    batch = IntentionEstimator(sparse=False, max_points=max_points).fit(X[:n], V[:n], A[:n], U[:n])
+    np.testing.assert_array_equal(batch._Z, est._Z)  # online window == batch window
+    mean, _ = est.predict_force(X[:3], V[:3])
+    np.testing.assert_allclose(mean, batch.predict_force(X[:3], V[:3])[0], rtol=1e-12)
+
+
+def test_failed_hyperparameter_fit_is_counted(episode, monkeypatch):
+    import impenv.estimators.gp.estimator as module
+
+    t, X, V, A, U, _ = episode
+    sl = slice(0, len(t) // 3, 40)
+    est = IntentionEstimator(n_restarts=0, optimize_points=60)
+    assert est.n_fit_failed == 0
+    before = est.parameters()
+
+    def broken(*args, **kwargs):
+        raise np.linalg.LinAlgError("not positive definite")
+
+    monkeypatch.setattr(module, "fit_impedance_hyperparameters", broken)
+    est.fit(X[sl], V[sl], A[sl], U[sl], optimize=True)
+    assert est.n_fit_failed == 2  # both axes failed and kept their hyperparameters
+    for a, b in zip(est.parameters(), before, strict=True):
+        assert (a.mu_m, a.mu_d, a.mu_k, a.length_scale) == (b.mu_m, b.mu_d, b.mu_k, b.length_scale)
+    assert est.n_samples == len(X[sl])  # the data is still absorbed
+    est.reset()
+    assert est.n_fit_failed == 0
+    monkeypatch.undo()
+    est.fit(X[sl], V[sl], A[sl], U[sl], optimize=True)
+    assert est.n_fit_failed == 0
 
 
 def test_per_axis_priors_build_separate_models_and_learning_runs(episode):

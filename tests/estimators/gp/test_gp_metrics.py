@@ -43,3 +43,22 @@ def test_columnwise_and_validation():
         smse(y, mu[:10])
     with pytest.raises(ValueError, match="positive"):
         msll(y, mu, np.zeros((50, 2)), y)
+
+
+def test_zero_target_variance_raises_instead_of_dividing_by_zero():
+    import warnings
+
+    const = np.full(5, 2.0)
+    y = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning on the way to the ValueError
+        with pytest.raises(ValueError, match="y_true have zero variance"):
+            smse(const, y)
+        with pytest.raises(ValueError, match="y_true have zero variance"):
+            smse(np.column_stack([y, const]), np.column_stack([y, y]))  # one constant column
+        with pytest.raises(ValueError, match="y_train have zero variance"):
+            msll(y, y, np.ones(5), y_train=const)
+        with pytest.raises(ValueError, match="y_train have zero variance"):
+            msll(y, y, np.ones(5), y_train=np.array([3.0]))  # a single training target
+        # constant test targets are fine for msll (its trivial model uses the training data)
+        assert np.isfinite(msll(const, const, np.ones(5), y_train=y))

@@ -78,3 +78,13 @@ def test_skips_non_finite_and_validates():
         NaiveModel(noise_variance=0.0)
     with pytest.raises(ValueError, match="axes"):
         NaiveModel(dim=2).cov(A)
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True])
+def test_negative_or_fractional_restarts_raise(bad: object) -> None:
+    A, y = prior_data(30, np.random.default_rng(3))
+    model = NaiveModel(2, SquaredExponential(1.0, [0.05, 0.2]), 0.1)
+    with pytest.raises(ValueError, match="n_restarts"):
+        model.fit_hyperparameters(A, y, n_restarts=bad, random_state=0)
+    model.fit_hyperparameters(A, y, n_restarts=0, random_state=0)  # 0 restarts: x0 only
+    assert model.optimization_.n_starts == 1
