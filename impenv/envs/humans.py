@@ -99,6 +99,14 @@ class _NoiseFilter:
         self.b = math.sqrt(1.0 - self.a * self.a)
         self.z = [0.0] * dim
 
+    def corrupt(self, f0: float, f1: float, w: np.ndarray, c: float) -> tuple[float, float]:
+        """Advance the two noise states with white draws ``w`` (2,) and return the
+        signal-dependent noisy pair ``f_i + c |f_i| z_i``."""
+        z = self.z
+        z[0] = self.a * z[0] + self.b * w[0]
+        z[1] = self.a * z[1] + self.b * w[1]
+        return f0 + c * abs(f0) * z[0], f1 + c * abs(f1) * z[1]
+
 
 class ImpedanceHuman:
     """Hand of mass m driven by the muscle force ``m ẍ_d + d (ẋ_d - ẋ) + k (x_d - x)``.
@@ -185,14 +193,7 @@ class ImpedanceHuman:
         d, kk, ff = self._d, self._k, self._ff
         fx = ff[0] * ad[0] + d[0] * (vd[0] - vx) + kk[0] * (xd[0] - x)
         fy = ff[1] * ad[1] + d[1] * (vd[1] - vy) + kk[1] * (xd[1] - y)
-        nz = self._noise
-        w = self._w[k]
-        z = nz.z
-        z[0] = nz.a * z[0] + nz.b * w[0]
-        z[1] = nz.a * z[1] + nz.b * w[1]
-        c = self._c
-        fx += c * abs(fx) * z[0]
-        fy += c * abs(fy) * z[1]
+        fx, fy = self._noise.corrupt(fx, fy, self._w[k], self._c)
         self.muscle = (fx, fy)
         # the pymunk body has mass m_x; scaling the net y force by m_x / m_y gives the y-axis
         # exactly the acceleration (fy - fcy) / m_y.
@@ -391,14 +392,7 @@ class TwoLinkArmHuman:
         kq, dg, ff = self._kq, self._dqg, self._tau[k]
         t1 = ff[0] + kq[0] * e1 + kq[1] * e2 + dg[0] * de1 + dg[1] * de2
         t2 = ff[1] + kq[2] * e1 + kq[3] * e2 + dg[2] * de1 + dg[3] * de2
-        nz = self._noise
-        z = nz.z
-        wk = self._w[k]
-        z[0] = nz.a * z[0] + nz.b * wk[0]
-        z[1] = nz.a * z[1] + nz.b * wk[1]
-        c = self._c
-        t1 += c * abs(t1) * z[0]
-        t2 += c * abs(t2) * z[1]
+        t1, t2 = self._noise.corrupt(t1, t2, self._w[k], self._c)
         self.muscle = (t1, t2)
         _SET_TORQUE(up, t1 - t2)
         _SET_FORCE(self.fore, (-fcx, -fcy))
