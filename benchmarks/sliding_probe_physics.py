@@ -1,10 +1,11 @@
 """SlidingProbe physics against the paper's experiment: one zero-action stroke per case.
 
-Prints, for the six paper cases (acrylic, file, sponge × 0°, 30°): the peak contact force (target
-1.8 ± 0.3 N), the sliding friction ratio |f_t| / f_n from the true contact force (target μ ± 0.02),
-the contact duration and slide length, and the sponge's static stiffness (target 260 N/m ± 5 %);
-then the Butterworth sensor filter's measured gains (target −3 dB ± 0.5 at 50 Hz, < −40 dB at
-200 Hz). Run: ``python benchmarks/sliding_probe_physics.py``.
+Prints, for the six paper cases (acrylic, file, sponge × 0°, 30°): the peak contact force
+(target 1.8 ± 0.3 N), the sliding friction ratio |f_t| / f_n from the true contact force
+(target μ ± 0.02), the contact duration and sliding speed; the sponge's static stiffness
+(target 260 N/m ± 5 %) and the rigid penetration at 1.8 N (target < 0.5 mm); then the
+Butterworth sensor filter's measured gains (target −3 dB ± 0.5 at 50 Hz, < −40 dB at 200 Hz).
+Run: ``python benchmarks/sliding_probe_physics.py``.
 """
 
 from __future__ import annotations
@@ -14,10 +15,9 @@ import time
 import numpy as np
 
 from impenv.envs.sensors import ButterworthLowPass
-from impenv.envs.sliding_probe import SlidingProbeEnv, SurfaceForceEnv
+from impenv.envs.sliding_probe import SlidingProbeEnv, press_test
 
 CASES = [(m, a) for m in ("acrylic", "file", "sponge") for a in (0.0, 30.0)]
-RADIUS = 0.019  # m, probe ball radius
 
 
 def stroke(material: str, angle: float, seed: int = 0) -> dict[str, float]:
@@ -47,25 +47,9 @@ def stroke(material: str, angle: float, seed: int = 0) -> dict[str, float]:
 
 
 def press_stiffness(angle: float, depth: float = 0.012) -> float:
-    """Sponge static stiffness (N/m): mean normal force over mean penetration at rest."""
-    env = SurfaceForceEnv(surface="sponge", angle=angle)
-    _, info = env.reset(seed=0)
-    n, q = info["surface_normal"], info["surface_point"]
-    travel = (info["target"] - q) @ n - RADIUS + depth
-    step = env.config["target_speed"] * env.config["agent_dt"]
-    while travel > 1e-12:
-        frac = min(1.0, travel / step)
-        env.step(-frac * n)
-        travel -= frac * step
-    f, p = [], []
-    for k in range(150):
-        *_, info = env.step(np.zeros(2))
-        if k >= 70:
-            f.append(info["truth"]["force"])
-            p.append(info["truth"]["position"])
-    f_n = -np.concatenate(f).mean(axis=0) @ n
-    pen = -((np.concatenate(p).mean(axis=0) - q) @ n - RADIUS)
-    return float(f_n / pen)
+    """Sponge static stiffness (N/m): normal force over penetration at rest (sensor readings)."""
+    f_n, penetration = press_test("sponge", angle, depth)
+    return f_n / penetration
 
 
 def filter_gain_db(freq: float, fs: float = 500.0) -> float:
@@ -93,6 +77,10 @@ def main() -> None:
         k = press_stiffness(angle)
         print(f"sponge static stiffness at {angle:.0f}°: {k:.1f} N/m (260 ± 5 %: "
               f"{'yes' if abs(k / 260 - 1) <= 0.05 else 'NO'})")  # fmt: skip
+    for material, angle in CASES[:4]:
+        f_n, pen = press_test(material, angle, 1.8 / 200.0)  # PD target 9 mm deep: ≈ 1.8 N
+        print(f"{material} {angle:.0f}° penetration at {f_n:.2f} N: {pen * 1e3:.3f} mm "
+              f"(< 0.5 mm: {'yes' if pen < 0.5e-3 else 'NO'})")  # fmt: skip
     for freq, ok in ((5.0, None), (50.0, lambda g: abs(g + 3) <= 0.5), (200.0, lambda g: g < -40)):
         g = filter_gain_db(freq)
         verdict = "" if ok is None else ("  yes" if ok(g) else "  NO")

@@ -15,7 +15,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import impenv  # noqa: F401  (registers the ids)
-from impenv.envs.sliding_probe import SlidingProbeEnv, SurfaceForceEnv
+from impenv.envs.sliding_probe import SlidingProbeEnv, SurfaceForceEnv, press_test
 from impenv.envs.surfaces import Surface
 
 IDS = ("impenv/SlidingProbe-v0", "impenv/SurfaceForce-v0")
@@ -320,29 +320,8 @@ def test_sensor_contract() -> None:
 
 
 def _press(surface: str | Surface, angle: float, depth: float, **cfg) -> tuple[float, float]:
-    """Push the PD target ``depth`` m below the surface along -n; static force and penetration.
-
-    Returns the time-averaged normal force (N, from the filtered sensor) and penetration (m,
-    from the filtered encoder position and the surface geometry).
-    """
-    env = SurfaceForceEnv(surface=surface, angle=angle, config=cfg or None)
-    _, info = env.reset(seed=0)
-    n, q = info["surface_normal"], info["surface_point"]
-    travel = (info["target"] - q) @ n - RADIUS + depth
-    per_step = 0.1 * 0.01  # target_speed * agent_dt for |action| = 1
-    while travel > 1e-12:
-        frac = min(1.0, travel / per_step)
-        env.step(-frac * n)
-        travel -= frac * per_step
-    f, p = [], []
-    for k in range(150):
-        _, _, _, _, info = env.step(np.zeros(2))
-        if k >= 70:
-            f.append(info["sensor"]["force"])
-            p.append(info["sensor"]["position"])
-    f_n = float(-np.concatenate(f).mean(axis=0) @ n)
-    pen = float(-((np.concatenate(p).mean(axis=0) - q) @ n - RADIUS))
-    return f_n, pen
+    """Static normal force (N) and penetration (m) with the target ``depth`` below the surface."""
+    return press_test(surface, angle, depth, config=cfg or None)
 
 
 @pytest.mark.parametrize("angle", [0.0, 30.0])
