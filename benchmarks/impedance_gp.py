@@ -19,7 +19,8 @@ human only), sensor samples at 1 kHz, the estimator inputs stated per table. Tab
 3. Transfer — trained on a D_r = 6 Ns/m episode, tested on a D_r = 4 Ns/m episode of the same
    human: θ = t with a constant prior (exact), the state-θ sparse model, and the naive GP.
 4. Intention — x_d RMSE vs the trivial x̂_d = x and 2σ coverage (Table II runs), with given
-   priors and with priors learned by ``fit(optimize=True)`` from the paper's defaults.
+   priors and with priors learned by ``fit(optimize=True)`` from the paper's defaults (the
+   default MAP-II hyperprior, pure ML, and the defaults without learning for reference).
 5. Speed — update + predict_desired per sample (budget 0.2 ms, the paper's 1 kHz loop), exact
    GP refits at n = 500 / 1,000 / 2,000 and the wrapped env's steps/s, all in this run.
 
@@ -51,6 +52,7 @@ from impenv.estimators.gp import (
     smse,
 )
 from impenv.estimators.gp.kernels import SquaredExponential
+from impenv.estimators.gp.learning import DEFAULT_HYPERPRIOR_STD
 from impenv.wrappers.human_intention import HumanIntention
 
 HUMANS = (("impedance", "low"), ("impedance", "high"), ("two_link", "low"), ("two_link", "high"))
@@ -377,45 +379,59 @@ def intention_table(intention: dict, episodes: dict, stride: int, quick: bool) -
                     f"<= {target:.2f}: {met}" if preset == "low" else "",
                 ]
             )
-    # learned priors: fit(optimize=True) on the first repetition from the paper's defaults
+    # learned priors: fit(optimize=True) on the first repetition from the paper's defaults, with
+    # the default log-normal hyperprior (MAP-II) and without it (pure ML), next to no learning
     learned_rows = []
     for (human, preset), ep in episodes.items():
         if quick and preset == "high":
             continue
         idx = np.arange(0, ep.t.size, stride)
         rep1, later = idx[ep.phase[idx] < 1.0], idx[ep.phase[idx] >= 1.0]
-        est = IntentionEstimator(optimize_points=250 if quick else 400, n_restarts=1)
-        t0 = time.perf_counter()
-        est.fit(ep.x[rep1], ep.v[rep1], ep.a[rep1], ep.u[rep1], optimize=True)
-        dt = time.perf_counter() - t0
-        dm, dv = est.predict_desired(ep.x[later], ep.v[later])
-        r, triv, cov = xd_scores(dm, dv, ep, later)
-        rows.append(
-            [
-                f"{human}/{preset}",
-                "learned (B)",
-                f"{1e3 * r:.3f}",
-                f"{1e3 * triv:.3f}",
-                f3(r / triv),
-                f3(cov),
-                "",
-            ]
+        variants = (
+            ("start, not learned (B)", None, False),
+            ("learned ML (B)", None, True),
+            (f"learned MAP-II {DEFAULT_HYPERPRIOR_STD:g} (B)", DEFAULT_HYPERPRIOR_STD, True),
         )
-        p = est.parameters()
-        learned_rows.append(
-            [
-                f"{human}/{preset}",
-                " / ".join(f"{q.mu_m:.2f}" for q in p)
-                + f"  ({' / '.join(f'{v:.2f}' for v in ep.diagonal('mass'))})",
-                " / ".join(f"{q.mu_d:.1f}" for q in p)
-                + f"  ({' / '.join(f'{v:.1f}' for v in ep.diagonal('damping'))})",
-                " / ".join(f"{q.mu_k:.0f}" for q in p)
-                + f"  ({' / '.join(f'{v:.0f}' for v in ep.diagonal('stiffness'))})",
-                " / ".join(f"{q.noise_variance:.2e}" for q in p),
-                " / ".join("(" + ", ".join(f"{v:.3f}" for v in q.length_scale) + ")" for q in p),
-                f"{dt:.1f}",
-            ]
-        )
+        for label, std, optimize in variants:
+            est = IntentionEstimator(
+                optimize_points=250 if quick else 400, n_restarts=1, hyperprior_std=std
+            )
+            t0 = time.perf_counter()
+            est.fit(ep.x[rep1], ep.v[rep1], ep.a[rep1], ep.u[rep1], optimize=optimize)
+            dt = time.perf_counter() - t0
+            dm, dv = est.predict_desired(ep.x[later], ep.v[later])
+            r, triv, cov = xd_scores(dm, dv, ep, later)
+            rows.append(
+                [
+                    f"{human}/{preset}",
+                    label,
+                    f"{1e3 * r:.3f}",
+                    f"{1e3 * triv:.3f}",
+                    f3(r / triv),
+                    f3(cov),
+                    "",
+                ]
+            )
+            if not optimize:
+                continue
+            p = est.parameters()
+            learned_rows.append(
+                [
+                    f"{human}/{preset}",
+                    "ML" if std is None else "MAP-II",
+                    " / ".join(f"{q.mu_m:.2f}" for q in p)
+                    + f"  ({' / '.join(f'{v:.2f}' for v in ep.diagonal('mass'))})",
+                    " / ".join(f"{q.mu_d:.1f}" for q in p)
+                    + f"  ({' / '.join(f'{v:.1f}' for v in ep.diagonal('damping'))})",
+                    " / ".join(f"{q.mu_k:.0f}" for q in p)
+                    + f"  ({' / '.join(f'{v:.0f}' for v in ep.diagonal('stiffness'))})",
+                    " / ".join(f"{q.noise_variance:.2e}" for q in p),
+                    " / ".join(
+                        "(" + ", ".join(f"{v:.3f}" for v in q.length_scale) + ")" for q in p
+                    ),
+                    f"{dt:.1f}",
+                ]
+            )
     table(
         "Intention: RMSE of E[x_d] vs the true x_d (mm) next to the trivial x_hat_d = x; "
         "given priors = truth (2, 2) matrices x (1.2, 0.8, 1.2) for (mu_m, mu_d, mu_k) (the "
@@ -428,9 +444,20 @@ def intention_table(intention: dict, episodes: dict, stride: int, quick: bool) -
     table(
         "Learned priors (fit(optimize=True) on the first repetition, start mu = 3 / 15 / 300; the "
         "k_xd variance stays fixed at its default (0.8 N / 300 N/m)^2, since the likelihood only "
-        "sees mu * sigma_xd); the learned model is diagonal, truth diagonals in parentheses, "
-        "x / y",
-        ["human", "mu_m kg", "mu_d Ns/m", "mu_k N/m", "noise N^2", "k_xd length scales", "fit s"],
+        "sees mu * sigma_xd, so the absolute mu's are set by that assumption (ML) or by the "
+        f"hyperprior (MAP-II: log-normal, std {DEFAULT_HYPERPRIOR_STD:g} on log mu_m, mu_d, mu_k "
+        "and the k_xd length scales, centred at the start)); the learned model is diagonal, "
+        "truth diagonals in parentheses, x / y",
+        [
+            "human",
+            "fit",
+            "mu_m kg",
+            "mu_d Ns/m",
+            "mu_k N/m",
+            "noise N^2",
+            "k_xd length scales",
+            "fit s",
+        ],
         learned_rows,
     )
 

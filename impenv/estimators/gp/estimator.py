@@ -58,7 +58,13 @@ from numpy.typing import ArrayLike
 
 from impenv.estimators.gp.impedance import ImpedanceModel
 from impenv.estimators.gp.kernels import GPInputs, SquaredExponential
-from impenv.estimators.gp.learning import fit_impedance_hyperparameters
+from impenv.estimators.gp.learning import (
+    DEFAULT_HYPERPRIOR_KEYS,
+    DEFAULT_HYPERPRIOR_STD,
+    IMPEDANCE_PARAMS,
+    fit_impedance_hyperparameters,
+    get_impedance_params,
+)
 from impenv.estimators.gp.naive import NaiveModel
 from impenv.estimators.gp.regression import ExactGP
 from impenv.estimators.gp.sparse import LocalSparseGP, columns_to_inputs, make_local_grid
@@ -122,6 +128,23 @@ def principal_axes(mu_k: np.ndarray) -> np.ndarray:
     return rows * sign[:, None]
 
 
+def _hyperprior(std: float | dict[str, float] | None) -> dict[str, float] | None:
+    """``hyperprior_std`` -> the ``log_prior_std`` dict of ``fit_impedance_hyperparameters``."""
+    if std is None:
+        return None
+    if isinstance(std, dict):
+        out = {str(k): float(v) for k, v in std.items()}
+    else:
+        out = dict.fromkeys(DEFAULT_HYPERPRIOR_KEYS, float(std))
+    bad = {k for k, v in out.items() if k not in IMPEDANCE_PARAMS or not (np.isfinite(v) and v > 0)}
+    if bad:
+        raise ValueError(
+            f"hyperprior_std must be None, a float > 0 or a dict with keys in {IMPEDANCE_PARAMS} "
+            f"and finite values > 0, got {std!r}"
+        )
+    return out
+
+
 def _positive(name: str, value: float) -> float:
     v = float(value)
     if not (np.isfinite(v) and v > 0):
@@ -176,6 +199,13 @@ class IntentionEstimator:
         optimize_points: samples (evenly spaced) used to learn hyperparameters in ``fit``.
         n_restarts: random restarts of the hyperparameter search (integer >= 0).
         seed: seed of those restarts.
+        hyperprior_std: impedance model only: standard deviation (natural-log units) of the
+            log-normal hyperpriors on the learned μ_m, μ_d, μ_k and k_xd length scales, centred
+            at the values given here, so ``fit(optimize=True)`` is type-II MAP rather than ML.
+            A float applies to all four, a dict sets them by name (``learning.IMPEDANCE_PARAMS``),
+            ``None`` is pure maximum likelihood. Default 0.5 (``DEFAULT_HYPERPRIOR_STD``: a factor
+            e^0.5 ≈ 1.65 per standard deviation). Why: the likelihood cannot fix the absolute
+            impedance (it sees μ·σ_xd only) and is nearly flat in μ_d (see ``learning``).
 
     Attributes:
         rotation: (dim, dim) orthogonal, rows = the model axes (identity unless ``mu_k`` is a
@@ -216,6 +246,7 @@ class IntentionEstimator:
         optimize_points: int = 400,
         n_restarts: int = 2,
         seed: int = 0,
+        hyperprior_std: float | dict[str, float] | None = DEFAULT_HYPERPRIOR_STD,
     ) -> None:
         if not (isinstance(dim, int | np.integer) and dim >= 1):
             raise ValueError(f"dim must be a positive integer, got {dim!r}")
@@ -309,6 +340,7 @@ class IntentionEstimator:
             raise ValueError(f"n_restarts must be an integer >= 0, got {n_restarts!r}")
         self.n_restarts = int(n_restarts)
         self.seed = int(seed)
+        self.hyperprior_std = _hyperprior(hyperprior_std)
         self.uses_acceleration = self.model == "impedance" and self.theta != "state"
         self.uses_time = self.model == "impedance" and self.theta == "time"
         self._ncols = (3 if self.uses_acceleration else 2) * self.dim + int(self.uses_time)
@@ -514,9 +546,10 @@ class IntentionEstimator:
         With ``optimize=True`` the hyperparameters are first learned by the log marginal
         likelihood on ``optimize_points`` evenly spaced samples: the naive SE per axis, or for
         the impedance model μ_m, μ_d, μ_k, the k_xd length scales and the noise (the k_xd
-        variance stays fixed: the likelihood depends on μ·σ_xd only); an axis whose fit fails
-        keeps its hyperparameters and is counted in ``n_fit_failed``. Non-finite rows are
-        skipped and counted. ``t`` (n,) s is needed for ``theta="time"`` only.
+        variance stays fixed: the likelihood depends on μ·σ_xd only), with the log-normal
+        hyperpriors of ``hyperprior_std`` centred at the constructor's values (MAP-II); an axis
+        whose fit fails keeps its hyperparameters and is counted in ``n_fit_failed``. Non-finite
+        rows are skipped and counted. ``t`` (n,) s is needed for ``theta="time"`` only.
         """
         Z = self._rows(x, xdot, xddot, t)
         U = np.asarray(u, dtype=float).reshape(-1, self.dim)
@@ -538,6 +571,7 @@ class IntentionEstimator:
         idx = np.unique(idx.round().astype(int))
         A = self._to_inputs(Z[idx])
         rng = np.random.default_rng(self.seed)
+        centres = self._default_models()  # hyperprior centres: the constructor's values
         failed = 0
         for i, m in enumerate(self.models):
             try:
@@ -557,6 +591,8 @@ class IntentionEstimator:
                         n_restarts=self.n_restarts,
                         random_state=rng,
                         max_points=self.optimize_points,
+                        log_prior_std=self.hyperprior_std,
+                        log_prior_mean=get_impedance_params(centres[i]),
                     )
             except (ValueError, np.linalg.LinAlgError):
                 failed += 1  # uninformative data: keep this axis' current hyperparameters

@@ -13,7 +13,22 @@ form (the length-scale ones by exact forward-mode differentiation of the SE deri
 
 Identifiability: under the equilibrium prior with deterministic impedance, K depends on the mu's
 and the k_xd variance only through mu_r * sqrt(variance): scaling every mu by c and the variance
-by 1/c^2 leaves the likelihood unchanged. Fix one of them (default: ``xd_variance``).
+by 1/c^2 leaves the likelihood unchanged. Fix one of them (default: ``xd_variance``). The
+posterior x_d - x scales as 1/c under that symmetry (quasi-statically x_d - x ~ u / mu_k), so the
+absolute stiffness, which sets the intention estimate, is not learned from forces at all: it comes
+from the fixed variance or from a hyperprior. Physically the same holds: for any (m, d, k) some
+x_d(t) reproduces the measured u(t) exactly.
+
+What the likelihood does see (the ratios mu_d/mu_k, mu_m/mu_k, through the temporal structure) it
+sees weakly under theta = [x, xdot] with acceleration zeroed: the model's e_dot is then
+grad_x e . xdot only, and an error e that varies with xdot (a damping lag) is invisible to the
+damping term, while mu_k e(theta) alone can represent any force u(theta). On the benchmark's
+impedance/low episode the LML at the true (m, d, k) (length scales and noise re-fitted) is within
+2 nats of the ML point with mu_d at its 0.1 Ns/m bound, so ML slides along a nearly flat ridge:
+mu_d collapses to the bound on three of the four human x preset cases (and overshoots to ~100
+Ns/m, truth 52/65, on two_link/high) while mu_m grows to absorb the force. A weak log-normal
+hyperprior
+(``log_prior_std``, MAP-II) is the remedy ``IntentionEstimator`` uses by default.
 """
 
 from __future__ import annotations
@@ -30,6 +45,10 @@ from impenv.estimators.gp.kernels import GPInputs
 from impenv.estimators.gp.regression import cholesky_jitter
 
 IMPEDANCE_PARAMS = ("mu_m", "mu_d", "mu_k", "xd_variance", "xd_length_scale", "noise_variance")
+# Default hyperprior of ``IntentionEstimator.fit(optimize=True)`` (MAP-II): log-normal, centred
+# at the user's starting values, std 0.5 in natural-log units (a factor 1.65 per std) on these.
+DEFAULT_HYPERPRIOR_KEYS = ("mu_m", "mu_d", "mu_k", "xd_length_scale")
+DEFAULT_HYPERPRIOR_STD = 0.5
 
 
 def log_marginal_likelihood(
@@ -262,6 +281,7 @@ def fit_impedance_hyperparameters(
     max_points: int = 600,
     log_prior_std: dict[str, float] | None = None,
     restart_scale: float | None = 1.0,
+    log_prior_mean: dict[str, np.ndarray] | None = None,
 ) -> ImpedanceFitResult:
     """Maximise the LML over the free impedance parameters; updates ``model`` in place.
 
@@ -269,11 +289,14 @@ def fit_impedance_hyperparameters(
     cost is O(n^3) and the gradient holds (q, n, n) arrays). ``mu_m`` is held fixed when the model
     has no mass term (mu_m = sigma_m2 = 0). Bounds are in natural units (defaults
     ``DEFAULT_LOG_BOUNDS``). Restarts perturb the start by N(0, restart_scale^2) in log space
-    (None: uniform in the box).
+    (None: uniform in the box). A bound may be an array with one entry per length scale.
 
     ``log_prior_std`` (optional, e.g. ``{"mu_m": 0.5, "mu_d": 0.5, "mu_k": 0.5}``) adds a
-    Gaussian hyperprior on log p centred at the starting value (type-II MAP instead of ML).
-    Why it exists: under admittance control the data satisfy u = M_r xddot + D_r xdot exactly,
+    Gaussian hyperprior on log p (natural log, std per parameter) centred at the starting value
+    or at ``log_prior_mean`` (natural units, e.g. the user's priors when the start is a previous
+    fit): type-II MAP instead of ML. The reported ``log_marginal_likelihood`` excludes it.
+    Why it exists: the ridges described in the module docstring, and the admittance leak: under
+    admittance control the data satisfy u = M_r xddot + D_r xdot exactly,
     and the impedance model can reproduce that with a near-linear e(theta) ~ (M_r / mu_m) x
     (long k_xd length scales, mu_d / mu_m -> D_r / M_r, mu_k -> its lower bound): on simulated
     admittance data pure ML prefers this "robot instead of human" explanation (see the report of
@@ -297,8 +320,10 @@ def fit_impedance_hyperparameters(
     free = [p for p in IMPEDANCE_PARAMS if p not in fixed]
     sizes = {p: start[p].size for p in free}
     x0 = np.log(np.concatenate([start[p] for p in free]))
-    lb = np.log(np.concatenate([np.full(sizes[p], bnd[p][0]) for p in free]))
-    ub = np.log(np.concatenate([np.full(sizes[p], bnd[p][1]) for p in free]))
+    lb = np.log(np.concatenate([np.broadcast_to(bnd[p][0], sizes[p]) for p in free]))
+    ub = np.log(np.concatenate([np.broadcast_to(bnd[p][1], sizes[p]) for p in free]))
+    if not np.all(lb < ub):
+        raise ValueError(f"bounds must be (low, high) with 0 < low < high, got {bnd}")
 
     def unpack(x: np.ndarray) -> dict[str, np.ndarray]:
         out, i = {}, 0
@@ -314,7 +339,8 @@ def fit_impedance_hyperparameters(
         if name in free:
             i = sum(sizes[p] for p in free[: free.index(name)])
             prior_std[i : i + sizes[name]] = std
-    prior_mean = x0.copy()
+    centre = dict(start, **(log_prior_mean or {}))
+    prior_mean = np.log(np.concatenate([np.broadcast_to(centre[p], sizes[p]) for p in free]))
 
     def neg(x: np.ndarray) -> tuple[float, np.ndarray]:
         set_impedance_params(model, unpack(x))
