@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from simulated_human import simulate_human
 
 from impenv.estimators.gp.estimator import IntentionEstimator, principal_axes
 from impenv.estimators.gp.metrics import smse
@@ -12,29 +13,11 @@ HUMAN = {"m": np.array([1.5, 1.5]), "d": np.array([10.0, 12.0]), "k": np.array([
 
 
 def simulate(robot_damping=6.0, periods=3.0, noise=0.05, seed=0, dt=1e-3):
-    """Handle M_r ẍ + D_r ẋ = u, human u = m ë + d ė + k e, e = x_d − x, x_d a 4 cm circle.
-
-    Returns t, x, ẋ, ẍ, u (measured, with white noise), x_d, all (n, 2) (t: (n,)).
-    """
-    rng = np.random.default_rng(seed)
-    w = 2.618
-    n = int(periods * 2 * np.pi / w / dt)
-    t = np.arange(n) * dt
-    xd = 0.04 * np.column_stack([np.cos(w * t), np.sin(w * t)])
-    vd = 0.04 * w * np.column_stack([-np.sin(w * t), np.cos(w * t)])
-    ad = -(w**2) * xd
-    M, D = 2.0, robot_damping
-    m, d, k = HUMAN["m"], HUMAN["d"], HUMAN["k"]
-    x, v = xd[0].copy(), vd[0].copy()
-    X, V, A, U = (np.empty((n, 2)) for _ in range(4))
-    for i in range(n):
-        # (M + m) a = m a_d + d (v_d − v) + k (x_d − x) − D v   (the human force includes m ë)
-        a = (m * ad[i] + d * (vd[i] - v) + k * (xd[i] - x) - D * v) / (M + m)
-        u = M * a + D * v
-        X[i], V[i], A[i], U[i] = x, v, a, u
-        v = v + dt * a
-        x = x + dt * v
-    return t, X, V, A, U + noise * rng.standard_normal((n, 2)), xd
+    """The per-axis impedance human HUMAN: t, x, ẋ, ẍ, noisy u, x_d (see simulated_human)."""
+    return simulate_human(
+        HUMAN["m"], HUMAN["d"], HUMAN["k"], robot_damping, periods=periods, noise=noise,
+        seed=seed, dt=dt,
+    )  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -260,24 +243,9 @@ COUPLED["d"] = COUPLED["k"] / 12.0  # D ∝ K, as for the two-link arm's muscles
 
 def simulate_coupled(periods=3.0, noise=0.05, seed=1, dt=1e-3):
     """As ``simulate`` with a coupled Cartesian impedance: u = M ë + D ė + K e (2 × 2 matrices)."""
-    rng = np.random.default_rng(seed)
-    w = 2.618
-    n = int(periods * 2 * np.pi / w / dt)
-    t = np.arange(n) * dt
-    xd = 0.04 * np.column_stack([np.cos(w * t), np.sin(w * t)])
-    vd = 0.04 * w * np.column_stack([-np.sin(w * t), np.cos(w * t)])
-    ad = -(w**2) * xd
-    Mr, Dr = 2.0, 6.0
-    m, d, k = COUPLED["m"], COUPLED["d"], COUPLED["k"]
-    lhs = Mr * np.eye(2) + m
-    x, v = xd[0].copy(), vd[0].copy()
-    X, V, A, U = (np.empty((n, 2)) for _ in range(4))
-    for i in range(n):
-        a = np.linalg.solve(lhs, m @ ad[i] + d @ (vd[i] - v) + k @ (xd[i] - x) - Dr * v)
-        X[i], V[i], A[i], U[i] = x, v, a, Mr * a + Dr * v
-        v = v + dt * a
-        x = x + dt * v
-    return t, X, V, A, U + noise * rng.standard_normal((n, 2)), xd
+    return simulate_human(
+        COUPLED["m"], COUPLED["d"], COUPLED["k"], periods=periods, noise=noise, seed=seed, dt=dt
+    )
 
 
 def test_principal_axes_diagonalise_the_stiffness_prior():

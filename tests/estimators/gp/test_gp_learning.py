@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from simulated_human import simulate_human
 
 from impenv.estimators.gp.estimator import IntentionEstimator
 from impenv.estimators.gp.impedance import ImpedanceModel
@@ -20,24 +21,10 @@ HUMAN = {"m": np.array([1.5, 1.5]), "d": np.array([10.0, 12.0]), "k": np.array([
 
 
 def simulate(periods: float = 3.0, noise: float = 0.05, seed: int = 0, dt: float = 1e-3):
-    """Handle 2 ẍ + 6 ẋ = u (admittance), human u = m ë + d ė + k e, e = x_d − x, x_d a 4 cm
-    circle at 2.618 rad/s (the paper's speed). Returns x, ẋ, ẍ, noisy u, x_d, all (n, 2)."""
-    rng = np.random.default_rng(seed)
-    w = 2.618
-    n = int(periods * 2 * np.pi / w / dt)
-    t = np.arange(n) * dt
-    xd = 0.04 * np.column_stack([np.cos(w * t), np.sin(w * t)])
-    vd = 0.04 * w * np.column_stack([-np.sin(w * t), np.cos(w * t)])
-    ad = -(w**2) * xd
-    m, d, k = HUMAN["m"], HUMAN["d"], HUMAN["k"]
-    x, v = xd[0].copy(), vd[0].copy()
-    X, V, A, U = (np.empty((n, 2)) for _ in range(4))
-    for i in range(n):
-        a = (m * ad[i] + d * (vd[i] - v) + k * (xd[i] - x) - 6.0 * v) / (2.0 + m)
-        X[i], V[i], A[i], U[i] = x, v, a, 2.0 * a + 6.0 * v
-        v = v + dt * a
-        x = x + dt * v
-    return X, V, A, U + noise * rng.standard_normal((n, 2)), xd
+    """HUMAN behind a 2 kg, 6 Ns/m handle (see simulated_human): x, ẋ, ẍ, noisy u, x_d."""
+    return simulate_human(
+        HUMAN["m"], HUMAN["d"], HUMAN["k"], periods=periods, noise=noise, seed=seed, dt=dt
+    )[1:]
 
 
 @pytest.fixture(scope="module")
