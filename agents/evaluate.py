@@ -31,6 +31,7 @@ import impenv  # noqa: F401  (registers the environments)
 from agents import metrics as M
 from agents.controllers import env_config
 from agents.policies import build_policy, json_object_arg
+from impenv.contracts import HandleTruth, ProbeTruth, SensorBatch, concatenate
 
 #: SurfaceForce scoring starts this long after the first true contact (s): the approach and the
 #: force build-up are transients; the regulation while sliding is what is scored.
@@ -116,17 +117,17 @@ def _stack(infos: Sequence[dict], key: str) -> np.ndarray:
 def handle_samples(ep: Episode, max_assist_force: float) -> dict[str, np.ndarray]:
     """Per-sensor-sample arrays of an AdmittanceHandle episode (reset sample excluded)."""
     steps = ep.infos[1:]
-    counts = [len(i["sensor"]["t"]) for i in steps]
-    sensor = {k: np.concatenate([i["sensor"][k] for i in steps]) for k in steps[0]["sensor"]}
-    truth = {k: np.concatenate([i["truth"][k] for i in steps]) for k in ("x_d", "force_true")}
+    sensor = concatenate([SensorBatch.of(i) for i in steps])
+    truth = concatenate([HandleTruth.of(i) for i in steps])
+    counts = [len(SensorBatch.of(i)) for i in steps]
     assist = np.repeat(np.asarray(ep.actions) * max_assist_force, counts, axis=0)
     return {
-        "t": sensor["t"],
-        "position": sensor["position"],
-        "velocity": sensor["velocity"],
-        "acceleration": sensor["acceleration"],
-        "force": truth["force_true"],
-        "x_d": truth["x_d"],
+        "t": sensor.t,
+        "position": sensor.position,
+        "velocity": sensor.velocity,
+        "acceleration": sensor.acceleration,
+        "force": truth.force_true,
+        "x_d": truth.x_d,
         "assist": assist,
     }
 
@@ -135,13 +136,13 @@ def surface_samples(ep: Episode) -> dict[str, np.ndarray]:
     """Per-sensor-sample ground truth of a SlidingProbe/SurfaceForce episode (reset excluded):
     true force (probe on surface, N), velocity (m/s), gap (m), normal and tangent."""
     steps = ep.infos[1:]
-    counts = [len(i["sensor"]["t"]) for i in steps]
-    truth = {
-        k: np.concatenate([i["truth"][k] for i in steps]) for k in ("force", "velocity", "gap")
-    }
+    truth = concatenate([ProbeTruth.of(i) for i in steps])
+    counts = [len(ProbeTruth.of(i)) for i in steps]
     return {
-        "t": np.concatenate([i["sensor"]["t"] for i in steps]),
-        **truth,
+        "t": truth.t,
+        "force": truth.force,
+        "velocity": truth.velocity,
+        "gap": truth.gap,
         "normal": np.repeat(_stack(steps, "surface_normal"), counts, axis=0),
         "tangent": np.repeat(_stack(steps, "surface_tangent"), counts, axis=0),
     }

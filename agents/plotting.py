@@ -20,6 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from agents.evaluate import Episode
+from impenv.contracts import SensorBatch
 
 
 def _save(fig, path: Path) -> Path:
@@ -36,7 +37,7 @@ def _steps(ep: Episode, key: str) -> np.ndarray:
 def plot_handle(ep: Episode, out: Path, max_assist_force: float = 20.0) -> list[Path]:
     """Trajectory, force and (with a HumanIntention observation) estimate plots."""
     obs = np.asarray(ep.obs, dtype=float)
-    t = np.array([i["sensor"]["t"][-1] for i in ep.infos])
+    t = np.array([SensorBatch.of(i).t[-1] for i in ep.infos])
     x, xd = obs[:, 0:2], _steps(ep, "x_d")
     has_est = obs.shape[1] >= 14
     paths = []

@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from impenv.contracts import HandleTruth, SensorBatch
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
 from impenv.estimators.gp import (
     ExactGP,
@@ -107,12 +108,10 @@ def run_episode(human, preset, path, reps, robot_damping=6.0, seed=0) -> Episode
     rows, imp = [], []
 
     def grab(info):
-        s, tr = info["sensor"], info["truth"]
+        s, tr = SensorBatch.of(info), HandleTruth.of(info)
         dur = info["path_duration"]
-        ph = info["path_phase"] - (s["t"][-1] - s["t"]) / dur
-        rows.append(
-            (s["t"], s["position"], s["velocity"], s["acceleration"], s["force"], tr["x_d"], ph)
-        )
+        ph = info["path_phase"] - (s.t[-1] - s.t) / dur
+        rows.append((s.t, s.position, s.velocity, s.acceleration, s.force, tr.x_d, ph))
 
     grab(info)
     zero = np.zeros(2, dtype=np.float32)

@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from impenv.contracts import ProbeTruth
 from impenv.envs.sensors import ButterworthLowPass
 from impenv.envs.sliding_probe import SlidingProbeEnv, press_test
 
@@ -29,10 +30,11 @@ def stroke(material: str, angle: float, seed: int = 0) -> dict[str, float]:
     f, v, gap, t = [], [], [], []
     for _ in range(round((c["stroke_duration"] + 2 * c["hold_duration"]) / c["agent_dt"])):
         *_, info = env.step(np.zeros(2))
-        f.append(info["truth"]["force"])
-        v.append(info["truth"]["velocity"])
-        gap.append(info["truth"]["gap"])
-        t.append(info["sensor"]["t"])
+        truth = ProbeTruth.of(info)
+        f.append(truth.force)
+        v.append(truth.velocity)
+        gap.append(truth.gap)
+        t.append(truth.t)
     f, v, gap, t = (np.concatenate(a) for a in (f, v, gap, t))
     f_n, f_t, v_t = -f @ n, f @ tan, v @ tan
     sliding = (f_n > 0.2) & (np.abs(v_t) > 1e-3)

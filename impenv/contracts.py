@@ -69,8 +69,22 @@ class _Record:
             raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; allowed {sorted(names)}")
         return cls(**dict(data))
 
+    def __eq__(self, other: object) -> bool:
+        """Same type and every field equal elementwise (NaN equal to NaN), shapes included."""
+        if type(other) is not type(self):
+            return NotImplemented
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if (a is None) != (b is None):
+                return False
+            if a is not None and not np.array_equal(a, b, equal_nan=True):
+                return False
+        return True
+
+    __hash__ = None  # type: ignore[assignment]  (mutable arrays inside)
+
     def __len__(self) -> int:
-        return int(len(getattr(self, dataclasses.fields(self)[0].name)))  # type: ignore[arg-type]
+        return len(getattr(self, dataclasses.fields(self)[0].name))  # type: ignore[arg-type]
 
 
 def concatenate(records: Sequence[Any]):
@@ -180,7 +194,9 @@ class HandleTruth(_Record):
         """The ``HandleTruth`` in ``info["truth"]``; ``ValueError`` if absent or of other type."""
         truth = info.get("truth") if isinstance(info, Mapping) else None
         if not isinstance(truth, cls):
-            raise ValueError(f"info['truth'] must hold a {cls.__name__}, got {type(truth).__name__}")
+            raise ValueError(
+                f"info['truth'] must hold a {cls.__name__}, got {type(truth).__name__}"
+            )
         return truth
 
 
@@ -218,7 +234,9 @@ class ProbeTruth(_Record):
         """The ``ProbeTruth`` in ``info["truth"]``; ``ValueError`` if absent or of other type."""
         truth = info.get("truth") if isinstance(info, Mapping) else None
         if not isinstance(truth, cls):
-            raise ValueError(f"info['truth'] must hold a {cls.__name__}, got {type(truth).__name__}")
+            raise ValueError(
+                f"info['truth'] must hold a {cls.__name__}, got {type(truth).__name__}"
+            )
         return truth
 
 
@@ -275,11 +293,12 @@ class FeatureLayout:
         return FeatureLayout((*self.blocks, *tuple(blocks)))
 
 
-def observation_layout(env: Any) -> FeatureLayout:
+def observation_layout(env: Any, fallback_size: int | None = None) -> FeatureLayout:
     """The ``observation_layout`` published by ``env`` (outermost wrapper that has one).
 
     Works on gymnasium envs and wrappers (through ``get_wrapper_attr``) and on any object with
-    an ``observation_layout`` attribute; ``ValueError`` if there is none.
+    an ``observation_layout`` attribute. Without one, a single block ``"env"`` of
+    ``fallback_size`` entries if given, else ``ValueError``.
     """
     layout = getattr(env, "observation_layout", None)
     if layout is None and hasattr(env, "get_wrapper_attr"):
@@ -287,6 +306,8 @@ def observation_layout(env: Any) -> FeatureLayout:
             layout = env.get_wrapper_attr("observation_layout")
         except AttributeError:
             layout = None
-    if not isinstance(layout, FeatureLayout):
-        raise ValueError(f"{type(env).__name__} publishes no observation_layout (FeatureLayout)")
-    return layout
+    if isinstance(layout, FeatureLayout):
+        return layout
+    if fallback_size is not None:
+        return FeatureLayout((("env", int(fallback_size)),))
+    raise ValueError(f"{type(env).__name__} publishes no observation_layout (FeatureLayout)")

@@ -30,6 +30,7 @@ import pymunk
 from gymnasium import spaces
 from gymnasium.utils import EzPickle
 
+from impenv.contracts import FeatureLayout, HandleTruth, SensorBatch, concatenate
 from impenv.envs.config import (
     check_action,
     merge_config,
@@ -45,6 +46,8 @@ _PATH_CHUNK = 20000  # physics samples of the desired path computed at once and 
 _SET_FORCE = pymunk.Body.force.fset  # direct property setter, skips pymunk's __setattr__ hook
 _OBS_MAX_VELOCITY = 5.0  # m/s, observation bound (observations are clipped to it)
 _OBS_MAX_FORCE = 500.0  # N, observation bound (observations are clipped to it)
+#: named blocks of the observation vector (see the class docstring's table)
+OBSERVATION_LAYOUT = FeatureLayout((("position", 2), ("velocity", 2), ("force", 2)))
 
 
 class AdmittanceHandleEnv(gym.Env, EzPickle):
@@ -89,7 +92,11 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
     with ``ẋ_d(0)``); never terminates; truncation by the registered ``max_episode_steps``
     (2880 = three repetitions of the 9.6 s paper path at 100 Hz).
 
-    **Sensor contract** ``info["sensor"]`` (reset: one sample at t = 0; step: one per physics
+    ``observation_layout`` (:class:`impenv.contracts.FeatureLayout`) names the blocks
+    ``position``, ``velocity``, ``force``.
+
+    **Sensor contract** ``info["sensor"]``, an :class:`impenv.contracts.SensorBatch` (reset: one
+    sample at t = 0; step: one per physics
     step since the previous step, at t_k = k·physics_dt): float64 arrays ``t`` (n,) s,
     ``position`` (n, 2) m, ``velocity`` (n, 2) m/s, ``acceleration`` (n, 2) m/s²
     (the commanded admittance acceleration (u_int + u_assist − D_r ẋ)/M_r at t_k, from the
@@ -98,7 +105,8 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
     last sample of a step applies the next action, and at a workspace limit, where the
     velocity into the wall is zeroed, it is still the commanded value), ``force`` (n, 2) N
     (measured u_int with noise).
-    ``info["truth"]``: ``x_d``, ``xdot_d``, ``force_true`` (n, 2) aligned with the sensor.
+    ``info["truth"]``, an :class:`impenv.contracts.HandleTruth`: ``x_d``, ``xdot_d``,
+    ``force_true`` (n, 2) aligned with the sensor.
 
     **Other info**: ``x_d``, ``xdot_d``, ``xddot_d`` (2,) at the current time; ``human_mass``,
     ``human_damping``, ``human_stiffness`` (2,) (two_link: current Cartesian diagonals);
@@ -184,6 +192,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
             dtype=np.float32,
         )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.observation_layout = OBSERVATION_LAYOUT
         self._canvas = None
         self._space: pymunk.Space | None = None
         self._path_cache: tuple[int, tuple[np.ndarray, ...]] = (0, (np.empty((0, 2)),) * 3)
@@ -395,14 +404,14 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         t_now = self._k * self._dt
         self._last = (pos[-1].copy(), xd[-1].copy(), force_true[-1].copy())
         info = {
-            "sensor": {
-                "t": times.copy(),
-                "position": pos.copy(),
-                "velocity": samples[:, 2:4].copy(),
-                "acceleration": samples[:, 4:6].copy(),
-                "force": force,
-            },
-            "truth": {"x_d": xd.copy(), "xdot_d": vd.copy(), "force_true": force_true.copy()},
+            "sensor": SensorBatch(
+                t=times.copy(),
+                position=pos.copy(),
+                velocity=samples[:, 2:4].copy(),
+                acceleration=samples[:, 4:6].copy(),
+                force=force,
+            ),
+            "truth": HandleTruth(x_d=xd.copy(), xdot_d=vd.copy(), force_true=force_true.copy()),
             "x_d": xd[-1].copy(),
             "xdot_d": vd[-1].copy(),
             "xddot_d": ad[-1].copy(),
@@ -540,22 +549,20 @@ def perturbation_test(
         env = AdmittanceHandleEnv(human=human, preset=preset, config=cfg)
         _, info = env.reset(seed=seed, options={"human_params": params})
         scale = force_amplitude / env.config["max_assist_force"]
-        keys = ("position", "velocity", "acceleration", "force")
-        rec: dict[str, list] = {k: [] for k in keys}
+        batches = []
         for i in range(n_steps):
             a = pulses[i] * scale if perturbed else np.zeros(2)
             _, _, _, _, info = env.step(a)
-            for k in keys:
-                rec[k].append(info["sensor"][k])
+            batches.append(SensorBatch.of(info))
             if not perturbed:
                 model.append((info["human_mass"], info["human_damping"], info["human_stiffness"]))
-        runs.append({k: np.concatenate(v) for k, v in rec.items()})
+        runs.append(concatenate(batches))
         env.close()
     base, pert = runs
-    dx = pert["position"] - base["position"]
-    dv = pert["velocity"] - base["velocity"]
-    da = pert["acceleration"] - base["acceleration"]
-    du = pert["force"] - base["force"]
+    dx = pert.position - base.position
+    dv = pert.velocity - base.velocity
+    da = pert.acceleration - base.acceleration
+    du = pert.force - base.force
     phi = np.hstack([-da, -dv, -dx])
     per_window = window_steps * (phi.shape[0] // n_steps)
     diags, r2s = [], []

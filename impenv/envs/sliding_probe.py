@@ -30,6 +30,7 @@ import pymunk
 from gymnasium import spaces
 from gymnasium.utils import EzPickle
 
+from impenv.contracts import FeatureLayout, ProbeTruth, SensorBatch
 from impenv.envs.config import (
     check_action,
     merge_config,
@@ -57,6 +58,10 @@ def _surface_frame(angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
     """Unit tangent t = (cos θ, sin θ) and outward normal n = (-sin θ, cos θ)."""
     a = math.radians(angle_deg)
     return np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
+
+
+#: named blocks of the observation vector (see the class docstring's table)
+OBSERVATION_LAYOUT = FeatureLayout((("position", 2), ("velocity", 2), ("force", 2), ("target", 2)))
 
 
 class SlidingProbeEnv(gym.Env, EzPickle):
@@ -112,9 +117,11 @@ class SlidingProbeEnv(gym.Env, EzPickle):
     ``contact_stiffness`` (simulated penalty stiffness, N/m), ``friction`` μ, ``material``,
     ``angle`` (deg), ``contact_event``, ``separation_event`` and ``events`` (list of
     (time s, "contact"|"separation") with times interpolated from the gap crossing zero),
-    ``force_true`` (2,) N, ``reward_terms``, ``sensor`` (``t``, ``position``, ``force``,
-    ``position_raw``, ``force_raw``) and ``truth`` (per sensor sample: ``position``,
-    ``velocity``, ``force``, ``gap``, ``target``).
+    ``force_true`` (2,) N, ``reward_terms``, ``sensor`` (an :class:`impenv.contracts.SensorBatch`
+    with ``t``, ``position``, ``force``, ``position_raw``, ``force_raw``) and ``truth`` (an
+    :class:`impenv.contracts.ProbeTruth`, per sensor sample: ``position``, ``velocity``,
+    ``force``, ``gap``, ``target``). ``observation_layout`` names the observation blocks
+    ``position``, ``velocity``, ``force``, ``target``.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
@@ -172,6 +179,7 @@ class SlidingProbeEnv(gym.Env, EzPickle):
         self._n_samples = self._n_sub // self._n_per_sample
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = spaces.Box(-_OBS_HIGH, _OBS_HIGH, dtype=np.float32)
+        self.observation_layout = OBSERVATION_LAYOUT
         self._canvas = None
         self._space: pymunk.Space | None = None
         self._set_surface(get_surface("acrylic") if surface is None else surface, angle or 0.0)
@@ -515,8 +523,8 @@ class SlidingProbeEnv(gym.Env, EzPickle):
             "target": self._target.copy(),
             "time": self._time,
             "reward_terms": terms,
-            "sensor": sensor,
-            "truth": truth,
+            "sensor": SensorBatch(**sensor),
+            "truth": ProbeTruth(t=sensor["t"], **truth),
         }
 
     # ----------------------------------------------------------------- rendering
@@ -748,8 +756,8 @@ def press_test(
     for k in range(150):
         *_, info = env.step(np.zeros(2))
         if k >= 70:
-            f.append(info["sensor"]["force"])
-            p.append(info["sensor"]["position"])
+            f.append(SensorBatch.of(info).force)
+            p.append(SensorBatch.of(info).position)
     f_n = float(-np.concatenate(f).mean(axis=0) @ n)
     penetration = float(-((np.concatenate(p).mean(axis=0) - q) @ n - radius))
     return f_n, penetration

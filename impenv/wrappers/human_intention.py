@@ -8,11 +8,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from impenv.contracts import SensorBatch, observation_layout
 from impenv.estimators.gp.estimator import MODELS, IntentionEstimator
 
-__all__ = ["UPDATE_MODES", "HumanIntention"]
+__all__ = ["FEATURES", "UPDATE_MODES", "HumanIntention"]
 
 UPDATE_MODES = ("online", "first_repetition", "frozen")
+#: names of the appended observation blocks (d entries each), in order
+FEATURES = ("intention_error", "intention_std", "force_prediction", "force_prediction_std")
 
 
 class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
@@ -34,6 +37,10 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     | n + d … n + 2d − 1        | std of x̂_d                   | 0           | max_offset | m    |
     | n + 2d … n + 3d − 1       | û_int (predicted force)       | −max_force  | max_force  | N    |
     | n + 3d … n + 4d − 1       | std of û_int (latent)         | 0           | max_force  | N    |
+
+    ``observation_layout`` (:class:`impenv.contracts.FeatureLayout`) extends the env's layout by
+    the blocks ``intention_error``, ``intention_std``, ``force_prediction`` and
+    ``force_prediction_std``; consumers index by these names.
 
     With ``model="naive"`` (no desired trajectory) the two x̂_d blocks are 0. Non-finite
     estimates (only possible for non-finite sensor data) are reported as 0.
@@ -125,6 +132,9 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             np.concatenate([base.high.astype(np.float32), self._high]),
             dtype=np.float32,
         )
+        self.observation_layout = observation_layout(env, base.shape[0]).extend(
+            (name, d) for name in FEATURES
+        )
         self._count = 0
         self._features = np.zeros(4 * d, dtype=np.float32)
 
@@ -150,19 +160,16 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
 
     # ------------------------------------------------------------------ internals
     def _consume(self, info: dict[str, Any]) -> None:
-        sensor = info.get("sensor")
-        if sensor is None:
-            raise ValueError("HumanIntention needs info['sensor'] (t, position, velocity, force)")
-        t = np.asarray(sensor["t"], dtype=float).reshape(-1)
+        sensor = SensorBatch.of(info)
+        t = sensor.t
         n = t.shape[0]
         if n == 0:
             return
         d = self.estimator.dim
-        x = np.asarray(sensor["position"], dtype=float).reshape(n, d)
-        v = np.asarray(sensor["velocity"], dtype=float).reshape(n, d)
-        u = np.asarray(sensor["force"], dtype=float).reshape(n, d)
-        acc = sensor.get("acceleration")
-        a = np.zeros((n, d)) if acc is None else np.asarray(acc, dtype=float).reshape(n, d)
+        if sensor.dim != d:
+            raise ValueError(f"info['sensor'] has {sensor.dim} axes, the estimator has dim={d}")
+        x, u = sensor.position, sensor.force
+        v, a = sensor.velocity_or_zeros(), sensor.acceleration_or_zeros()
         first = (-self._count) % self.stride
         used = np.arange(first, n, self.stride)
         self._count += n

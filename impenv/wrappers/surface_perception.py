@@ -10,7 +10,19 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
+from impenv.contracts import SensorBatch, observation_layout
 from impenv.estimators.perception import ImpedancePerception, SurfaceEstimate
+
+#: names and sizes of the appended observation blocks (``None``: d entries), in order
+FEATURES = (
+    ("surface_normal", None),
+    ("surface_stiffness", 1),
+    ("surface_friction", 1),
+    ("stiffness_bound", 1),
+    ("friction_bound", 1),
+    ("in_contact", 1),
+    ("estimate_valid", 1),
+)
 
 
 class SurfacePerception(gym.ObservationWrapper, RecordConstructorArgs):
@@ -34,6 +46,10 @@ class SurfacePerception(gym.ObservationWrapper, RecordConstructorArgs):
     | d+3                    | friction bound (half-width)              | -    | [0, 10]     |
     | d+4                    | in_contact (1.0 / 0.0)                   | -    | [0, 1]      |
     | d+5                    | valid (1.0 / 0.0)                        | -    | [0, 1]      |
+
+    ``observation_layout`` extends the env's layout by the blocks ``surface_normal`` (d),
+    ``surface_stiffness``, ``surface_friction``, ``stiffness_bound``, ``friction_bound``,
+    ``in_contact`` and ``estimate_valid``; consumers index by these names.
 
     Entries 0 .. d+3 are 0 while the estimate is not ``valid``; values are clipped to the
     bounds. ``info`` gains ``surface_estimate`` (the :class:`SurfaceEstimate` fields as a dict)
@@ -71,20 +87,17 @@ class SurfacePerception(gym.ObservationWrapper, RecordConstructorArgs):
             np.concatenate([base.high, self._high]).astype(np.float32),
             dtype=np.float32,
         )
+        self.observation_layout = observation_layout(env, base.shape[0]).extend(
+            (name, d if size is None else size) for name, size in FEATURES
+        )
         self._estimate = SurfaceEstimate.invalid(d)
 
     def _feed(self, info: dict[str, Any]) -> list[tuple[float, str]]:
-        sensor = info.get("sensor")
-        if sensor is None:
-            raise ValueError("SurfacePerception needs info['sensor'] (see the sensor contract)")
-        pos = np.asarray(sensor["position"], dtype=np.float64)
-        frc = np.asarray(sensor["force"], dtype=np.float64)
+        sensor = SensorBatch.of(info)
         d = self.estimator.dim
-        if pos.ndim != 2 or pos.shape[1] != d or frc.shape != pos.shape:
-            raise ValueError(
-                f"info['sensor'] position/force must have shape (n, {d}), got "
-                f"{pos.shape} and {frc.shape}"
-            )
+        if sensor.dim != d:
+            raise ValueError(f"info['sensor'] has {sensor.dim} axes, the estimator has dim={d}")
+        pos, frc = sensor.position, sensor.force
         est = self.estimator
         n_before = len(est.events)
         for p, f in zip(pos, frc, strict=False):

@@ -10,6 +10,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import impenv  # noqa: F401  (registers the envs)
+from impenv.contracts import HandleTruth, SensorBatch
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
 
 ENV_ID = "impenv/AdmittanceHandle-v0"
@@ -32,11 +33,11 @@ def test_check_env_without_warnings(human, render_mode):
 def _rollout(env, seed, actions):
     obs, info = env.reset(seed=seed)
     out = [obs]
-    forces = [info["sensor"]["force"]]
+    forces = [SensorBatch.of(info).force]
     for a in actions:
         obs, _r, *_, info = env.step(a)
         out.append(obs)
-        forces.append(info["sensor"]["force"])
+        forces.append(SensorBatch.of(info).force)
     return np.concatenate([np.ravel(o) for o in out + forces])
 
 
@@ -91,17 +92,21 @@ def test_rgb_array_frames_change_with_handle():
 def test_sensor_contract():
     env = AdmittanceHandleEnv(human="impedance")
     _, info = env.reset(seed=0)
-    s = info["sensor"]
-    assert s["t"].shape == (1,) and s["t"][0] == 0.0
+    s = SensorBatch.of(info)
+    assert s.t.shape == (1,) and s.t[0] == 0.0
     for key in ("position", "velocity", "acceleration", "force"):
-        assert s[key].shape == (1, 2) and s[key].dtype == np.float64
+        assert getattr(s, key).shape == (1, 2) and getattr(s, key).dtype == np.float64
     *_, info = env.step(np.zeros(2))
     *_, info = env.step(np.zeros(2))
-    s = info["sensor"]
-    np.testing.assert_allclose(s["t"], 0.01 + 0.001 * np.arange(1, 11))
-    assert all(s[k].shape == (10, 2) for k in ("position", "velocity", "acceleration", "force"))
-    assert all(info["truth"][k].shape == (10, 2) for k in ("x_d", "xdot_d", "force_true"))
-    np.testing.assert_array_equal(info["x_d"], info["truth"]["x_d"][-1])
+    s = SensorBatch.of(info)
+    np.testing.assert_allclose(s.t, 0.01 + 0.001 * np.arange(1, 11))
+    assert all(
+        getattr(s, k).shape == (10, 2) for k in ("position", "velocity", "acceleration", "force")
+    )
+    assert all(
+        getattr(HandleTruth.of(info), k).shape == (10, 2) for k in ("x_d", "xdot_d", "force_true")
+    )
+    np.testing.assert_array_equal(info["x_d"], HandleTruth.of(info).x_d[-1])
     assert info["path_phase"] == pytest.approx(0.02 / info["path_duration"])
     terms = info["reward_terms"]
     assert set(terms) == {"effort", "deviation", "action"}
@@ -121,8 +126,8 @@ def test_free_admittance_velocity_decay(mass, damping):
     t, v = [], []
     for _ in range(60):
         *_, info = env.step(np.zeros(2))
-        t.append(info["sensor"]["t"])
-        v.append(info["sensor"]["velocity"])
+        t.append(SensorBatch.of(info).t)
+        v.append(SensorBatch.of(info).velocity)
     t, v = np.concatenate(t), np.concatenate(v)
     speed = np.linalg.norm(v, axis=1)
     tau_fit = -1.0 / np.polyfit(t - t[0], np.log(speed), 1)[0]
@@ -143,9 +148,9 @@ def test_measured_force_obeys_admittance_law(human):
     for _ in range(200):
         a = rng.uniform(-0.2, 0.2, 2)
         *_, info = env.step(a)
-        t.append(info["sensor"]["t"])
-        v.append(info["sensor"]["velocity"])
-        f.append(info["sensor"]["force"])
+        t.append(SensorBatch.of(info).t)
+        v.append(SensorBatch.of(info).velocity)
+        f.append(SensorBatch.of(info).force)
         u.append(np.repeat(info["u_assist"][None], 10, axis=0))
     t, v, f, u = (np.concatenate(x) for x in (t, v, f, u))
     acc = np.diff(v, axis=0) / np.diff(t)[:, None]  # acceleration acting from t_k to t_k+1
@@ -162,7 +167,7 @@ def test_stiff_human_tracks_path(human):
     err = []
     for _ in range(960):
         *_, info = env.step(np.zeros(2, dtype=np.float32))
-        err.append(info["sensor"]["position"] - info["truth"]["x_d"])
+        err.append(SensorBatch.of(info).position - HandleTruth.of(info).x_d)
     rms = np.sqrt(np.mean(np.sum(np.concatenate(err) ** 2, axis=1)))
     assert rms < 5e-3
     env.close()
@@ -172,10 +177,10 @@ def test_low_stiffness_human_deviates_more():
     def rms(preset):
         env = AdmittanceHandleEnv(human="impedance", preset=preset)
         env.reset(seed=0)
-        e = [env.step(np.zeros(2))[4]["sensor"]["position"] for _ in range(300)]
+        e = [SensorBatch.of(env.step(np.zeros(2))[4]).position for _ in range(300)]
         x = np.concatenate(e)
         env.reset(seed=0)
-        d = np.concatenate([env.step(np.zeros(2))[4]["truth"]["x_d"] for _ in range(300)])
+        d = np.concatenate([HandleTruth.of(env.step(np.zeros(2))[4]).x_d for _ in range(300)])
         return np.sqrt(np.mean((x - d) ** 2))
 
     assert rms("low") > 2 * rms("high")
@@ -212,8 +217,8 @@ def test_reward_terms_recomputed_from_samples():
         env.step(np.zeros(2))
     action = np.array([0.3, -0.1])
     _, r, term, trunc, info = env.step(action)
-    f = info["truth"]["force_true"]
-    e = info["sensor"]["position"] - info["truth"]["x_d"]
+    f = HandleTruth.of(info).force_true
+    e = SensorBatch.of(info).position - HandleTruth.of(info).x_d
     assert f.shape == e.shape == (env._n_sub, 2)
     effort = cfg["w_effort"] * np.mean(np.sum(f**2, axis=1))
     deviation = cfg["w_deviation"] * np.mean(np.sum(e**2, axis=1))
@@ -260,7 +265,7 @@ def test_other_rates_and_paths():
     )
     _, info = env.reset(seed=0)
     *_, info = env.step(np.zeros(2))
-    assert info["sensor"]["t"].shape == (40,)
+    assert SensorBatch.of(info).t.shape == (40,)
     wp = np.array([[0.0, 0.0], [0.05, 0.0], [0.05, 0.05], [0.0, 0.05]])
     env = AdmittanceHandleEnv(human="two_link", path=wp)
     _, info = env.reset(seed=0)

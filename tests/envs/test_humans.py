@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from impenv.contracts import HandleTruth, SensorBatch
 from impenv.envs.admittance_handle import AdmittanceHandleEnv, perturbation_test
 from impenv.envs.humans import (
     ARM_K0,
@@ -95,7 +96,7 @@ def test_arm_inverse_dynamics_matches_pymunk():
     err = []
     for _ in range(300):
         *_, info = env.step(np.zeros(2))
-        err.append(info["sensor"]["position"] - info["truth"]["x_d"])
+        err.append(SensorBatch.of(info).position - HandleTruth.of(info).x_d)
     rms = np.sqrt(np.mean(np.sum(np.concatenate(err) ** 2, axis=1)))
     assert rms < 1e-3
     # a wrong internal model (20 % feedforward error) tracks clearly worse
@@ -103,7 +104,7 @@ def test_arm_inverse_dynamics_matches_pymunk():
     err = []
     for _ in range(300):
         *_, info = env.step(np.zeros(2))
-        err.append(info["sensor"]["position"] - info["truth"]["x_d"])
+        err.append(SensorBatch.of(info).position - HandleTruth.of(info).x_d)
     assert np.sqrt(np.mean(np.sum(np.concatenate(err) ** 2, axis=1))) > 2 * rms
 
 
@@ -122,7 +123,7 @@ def test_unadapted_arm_deviates_like_an_impedance_under_the_handle_load():
         err = []
         for _ in range(300):
             *_, info = env.step(np.zeros(2))
-            err.append(info["sensor"]["position"] - info["truth"]["x_d"])
+            err.append(SensorBatch.of(info).position - HandleTruth.of(info).x_d)
         rms[handle_model] = np.sqrt(np.mean(np.sum(np.concatenate(err) ** 2, axis=1)))
     assert rms[0.0] > 5 * rms[1.0]
     assert 5e-4 < rms[0.0] < 1e-2
@@ -176,7 +177,7 @@ def test_signal_dependent_noise_scales_with_force():
         f = []
         for _ in range(200):
             *_, info = env.step(np.zeros(2))
-            f.append(info["truth"]["force_true"])
+            f.append(HandleTruth.of(info).force_true)
         f = np.concatenate(f)
         return np.std(np.diff(f, axis=0))
 

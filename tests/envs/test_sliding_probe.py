@@ -15,6 +15,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import impenv  # noqa: F401  (registers the ids)
+from impenv.contracts import ProbeTruth, SensorBatch
 from impenv.envs.sliding_probe import SlidingProbeEnv, SurfaceForceEnv, press_test
 from impenv.envs.surfaces import Surface
 
@@ -54,7 +55,7 @@ def _rollout(env: SlidingProbeEnv, actions: np.ndarray, seed: int) -> list:
     out = [obs]
     for a in actions:
         obs, r, *_, info = env.step(a)
-        out += [obs, np.float64(r), info["sensor"]["force_raw"], info["truth"]["position"]]
+        out += [obs, np.float64(r), SensorBatch.of(info).force_raw, ProbeTruth.of(info).position]
     return out
 
 
@@ -186,15 +187,15 @@ def _episode(surface: str, angle: float) -> dict[str, np.ndarray | list]:
     for _ in range(round((c["stroke_duration"] + 2 * c["hold_duration"]) / c["agent_dt"])):
         _, _, term, trunc, info = env.step(np.zeros(2))
         assert not term and not trunc
-        s, tr = info["sensor"], info["truth"]
+        s, tr = SensorBatch.of(info), ProbeTruth.of(info)
         for k, v in (
-            ("t", s["t"]),
-            ("position", s["position"]),
-            ("force", s["force"]),
-            ("pos_true", tr["position"]),
-            ("vel_true", tr["velocity"]),
-            ("force_true", tr["force"]),
-            ("gap", tr["gap"]),
+            ("t", s.t),
+            ("position", s.position),
+            ("force", s.force),
+            ("pos_true", tr.position),
+            ("vel_true", tr.velocity),
+            ("force_true", tr.force),
+            ("gap", tr.gap),
         ):
             rec[k].append(v)
         events += info["events"]
@@ -298,19 +299,19 @@ def test_events_match_geometry(surface: str, angle: float) -> None:
 def test_sensor_contract() -> None:
     env = SlidingProbeEnv()
     obs, info = env.reset(seed=0)
-    s = info["sensor"]
-    assert s["t"].shape == (1,) and s["t"][0] == 0.0
+    s = SensorBatch.of(info)
+    assert s.t.shape == (1,) and s.t[0] == 0.0
     for key in ("position", "force", "position_raw", "force_raw"):
-        assert s[key].shape == (1, 2) and s[key].dtype == np.float64
+        assert getattr(s, key).shape == (1, 2) and getattr(s, key).dtype == np.float64
     obs, _, _, _, info = env.step(np.zeros(2))
-    s = info["sensor"]
-    np.testing.assert_allclose(s["t"], [0.002, 0.004, 0.006, 0.008, 0.010])
-    assert s["position"].shape == (5, 2) and s["force_raw"].shape == (5, 2)
+    s = SensorBatch.of(info)
+    np.testing.assert_allclose(s.t, [0.002, 0.004, 0.006, 0.008, 0.010])
+    assert s.position.shape == (5, 2) and s.force_raw.shape == (5, 2)
     # encoder quantisation of 1e-5 m
-    q = s["position_raw"] / 1e-5
+    q = s.position_raw / 1e-5
     np.testing.assert_allclose(q, np.round(q), atol=1e-6)
-    np.testing.assert_allclose(obs[:2], s["position"][-1], atol=1e-6)
-    np.testing.assert_allclose(obs[4:6], s["force"][-1], atol=1e-6)
+    np.testing.assert_allclose(obs[:2], s.position[-1], atol=1e-6)
+    np.testing.assert_allclose(obs[4:6], s.force[-1], atol=1e-6)
     # series stiffness of the simulated 5e4 N/m contact and the 700 N/m soft finger (closed form)
     assert info["stiffness"] == pytest.approx(5e4 * 700 / (5e4 + 700))
     assert math.isinf(info["surface_stiffness"])
@@ -351,7 +352,7 @@ def test_gravity_without_compensation_keeps_peak_force() -> None:
     peak = 0.0
     for _ in range(500):
         *_, info = env.step(np.zeros(2))
-        peak = max(peak, float(np.max(np.linalg.norm(info["truth"]["force"], axis=1))))
+        peak = max(peak, float(np.max(np.linalg.norm(ProbeTruth.of(info).force, axis=1))))
     assert peak == pytest.approx(1.8, abs=0.3)
 
 

@@ -13,6 +13,7 @@ from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
+from impenv.contracts import SensorBatch
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
 from impenv.estimators.gp.estimator import IntentionEstimator
 from impenv.wrappers.human_intention import HumanIntention
@@ -48,7 +49,7 @@ class ContractEnv(gym.Env):
         arr = {k: np.array([r[k] for r in rows]) for k in rows[0]}
         sensor = {k: arr[k] for k in ("t", "position", "velocity", "acceleration", "force")}
         return {
-            "sensor": sensor,
+            "sensor": SensorBatch(**sensor),
             "x_d": arr["x_d"][-1],
             "path_duration": self.period,
             "path_phase": self.t / self.period,
@@ -174,7 +175,7 @@ def test_non_finite_sensor_samples_do_not_crash():
     class Broken(ContractEnv):
         def _info(self, rows):
             info = super()._info(rows)
-            info["sensor"]["force"][0] = np.nan
+            SensorBatch.of(info).force[0] = np.nan
             return info
 
     env = HumanIntention(Broken(), stride=1)

@@ -82,5 +82,5 @@ def test_events_and_validity_on_sliding_probe(surface: str, angle: float) -> Non
 
 def test_dimension_mismatch_raises() -> None:
     env = SurfacePerception(SlidingProbeEnv(), dim=3)
-    with pytest.raises(ValueError, match="shape"):
+    with pytest.raises(ValueError, match="axes"):
         env.reset(seed=0)
