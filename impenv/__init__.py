@@ -22,6 +22,7 @@ ENV_IDS = (
 register(
     id="impenv/AdmittanceHandle-v0",
     entry_point="impenv.envs.admittance_handle:AdmittanceHandleEnv",
+    vector_entry_point="impenv.envs.batched_handle:BatchedAdmittanceHandleEnv",
     max_episode_steps=2880,  # three repetitions of the paper's 9.6 s path at 100 Hz
 )
 register(
