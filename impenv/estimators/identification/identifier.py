@@ -1,0 +1,539 @@
+"""Online closed-loop identification of the hand's impedance with a known excitation force.
+
+Setting (SI units). An admittance-controlled handle ``M_r ẍ + D_r ẋ = u + u_robot`` is held by a
+human whose force on the handle is ``u = M (ẍ_d − ẍ) + D (ẋ_d − ẋ) + K (x_d − x) + n`` (``x_d``
+latent and slow, ``n`` the human's motor noise). The robot force contains a known zero-mean
+excitation ``e`` (e.g. a multisine in a band above the intention's time scale). Because ``n``
+moves the handle through the closed loop, ``x, ẋ, ẍ`` are correlated with ``n`` and a plain
+regression of ``u`` on them returns the robot's admittance (``−M_r, −D_r``), not the hand. ``e``
+is independent of ``n`` and of ``x_d``; it is the instrument.
+
+Method: instrumental variables (two-stage least squares / GMM) on band-passed signals.
+
+1. Every signal (``ẍ, ẋ, x, u, e``) passes the same causal band-pass ``F`` (2nd-order
+   Butterworth high-pass at ``band[0] / 2`` and, when it fits below Nyquist, 2nd-order
+   Butterworth low-pass at ``2 band[1]``). ``F`` is linear and time-invariant, so
+   ``F u = −M F ẍ − D F ẋ − K F x + ε`` still holds, while the slow intention terms
+   (``M ẍ_d + D ẋ_d + K x_d``, unknown) are suppressed in ``ε``.
+2. Instruments ``z``: the band-passed excitation and ``n_instruments − 1`` successive
+   first-order low-passes of it at ``band[0]`` (in the band these act as integrators, so
+   ``z`` spans the shapes of the closed-loop responses ẍ ∝ e, ẋ ∝ ∫e, x ∝ ∬e), for every axis:
+   ``n_instruments · dim`` instruments, crossing axes so that off-diagonals are identified.
+3. Moments ``E[z ⊗ ε(θ)] = 0`` with ``θ = [vech M, vech D, vech K]`` (symmetric matrices),
+   solved by two-stage least squares (weight ``(Σ z zᵀ)⁻¹ ⊗ I``). Only sums of outer products
+   are kept: O(1) work and memory per sample, independent of the stream length.
+4. Standard errors: the sandwich ``H⁻¹ Aᵀ W S W A H⁻¹`` with the long-run covariance ``S`` of
+   the moments from non-overlapping batch means of ``block_time`` seconds (the residuals are
+   coloured: low-pass motor noise, filtered), scaled by ``b / (b − 1)`` for ``b`` effective
+   blocks. The per-block moment is linear in the block's sums ``Y_b = Σ y zᵀ``, so ``S`` is
+   evaluated for any ``θ`` from ``Σ vec(Y_b) vec(Y_b)ᵀ``: it needs no stored history.
+
+Forgetting (``forgetting_time``): the block sums decay by ``exp(−block_time /
+forgetting_time)`` per closed block (their squares for ``S``), giving a slowly forgetting
+average of a time-varying impedance; ``None`` gives the time average of the whole stream.
+
+Sample screening: a sample with a non-finite entry or an entry beyond ``limits`` (defaults:
+``|x| ≤ 10 m``, ``|ẋ| ≤ 100 m/s``, ``|ẍ| ≤ 1e4 m/s²``, ``|u| ≤ 1e4 N``, ``|e| ≤ 1e4 N``) is
+rejected and counted; the filters are fed the last accepted sample instead, and the following
+``settle_time`` seconds (filter transients) are filtered but not accumulated. The first
+accepted sample initialises the filters at their steady state and starts the same settling.
+
+Validity: ``valid`` is True only when the moments are identified (excitation present, ``Σ z zᵀ``
+and ``H`` well conditioned), at least ``min_blocks`` effective blocks were seen and the relative
+standard error of every diagonal entry of M, D and K is at most ``max_relative_se``. Otherwise
+the estimate is the documented vague ``prior`` with its wide standard errors, never the
+(possibly weak-instrument) data value.
+
+Signs: ``u`` is the force the human applies TO the handle (positive accelerates the handle in
++x); ``excitation`` is the known robot force on the handle (N). The returned M, D, K are the
+hand's, as in ``u = M (ẍ_d − ẍ) + D (ẋ_d − ẋ) + K (x_d − x)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.signal import butter, sosfilt, sosfilt_zi
+
+__all__ = ["DEFAULT_LIMITS", "HandImpedance", "HandImpedanceIdentifier", "vech_indices"]
+
+#: Screening thresholds (absolute value per entry): x m, ẋ m/s, ẍ m/s², u N, excitation N.
+DEFAULT_LIMITS = (10.0, 100.0, 1.0e4, 1.0e4, 1.0e4)
+_SETTLE_TOLERANCE = 1e-2  # default settle time: slowest filter mode decays to this fraction
+_MAX_CONDITION = 1e12  # scaled condition number above which the moments count as unidentified
+_CHUNK = 256  # single-sample updates buffered before they are processed together
+
+
+def vech_indices(dim: int) -> list[tuple[int, int]]:
+    """Matrix entries ``(i, j)``, ``i <= j``, in the order of one block of the parameter vector
+    (upper triangle, row by row)."""
+    return [(i, j) for i in range(dim) for j in range(i, dim)]
+
+
+@dataclass(frozen=True)
+class HandImpedance:
+    """Identified hand impedance (SI units) with its uncertainty.
+
+    ``covariance`` is the joint covariance of ``θ = [vech M, vech D, vech K]``, each block the
+    upper triangle row by row (:func:`vech_indices`: for dim 2, (0,0), (0,1), (1,1)); ``*_se``
+    are the square roots of its diagonal laid out as (dim, dim) symmetric matrices.
+    ``n_samples``: samples accumulated; ``n_rejected``: samples skipped by the screening;
+    ``n_blocks``: effective number of ``block_time`` batches behind the standard errors.
+    ``valid`` False: not (enough) excitation, the values are the identifier's vague prior.
+    """
+
+    mass: np.ndarray  # (dim, dim) kg
+    damping: np.ndarray  # (dim, dim) Ns/m
+    stiffness: np.ndarray  # (dim, dim) N/m
+    mass_se: np.ndarray
+    damping_se: np.ndarray
+    stiffness_se: np.ndarray
+    covariance: np.ndarray  # (p, p), p = 3 dim (dim + 1) / 2
+    n_samples: int
+    n_rejected: int
+    valid: bool
+    n_blocks: float = 0.0
+
+    @property
+    def vector(self) -> np.ndarray:
+        """``θ = [vech M, vech D, vech K]`` in the order of ``covariance``."""
+        idx = vech_indices(self.mass.shape[0])
+        mats = (self.mass, self.damping, self.stiffness)
+        return np.array([m[i, j] for m in mats for i, j in idx])
+
+
+def _positive(name: str, value: Any, *, allow_inf: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number > 0, got {value!r}") from None
+    if not (v > 0 and (allow_inf or math.isfinite(v))) or math.isnan(v):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return v
+
+
+def _count(name: str, value: Any, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def _prior_matrix(name: str, value: Any, dim: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = arr * np.eye(dim)
+    elif arr.ndim == 1 and arr.shape == (dim,):
+        arr = np.diag(arr)
+    if arr.shape != (dim, dim) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"prior {name} must be a finite scalar, ({dim},) or ({dim}, {dim})")
+    if not np.allclose(arr, arr.T) or np.any(np.diag(arr) <= 0):
+        raise ValueError(f"prior {name} must be symmetric with a positive diagonal")
+    return 0.5 * (arr + arr.T)
+
+
+class HandImpedanceIdentifier:
+    """Recursive instrumental-variable identifier of the hand's M, D, K (see the module doc).
+
+    Parameters (SI units):
+        dim: Cartesian axes, 1..6.
+        dt: sample period (s), finite > 0.
+        band: excitation band (Hz), ``0 < band[0] < band[1] < 0.5 / dt``.
+        forgetting_time: time constant (s) of the exponential forgetting, ``None`` for none;
+            at least ``4 block_time``.
+        block_time: batch-means block (s) for the standard errors, ``>= 0.5 / band[0]`` and
+            ``>= 4 dt``.
+        n_instruments: instrument signals per axis, 3..8.
+        min_blocks: effective blocks needed before ``valid`` can be True, >= 2.
+        max_relative_se: largest relative standard error of a diagonal entry of M, D, K for
+            ``valid``, finite > 0.
+        settle_time: seconds not accumulated after start and after a rejected sample (s >= 0);
+            ``None``: until the slowest filter mode has decayed to 1 %.
+        prior: (mass, damping, stiffness) returned while not valid: scalars (× identity),
+            (dim,) diagonals or (dim, dim) symmetric matrices; default a typical human arm.
+        prior_relative_se: standard error of the prior relative to its diagonal entries
+            (off-diagonal (i, j): relative to ``sqrt(p_ii p_jj)``), finite > 0.
+        limits: screening thresholds (x, ẋ, ẍ, u, e), see :data:`DEFAULT_LIMITS`.
+    """
+
+    def __init__(
+        self,
+        dim: int = 2,
+        dt: float = 1e-3,
+        *,
+        band: tuple[float, float] = (2.0, 15.0),
+        forgetting_time: float | None = None,
+        block_time: float = 0.5,
+        n_instruments: int = 4,
+        min_blocks: int = 8,
+        max_relative_se: float = 0.3,
+        settle_time: float | None = None,
+        prior: tuple[Any, Any, Any] = (1.5, 30.0, 400.0),
+        prior_relative_se: float = 1.0,
+        limits: Sequence[float] = DEFAULT_LIMITS,
+    ) -> None:
+        self.dim = _count("dim", dim, 1)
+        if self.dim > 6:
+            raise ValueError(f"dim must be an integer in [1, 6], got {dim!r}")
+        self.dt = _positive("dt", dt)
+        nyquist = 0.5 / self.dt
+        try:
+            lo, hi = (float(b) for b in band)
+        except (TypeError, ValueError):
+            raise ValueError(f"band must be (low, high) in Hz, got {band!r}") from None
+        if not (0.0 < lo < hi < nyquist):
+            raise ValueError(
+                f"band must satisfy 0 < band[0] < band[1] < Nyquist = {nyquist:g} Hz, got {band!r}"
+            )
+        self.band = (lo, hi)
+        self.block_time = _positive("block_time", block_time)
+        least = max(0.5 / lo, 4.0 * self.dt)
+        if self.block_time < least:
+            raise ValueError(
+                f"block_time must be >= max(0.5 / band[0], 4 dt) = {least:g} s, got {block_time!r}"
+            )
+        self.forgetting_time = None
+        if forgetting_time is not None:
+            self.forgetting_time = _positive("forgetting_time", forgetting_time)
+            if self.forgetting_time < 4.0 * self.block_time:
+                raise ValueError(
+                    f"forgetting_time must be None or >= 4 block_time = {4 * self.block_time:g}"
+                    f" s, got {forgetting_time!r}"
+                )
+        self.n_instruments = _count("n_instruments", n_instruments, 3)
+        if self.n_instruments > 8:
+            raise ValueError(f"n_instruments must be an integer in [3, 8], got {n_instruments!r}")
+        self.min_blocks = _count("min_blocks", min_blocks, 2)
+        self.max_relative_se = _positive("max_relative_se", max_relative_se)
+        self.prior_relative_se = _positive("prior_relative_se", prior_relative_se)
+        if len(prior) != 3:
+            raise ValueError("prior must be (mass, damping, stiffness)")
+        self.prior = tuple(
+            _prior_matrix(n, v, self.dim)
+            for n, v in zip(("mass", "damping", "stiffness"), prior, strict=True)
+        )
+        lim = np.asarray(limits, dtype=float)
+        if lim.shape != (5,) or not np.all(lim > 0) or not np.all(np.isfinite(lim)):
+            raise ValueError(f"limits must be 5 finite numbers > 0 (x, ẋ, ẍ, u, e), got {limits!r}")
+        self.limits = tuple(float(v) for v in lim)
+        d = self.dim
+        # input row order: ẍ, ẋ, x, u, e (so that the filtered y = [ẍ, ẋ, x, u] is a prefix)
+        self._lim_row = np.repeat(lim[[2, 1, 0, 3, 4]], d)
+
+        fs = 1.0 / self.dt
+        hp = butter(2, 0.5 * lo, "highpass", fs=fs, output="sos")
+        sections = [hp]
+        if 2.0 * hi < 0.9 * nyquist:
+            sections.append(butter(2, 2.0 * hi, "lowpass", fs=fs, output="sos"))
+        self._bp = np.vstack(sections)
+        self._bp_zi = sosfilt_zi(self._bp)  # (sections, 2) unit-step steady state
+        self._lp = butter(1, lo, "lowpass", fs=fs, output="sos")
+        if settle_time is None:
+            radius = max(
+                float(np.max(np.abs(np.roots(s[3:])))) for s in np.vstack([self._bp, self._lp])
+            )
+            n_settle = math.ceil(math.log(_SETTLE_TOLERANCE) / math.log(radius))
+        else:
+            st = float(settle_time)
+            if not (math.isfinite(st) and st >= 0):
+                raise ValueError(f"settle_time must be None or a finite number >= 0, got {st!r}")
+            n_settle = round(st / self.dt)
+        self.settle_time = n_settle * self.dt
+        self._n_settle = int(n_settle)
+        self._block = max(1, round(self.block_time / self.dt))
+        self._decay = (
+            1.0
+            if self.forgetting_time is None
+            else math.exp(-self._block * self.dt / self.forgetting_time)
+        )
+        nz = self.n_instruments * d
+        ny = 4 * d
+        self._nz, self._ny = nz, ny
+        # θ -> vec([M, D, K, I]) (column-major), affine: P θ + c
+        idx = vech_indices(d)
+        self._p = 3 * len(idx)
+        P = np.zeros((ny * d, self._p))
+        for m in range(3):
+            for q, (i, j) in enumerate(idx):
+                P[(m * d + j) * d + i, m * len(idx) + q] = 1.0
+                P[(m * d + i) * d + j, m * len(idx) + q] = 1.0
+        c = np.zeros(ny * d)
+        for i in range(d):
+            c[(3 * d + i) * d + i] = 1.0
+        self._P, self._c = P, c
+        self.reset()
+
+    # --- state ------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget every sample: filters, sums, counters."""
+        d, nz, ny = self.dim, self._nz, self._ny
+        self.n_samples = 0
+        self.n_rejected = 0
+        self._started = False  # classification: a sample has been accepted
+        self._since = 0  # classification: samples since the last start/rejection event
+        self._pending: list[np.ndarray] = []
+        self._pending_flags: list[tuple[bool, bool]] = []
+        self._filter_on = False
+        self._zi = np.zeros((len(self._bp), 2, 5 * d))
+        self._zi_lp = np.zeros((self.n_instruments - 1, 1, 2, d))
+        self._last_valid = np.zeros(5 * d)
+        self._k = 0  # samples fed to the filters
+        self._cur_y = np.zeros((ny, nz))
+        self._cur_z = np.zeros((nz, nz))
+        self._cur_n = 0
+        self._tot_y = np.zeros((ny, nz))
+        self._tot_z = np.zeros((nz, nz))
+        self._q = np.zeros((ny * nz, ny * nz))
+        self._w1 = 0.0  # Σ decayed block weights (used fraction of a block)
+        self._w2 = 0.0  # Σ squared
+
+    # --- input --------------------------------------------------------------------------------
+    def _row(self, x: Any, xdot: Any, xddot: Any, u: Any, excitation: Any) -> np.ndarray:
+        d = self.dim
+        parts = []
+        for name, val in (("xddot", xddot), ("xdot", xdot), ("x", x), ("u", u)):
+            parts.append(self._as(name, val, (d,)))
+        parts.append(self._as("excitation", excitation, (d,)))
+        return np.concatenate(parts)
+
+    @staticmethod
+    def _as(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a numeric array of shape {shape}") from None
+        if arr.shape != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+        return arr
+
+    def update(self, x: Any, xdot: Any, xddot: Any, u: Any, excitation: Any) -> bool:
+        """Add one sample ((dim,) each: m, m/s, m/s², N, N); True if it is accumulated (False:
+        rejected by the screening, or within a settling period)."""
+        row = self._row(x, xdot, xddot, u, excitation)
+        ok = bool(np.all(np.abs(row) <= self._lim_row))
+        if not ok:
+            self.n_rejected += 1
+            if self._started:
+                self._since = 0
+            used = False
+        elif not self._started:
+            self._started, self._since, used = True, 0, False
+        else:
+            self._since = min(self._since + 1, self._n_settle + 1)
+            used = self._since > self._n_settle
+            self.n_samples += used
+        self._pending.append(row)
+        self._pending_flags.append((ok, used))
+        if len(self._pending) >= _CHUNK:
+            self._flush()
+        return used
+
+    def update_batch(self, x: Any, xdot: Any, xddot: Any, u: Any, excitation: Any) -> int:
+        """Add ``n`` samples ((n, dim) each, same units as :meth:`update`); returns how many were
+        accumulated. Equivalent to ``n`` calls of :meth:`update` (to rounding)."""
+        d = self.dim
+        first = self._as_rows("x", x, d)
+        n = first.shape[0]
+        cols = [
+            self._as_rows(name, val, d, n)
+            for name, val in (("xddot", xddot), ("xdot", xdot), ("x", x), ("u", u))
+        ]
+        cols.append(self._as_rows("excitation", excitation, d, n))
+        if n == 0:
+            return 0
+        self._flush()
+        v = np.hstack(cols)
+        ok = np.all(np.abs(v) <= self._lim_row, axis=1)
+        used = self._classify(ok)
+        self._process(v, ok, used)
+        return int(used.sum())
+
+    def _as_rows(self, name: str, value: Any, d: int, n: int | None = None) -> np.ndarray:
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a numeric array of shape (n, {d})") from None
+        if arr.ndim != 2 or arr.shape[1] != d or (n is not None and arr.shape[0] != n):
+            want = f"({'n' if n is None else n}, {d})"
+            raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
+        return arr
+
+    def _classify(self, ok: np.ndarray) -> np.ndarray:
+        """Vectorised twin of the screening/settling logic of :meth:`update`."""
+        m = ok.shape[0]
+        pos = np.arange(m)
+        self.n_rejected += int(m - ok.sum())
+        if self._started:
+            start, ev = 0, ~ok
+            init = -1 - self._since
+        else:
+            good = np.flatnonzero(ok)
+            if good.size == 0:
+                return np.zeros(m, dtype=bool)
+            start = int(good[0])
+            ev = ~ok | (pos == start)
+            init = -1
+            self._started = True
+        last = np.maximum.accumulate(np.where(ev, pos, init))
+        since = pos - last
+        used = ok & ~ev & (since > self._n_settle) & (pos >= start)
+        self._since = int(min(since[-1], self._n_settle + 1))
+        self.n_samples += int(used.sum())
+        return used
+
+    # --- processing ---------------------------------------------------------------------------
+    def _flush(self) -> None:
+        if not self._pending:
+            return
+        v = np.array(self._pending)
+        flags = np.array(self._pending_flags, dtype=bool)
+        self._pending, self._pending_flags = [], []
+        self._process(v, flags[:, 0], flags[:, 1])
+
+    def _process(self, v: np.ndarray, ok: np.ndarray, used: np.ndarray) -> None:
+        d = self.dim
+        if not self._filter_on:
+            good = np.flatnonzero(ok)
+            if good.size == 0:
+                return
+            s = int(good[0])
+            v, ok, used = v[s:], ok[s:], used[s:]
+            self._zi = self._bp_zi[:, :, None] * v[0][None, None, :]
+            self._last_valid = v[0].copy()
+            self._filter_on = True
+        m = v.shape[0]
+        if not ok.all():
+            src = np.maximum.accumulate(np.where(ok, np.arange(m), -1))
+            v = np.where((src >= 0)[:, None], v[np.maximum(src, 0)], self._last_valid)
+        self._last_valid = v[-1].copy()
+        out, self._zi = sosfilt(self._bp, v, axis=0, zi=self._zi)
+        zs = [out[:, 4 * d :]]
+        for k in range(self.n_instruments - 1):
+            nxt, self._zi_lp[k] = sosfilt(self._lp, zs[-1], axis=0, zi=self._zi_lp[k])
+            zs.append(nxt)
+        z = np.hstack(zs)
+        y = out[:, : 4 * d]
+        w = used.astype(np.float64)
+        start = 0
+        B = self._block
+        while start < m:
+            end = min(m, start + B - (self._k + start) % B)
+            zw = z[start:end] * w[start:end, None]
+            self._cur_y += y[start:end].T @ zw
+            self._cur_z += z[start:end].T @ zw
+            self._cur_n += int(used[start:end].sum())
+            if (self._k + end) % B == 0:
+                self._close_block()
+            start = end
+        self._k += m
+
+    def _close_block(self) -> None:
+        lam = self._decay
+        vec = self._cur_y.ravel(order="F")
+        frac = self._cur_n / self._block
+        self._tot_y = lam * self._tot_y + self._cur_y
+        self._tot_z = lam * self._tot_z + self._cur_z
+        self._q = (lam * lam) * self._q + np.outer(vec, vec)
+        self._w1 = lam * self._w1 + frac
+        self._w2 = lam * lam * self._w2 + frac * frac
+        self._cur_y = np.zeros_like(self._cur_y)
+        self._cur_z = np.zeros_like(self._cur_z)
+        self._cur_n = 0
+
+    # --- estimate -----------------------------------------------------------------------------
+    def estimate(self) -> HandImpedance:
+        """The current estimate (the prior with wide errors while not ``valid``)."""
+        self._flush()
+        Y = self._tot_y + self._cur_y
+        Z = self._tot_z + self._cur_z
+        vec = self._cur_y.ravel(order="F")
+        Q = self._q + np.outer(vec, vec)
+        frac = self._cur_n / self._block
+        w1, w2 = self._w1 + frac, self._w2 + frac * frac
+        n_blocks = w1 * w1 / w2 if w2 > 0 else 0.0
+        fit = self._solve(Y, Z, Q, n_blocks) if n_blocks >= 2 else None
+        if fit is not None:
+            theta, cov = fit
+            mats, ses = self._unpack(theta), self._unpack(np.sqrt(np.diag(cov)))
+            rel = max(
+                float(np.max(np.diag(se) / np.abs(np.diag(mat))))
+                for mat, se in zip(mats, ses, strict=True)
+            )
+            if n_blocks >= self.min_blocks and rel <= self.max_relative_se:
+                return HandImpedance(
+                    *mats, *ses, cov, self.n_samples, self.n_rejected, True, float(n_blocks)
+                )
+        se_prior = []
+        for mat in self.prior:
+            dg = np.sqrt(np.abs(np.diag(mat)))
+            se_prior.append(self.prior_relative_se * np.outer(dg, dg))
+        cov = np.diag(self._pack(se_prior) ** 2)
+        return HandImpedance(
+            *(p.copy() for p in self.prior),
+            *se_prior,
+            cov,
+            self.n_samples,
+            self.n_rejected,
+            False,
+            float(n_blocks),
+        )
+
+    def _solve(
+        self, Y: np.ndarray, Z: np.ndarray, Q: np.ndarray, n_blocks: float
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """2SLS estimate and sandwich covariance, or None when not identified."""
+        d, nz = self.dim, self._nz
+        scale = np.sqrt(np.diag(Z))
+        if not np.all(scale > 0) or not np.all(np.isfinite(Y)):
+            return None
+        zn = Z / np.outer(scale, scale)
+        try:
+            L = np.linalg.cholesky(zn)
+        except np.linalg.LinAlgError:
+            return None
+        if np.linalg.cond(zn) > _MAX_CONDITION:
+            return None
+        eye = np.eye(d)
+        kyt = np.kron(Y.T, eye)  # g = (Yᵀ ⊗ I) vec(Γ)
+        A = kyt @ self._P
+        b = kyt @ self._c
+        # whiten with W = Z⁻¹ ⊗ I: Lw = (L⁻¹ diag(1/scale)) ⊗ I
+        Linv = np.linalg.solve(L, np.diag(1.0 / scale))
+        Lw = np.kron(Linv, eye)
+        Aw, bw = Lw @ A, Lw @ b
+        col = np.linalg.norm(Aw, axis=0)
+        if not np.all(col > 0):
+            return None
+        As = Aw / col
+        u_, s_, vt = np.linalg.svd(As, full_matrices=False)
+        if s_[-1] <= 0 or s_[0] / s_[-1] > math.sqrt(_MAX_CONDITION):
+            return None
+        # θ̂ = −H⁻¹ Awᵀ bw, with H⁻¹ Awᵀ = diag(1/col) V S⁻¹ Uᵀ
+        pinv = (vt.T / s_) @ u_.T / col[:, None]  # (p, nz d)
+        theta = -pinv @ bw
+        gamma = (self._P @ theta + self._c).reshape(4 * d, d).T  # Γ = [M, D, K, I] (d × 4d)
+        G = np.kron(np.eye(nz), gamma)  # g_b = (I ⊗ Γ) vec(Y_b)
+        S = G @ Q @ G.T
+        J = pinv @ Lw  # θ̂ − θ ≈ −J g
+        cov = J @ S @ J.T * (n_blocks / (n_blocks - 1.0))
+        cov = 0.5 * (cov + cov.T)
+        if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(cov))):
+            return None
+        return theta, cov
+
+    def _unpack(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        idx = vech_indices(self.dim)
+        mats = []
+        for m in range(3):
+            mat = np.zeros((self.dim, self.dim))
+            for q, (i, j) in enumerate(idx):
+                mat[i, j] = mat[j, i] = theta[m * len(idx) + q]
+            mats.append(mat)
+        return mats[0], mats[1], mats[2]
+
+    def _pack(self, mats: Sequence[np.ndarray]) -> np.ndarray:
+        idx = vech_indices(self.dim)
+        return np.array([mat[i, j] for mat in mats for i, j in idx])
