@@ -7,18 +7,20 @@ pressing, κ > 0). With vec stacking columns, vec K = L λ, L = n ⊗ [n, t], an
 
     V_L = (Lᵀ Π⁻¹ L)⁻¹ = ((nᵀP⁻¹n) [n t]ᵀ S⁻¹ [n t])⁻¹,   h = Lᵀ Π⁻¹ k̂ = [n t]ᵀ S⁻¹ K̂ P⁻¹ n,
     λ̂_L = V_L h (16),   D̂_L = k̂ᵀΠ⁻¹k̂ − hᵀV_L h (17) = (k̂ − L λ̂_L)ᵀ Π⁻¹ (k̂ − L λ̂_L)
-    (the second, cancellation-free form is used when k̂ᵀΠ⁻¹k̂ is very large),
+    (the second, cancellation-free form is the one evaluated),
     κ bound (20): (κ − κ̂_L)² ≤ (1 + D̂_L) V_L[0, 0];  μ bound: (1 + D̂_L) V_L[1, 1] / κ̂²,
     Φ_n = max(0, κ̂_L)² / ((1 + D̂_L) V_L[0, 0]) (21),  Φ_t = tᵀP⁻¹t / ((1 + D̂_L) tr S) (23),
     Φ = Φ_n Φ_t.
 
 Φ is unchanged by n → −n or t → −t, so the search runs over lines; the signs are fixed
-afterwards (:meth:`SearchResult.oriented`). The search (section III.D): the analytic τ̂
-minimising τᵀK̂ᵀS⁻¹K̂τ / τᵀPτ (a generalised eigenvector), then 1) n ⊥ τ̂ maximising
-Φ(n, τ̂) (a circle in 3-D; in 2-D n is fixed by τ̂), 2) {n, t} in the plane spanned by n', τ̂
-(one angle), 3) steepest ascent of log Φ over rotations of the frame {n, t} (1 parameter in 2-D,
-3 in 3-D), scaled by the inverse Hessian when it is negative definite, with backtracking. The
-1-D searches are vectorised grids over [0, π) (``grid`` points); step 3 refines the grid point.
+afterwards (:meth:`SearchResult.oriented`). The search (section III.D, :func:`search_surface`):
+the paper's τ̂ minimises τᵀK̂ᵀS⁻¹K̂τ / τᵀPτ; for a rank-1 K̂ in 3-D that minimum is a 2-D null
+space, so τ̂ alone does not fix the frame. Here the start is the rank-1 fit of K̂ in the metric
+of Π (the frame minimising D̂_L, closed form by an SVD) with t searched on the circle of its
+null space, then {n, t} rotated within their plane (one angle), then a damped-Newton polish of
+log Φ over rotations of the frame (1 parameter in 2-D, 3 in 3-D) that stops at a verified
+maximum (negative definite Hessian, negligible Newton decrement). The 1-D searches are
+vectorised grids over [0, π) (``grid`` points).
 """
 
 from __future__ import annotations
@@ -29,9 +31,6 @@ from dataclasses import dataclass
 import numpy as np
 
 _NEG = -1e300  # log Φ where Φ = 0 (κ̂_L <= 0)
-# Above this gate value D̂_L is computed from the residual K̂ − K_L rather than by the
-# subtraction of eq. (17), whose relative round-off is ~1e-16 · k̂ᵀΠ⁻¹k̂.
-_DIRECT_GATE = 1e9
 
 
 @dataclass(frozen=True)
@@ -81,6 +80,8 @@ class SearchResult:
     criterion: float  # Φ
     gate: float  # k̂ᵀ Π⁻¹ k̂
     correlation: float = 1.0  # c: bounds and gate use Π_c = c Π (see calibrated())
+    converged: bool = True  # step 3 stopped at a verified maximum (not at its iteration cap)
+    iterations: int = 0  # step-3 iterations used
 
     def calibrated(self, correlation: float) -> SearchResult:
         """The same maximiser with its uncertainty evaluated for Π_c = c Π (c >= 1).
@@ -147,29 +148,26 @@ class SurfaceCriterion:
         self.la_t = np.linalg.cholesky(self.a).T  # S⁻¹ = La Laᵀ
         self.lb = np.linalg.cholesky(self.b)  # P⁻¹ = Lb Lbᵀ
         self.log_tr_s = float(np.log(np.trace(s)))
-        self.gate = float(np.sum((self.la_t @ self.k @ self.lb) ** 2))
+        self.k_white = self.la_t @ self.k @ self.lb  # Laᵀ K̂ Lb
+        self.gate = float(np.sum(self.k_white**2))
 
     def evaluate(self, n: np.ndarray, t: np.ndarray) -> dict[str, np.ndarray]:
         """For n, t of shape (N, d): kappa, gamma, v11, v12, v22, distance, log_phi (N,)."""
-        u = np.stack((n, t), axis=1)  # (N, 2, d): rows n, t
-        ut = u.transpose(0, 2, 1)
-        qa = u @ self.a @ ut  # [n t]ᵀ S⁻¹ [n t]
-        qb = u @ self.b @ ut  # [n t]ᵀ P⁻¹ [n t]
-        hh = u @ (self.w @ n[:, :, None])  # h = [n t]ᵀ S⁻¹ K̂ P⁻¹ n, (N, 2, 1)
-        a11, a12, a22 = qa[:, 0, 0], qa[:, 0, 1], qa[:, 1, 1]
-        bnn, tbt = qb[:, 0, 0], qb[:, 1, 1]
-        h1, h2 = hh[:, 0, 0], hh[:, 1, 0]
+        an, at = n @ self.a, t @ self.a  # S⁻¹ n, S⁻¹ t (rows; S⁻¹ symmetric)
+        wn = n @ self.w.T  # S⁻¹ K̂ P⁻¹ n
+        a11, a12, a22 = (an * n).sum(1), (an * t).sum(1), (at * t).sum(1)
+        bnn, tbt = ((n @ self.b) * n).sum(1), ((t @ self.b) * t).sum(1)
+        h1, h2 = (wn * n).sum(1), (wn * t).sum(1)  # h = [n t]ᵀ S⁻¹ K̂ P⁻¹ n
         det = bnn * (a11 * a22 - a12 * a12)
         v11 = a22 / det
         v12 = -a12 / det
         v22 = a11 / det
         kappa = v11 * h1 + v12 * h2
         gamma = v12 * h1 + v22 * h2
-        if self.gate < _DIRECT_GATE:  # D̂_L = k̂ᵀΠ⁻¹k̂ − hᵀV_L h (17), cancellation negligible
-            dist = np.maximum(self.gate - (h1 * kappa + h2 * gamma), 0.0)
-        else:  # very precise K̂: evaluate ‖Laᵀ (K̂ − K_L) Lb‖²_F directly
-            e = self.k - (kappa[:, None] * n + gamma[:, None] * t)[:, :, None] * n[:, None, :]
-            dist = np.sum((self.la_t @ e @ self.lb) ** 2, axis=(1, 2))
+        # D̂_L = ‖Laᵀ (K̂ − K_L) Lb‖²_F, K_L = (κ n + γ t) nᵀ: eq. (17) without its cancellation
+        x = (kappa[:, None] * n + gamma[:, None] * t) @ self.la_t.T  # Laᵀ (κ n + γ t)
+        r = self.k_white[None] - x[:, :, None] * (n @ self.lb)[:, None, :]
+        dist = (r * r).sum(axis=(1, 2))
         log1d = np.log1p(dist)
         with np.errstate(divide="ignore", invalid="ignore"):
             log_phi = (
@@ -190,13 +188,19 @@ class SurfaceCriterion:
             "log_phi": log_phi,
         }
 
-    def initial_tangent(self) -> np.ndarray:
-        """τ̂ = argmin τᵀK̂ᵀS⁻¹K̂τ / τᵀPτ (unit vector), via P = LLᵀ and a symmetric eigenproblem."""
-        lp = np.linalg.cholesky(self.p)
-        m = np.linalg.solve(lp, np.linalg.solve(lp, self.k.T @ self.a @ self.k).T)
-        _, vec = np.linalg.eigh(0.5 * (m + m.T))
-        tau = np.linalg.solve(lp.T, vec[:, 0])
-        return tau / np.linalg.norm(tau)
+    def rank_one(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rank-1 matrix a nᵀ closest to K̂ in the metric of Π: (n (d,), a (d,), null).
+
+        D(a nᵀ) = ‖Laᵀ (a nᵀ − K̂) Lb‖²_F (S⁻¹ = La Laᵀ, P⁻¹ = Lb Lbᵀ), so by Eckart-Young the
+        SVD Laᵀ K̂ Lb = U Σ Vᵀ gives n ∝ Lb⁻ᵀ v₁ and a ∝ La⁻ᵀ u₁ σ₁. Every L λ (eq. 14) is
+        rank 1 and every rank-1 matrix is an L λ, so this minimises D̂_L over all frames. The
+        rows of ``null`` (d − 1, d), τ_i = Lb v_i (i >= 2), are the generalised eigenvectors
+        of K̂ᵀS⁻¹K̂ τ = σ² P τ that the fit leaves free; they span n⊥ exactly."""
+        u, sv, vt = np.linalg.svd(self.k_white)
+        n = np.linalg.solve(self.lb.T, vt[0])
+        size = float(np.linalg.norm(n))
+        a = np.linalg.solve(self.la_t, u[:, 0]) * (sv[0] * size)
+        return n / size, a, (self.lb @ vt[1:].T).T
 
 
 def _rotate(frame: np.ndarray, omega: np.ndarray) -> np.ndarray:
@@ -218,104 +222,162 @@ def _rotate(frame: np.ndarray, omega: np.ndarray) -> np.ndarray:
 
 
 def _best_on_arc(
-    crit: SurfaceCriterion, u: np.ndarray, w: np.ndarray, fixed_t: np.ndarray | None, grid: int
+    crit: SurfaceCriterion,
+    u: np.ndarray,
+    w: np.ndarray,
+    grid: int,
+    fixed_n: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Maximise Φ over n = cos β u + sin β w on a grid of β ∈ [0, π) (Φ is π-periodic in β):
-    t = ``fixed_t``, or t = −sin β u + cos β w (the frame rotated within the plane)."""
+    """Maximise Φ on a grid of β ∈ [0, π) (Φ is π-periodic in β, β = 0 included).
+
+    ``fixed_n`` given: n = ``fixed_n`` and t = cos β u + sin β w. Otherwise the frame rotates
+    within the plane: n = cos β u + sin β w, t = cos β w − sin β u."""
     beta = np.pi * np.arange(grid) / grid
     c, s = np.cos(beta)[:, None], np.sin(beta)[:, None]
-    n = c * u + s * w
-    t = np.broadcast_to(fixed_t, n.shape) if fixed_t is not None else c * w - s * u
+    if fixed_n is not None:
+        t = c * u + s * w
+        n = np.broadcast_to(fixed_n, t.shape)
+    else:
+        n = c * u + s * w
+        t = c * w - s * u
     i = int(np.argmax(crit.evaluate(n, t)["log_phi"]))
-    return n[i] / np.linalg.norm(n[i]), t[i] / np.linalg.norm(t[i])
+    return _orthonormal_pair(n[i], t[i])
 
 
-def _stencil(g: int, h: float) -> np.ndarray:
-    """Finite-difference points (0, ±h e_i, ±h e_i ± h e_j for i < j) in R^g."""
+def _orthonormal_pair(n: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = n / np.linalg.norm(n)
+    t = t - (t @ n) * n
+    return n, t / np.linalg.norm(t)
+
+
+def _stencil(g: int) -> np.ndarray:
+    """Unit finite-difference points (0, ±e_i, ±e_i ± e_j for i < j) in R^g."""
     pts = [np.zeros(g)]
     eye = np.eye(g)
     for i in range(g):
-        pts += [h * eye[i], -h * eye[i]]
+        pts += [eye[i], -eye[i]]
     for i in range(g):
         for j in range(i + 1, g):
             for si in (1.0, -1.0):
                 for sj in (1.0, -1.0):
-                    pts.append(h * (si * eye[i] + sj * eye[j]))
+                    pts.append(si * eye[i] + sj * eye[j])
     return np.array(pts)
 
 
-def _ascent(
-    crit: SurfaceCriterion, n: np.ndarray, t: np.ndarray, iterations: int, h: float = 1e-4
-) -> tuple[np.ndarray, np.ndarray]:
-    """Step 3: maximise log Φ over frame rotations, starting from (n, t).
+def _derivatives(lp: np.ndarray, g: int, h: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """log Φ, gradient and Hessian (central differences) from the stencil values ``lp``."""
+    f0 = float(lp[0])
+    fp, fm = lp[1 : 1 + 2 * g : 2], lp[2 : 2 + 2 * g : 2]
+    grad = (fp - fm) / (2.0 * h)
+    hess = np.diag((fp - 2.0 * f0 + fm) / h**2)
+    k = 1 + 2 * g
+    for i in range(g):
+        for j in range(i + 1, g):
+            pp, pm, mp, mm = lp[k : k + 4]
+            hess[i, j] = hess[j, i] = (pp - pm - mp + mm) / (4.0 * h * h)
+            k += 4
+    return f0, grad, hess
 
-    Each iteration evaluates, in one vectorised batch, a finite-difference stencil (gradient and
-    Hessian of log Φ, step ``h`` shrinking with the last move so a sharply peaked Φ is still
-    resolved) and then a backtracking line along the ascent direction (Newton direction when
-    the Hessian is negative definite, else the gradient)."""
+
+# Finite-difference step h = _H_REL · ℓ, ℓ = 1/sqrt(max |eig H|) the length (rad) over which
+# log Φ changes by O(1): small enough for a sharply peaked Φ (precise K̂), large against the
+# round-off of log Φ. Steps are clipped to [_H_MIN, _H_MAX] rad.
+_H_REL, _H_MIN, _H_MAX = 2e-3, 1e-12, 1e-3
+_DECREMENT_TOL = 1e-12  # predicted increase of log Φ below which a maximum is reached
+_SHIFTS = 4.0 ** np.arange(-12, 7)  # damping ladder μ / max|eig H| of the step (H − μI) s = −g
+
+
+def _polish(
+    crit: SurfaceCriterion, n: np.ndarray, t: np.ndarray, iterations: int
+) -> tuple[np.ndarray, np.ndarray, bool, int]:
+    """Step 3: maximise log Φ over rotations of the frame {n, t}; (n, t, converged, iterations).
+
+    Damped Newton (Levenberg-Marquardt form of a trust region): gradient and Hessian of log Φ
+    by central differences over rotation parameters (1 in 2-D, a rotation vector in 3-D), with
+    the step ``h`` matched to the curvature; then, in one vectorised batch, the Newton step
+    (when the Hessian is negative definite) and the damped steps s(μ) = −(H − μI)⁻¹ ∇ for a
+    ladder of μ above max(0, max eig H); the best is taken if it increases log Φ. It stops
+    converged when the Hessian is negative definite and the Newton decrement ½ ∇ᵀ(−H)⁻¹∇ (the
+    predicted gain) is below 1e-12. When no step gains, the stencil is refined (fallback)."""
     d = n.shape[0]
     g = 1 if d == 2 else 3
-    unit_stencil = _stencil(g, 1.0)
-    scales = 0.5 ** np.arange(0, 40, 2)  # backtracking over 12 decades
+    unit = _stencil(g)
     frame = np.stack((n, t))
-    for _ in range(iterations):
-        fr = _rotate(frame, unit_stencil * h)
+    h = 1e-4
+    for it in range(iterations):
+        fr = _rotate(frame, unit * h)
         lp = crit.evaluate(fr[:, 0], fr[:, 1])["log_phi"]
-        if np.any(lp <= _NEG):
-            break
-        f0 = lp[0]
-        fp, fm = lp[1 : 1 + 2 * g : 2], lp[2 : 2 + 2 * g : 2]
-        grad = (fp - fm) / (2.0 * h)
-        hess = np.diag((fp - 2.0 * f0 + fm) / h**2)
-        k = 1 + 2 * g
-        for i in range(g):
-            for j in range(i + 1, g):
-                pp, pm, mp, mm = lp[k : k + 4]
-                hess[i, j] = hess[j, i] = (pp - pm - mp + mm) / (4.0 * h * h)
-                k += 4
-        if np.all(np.linalg.eigvalsh(hess) < 0.0):
-            direction = -np.linalg.solve(hess, grad)
-        else:  # plain steepest ascent, initial step 0.1 rad
-            gn = float(np.linalg.norm(grad))
-            direction = grad * (0.1 / gn) if gn > 0.0 else grad
-        steps = scales[:, None] * direction[None, :]
+        if np.any(lp <= _NEG):  # the stencil reaches κ̂_L <= 0: refine it
+            if h <= _H_MIN:
+                return frame[0], frame[1], False, it
+            h = max(0.01 * h, _H_MIN)
+            continue
+        f0, grad, hess = _derivatives(lp, g, h)
+        lam, q = np.linalg.eigh(hess)
+        scale = float(np.max(np.abs(lam)))
+        if not (np.isfinite(scale) and np.all(np.isfinite(grad))):
+            return frame[0], frame[1], False, it
+        if scale == 0.0:  # flat to round-off at this resolution
+            if h <= _H_MIN:
+                return frame[0], frame[1], False, it
+            h = max(0.01 * h, _H_MIN)
+            continue
+        h_fit = min(max(_H_REL / np.sqrt(scale), _H_MIN), _H_MAX)
+        if h_fit < 0.25 * h:  # the stencil is too coarse for this curvature: redo
+            h = h_fit
+            continue
+        gq = q.T @ grad
+        definite = bool(lam[-1] < 0.0)
+        decrement = 0.5 * float(np.sum(gq * gq / -lam)) if definite else np.inf
+        if decrement < _DECREMENT_TOL:
+            return frame[0], frame[1], True, it
+        mus = max(float(lam[-1]), 0.0) + scale * _SHIFTS
+        if definite:
+            mus = np.concatenate([[0.0], mus])
+        steps = -(gq[None, :] / (lam[None, :] - mus[:, None])) @ q.T  # rows s(μ)
+        length = np.linalg.norm(steps, axis=1)
+        steps *= np.minimum(1.0, 0.5 * np.pi / np.maximum(length, 1e-300))[:, None]
         fr = _rotate(frame, steps)
         cand = crit.evaluate(fr[:, 0], fr[:, 1])["log_phi"]
         i = int(np.argmax(cand))
+        h = h_fit
         if not cand[i] > f0:
-            if h <= 1e-9:
-                break
-            h = max(0.01 * h, 1e-9)  # no progress at this resolution: refine the stencil
+            if definite and decrement < 1e3 * _DECREMENT_TOL:  # the round-off floor of log Φ
+                return frame[0], frame[1], True, it
+            if h <= _H_MIN:
+                return frame[0], frame[1], False, it
+            h = max(0.1 * h, _H_MIN)
             continue
-        nn, tt = fr[i]
-        tt = tt - (tt @ nn) * nn
-        frame = np.stack((nn / np.linalg.norm(nn), tt / np.linalg.norm(tt)))
-        moved = float(np.linalg.norm(steps[i]))
-        if moved < 1e-9:
-            break
-        h = min(1e-4, max(0.1 * moved, 1e-9))
-    return frame[0], frame[1]
+        frame = np.stack(_orthonormal_pair(fr[i, 0], fr[i, 1]))
+    return frame[0], frame[1], False, iterations
 
 
 def search_surface(
     k: np.ndarray, p: np.ndarray, s: np.ndarray, grid: int = 180, iterations: int = 60
 ) -> SearchResult | None:
-    """Run the section III.D search on K̂ (d × d), P, S (SPD d × d). None if Φ = 0 everywhere."""
+    """Run the section III.D search on K̂ (d × d), P, S (SPD d × d). None if Φ = 0 everywhere.
+
+    Start: the rank-1 fit K̂ ≈ a nᵀ closest in the metric of Π (:meth:`SurfaceCriterion.rank_one`,
+    the minimiser of D̂_L over every frame) gives n'; t' is the best direction on the circle of
+    the fit's null space n'⊥ (in 2-D, the one perpendicular), the fit's own tangential direction
+    of a included. Step 2: {n, t} rotated within the plane of n', t' (one angle). Step 3:
+    :func:`_polish` to a maximum of Φ over all frames. ``grid`` points per 1-D search,
+    ``iterations`` caps step 3."""
     crit = SurfaceCriterion(k, p, s)
     d = crit.k.shape[0]
-    tau = crit.initial_tangent()
-    if d == 2:
-        n1 = np.array([-tau[1], tau[0]])
+    n0, a, null = crit.rank_one()
+    ta = a - (a @ n0) * n0
+    if float(np.linalg.norm(ta)) > 1e-12 * float(np.linalg.norm(a)):
+        u = ta  # the fit's own tangential direction (β = 0 of the circle below)
     else:
-        # step 1: n ⊥ τ̂ on a circle, t = τ̂
-        u = np.linalg.svd(tau[None, :])[2][1:]  # orthonormal basis of τ̂⊥
-        n1, _ = _best_on_arc(crit, u[0], u[1], tau, grid)
-    # step 2: {n, t} in the plane spanned by n', τ̂ (⊥ v' = n' × τ̂)
-    tau = tau - (tau @ n1) * n1
-    tau /= np.linalg.norm(tau)
-    n2, t2 = _best_on_arc(crit, n1, tau, None, grid)
-    # step 3: ascent over rotations of the frame
-    n3, t3 = _ascent(crit, n2, t2, iterations)
+        u = null[0] - (null[0] @ n0) * n0
+    u = u / np.linalg.norm(u)
+    if d == 2:
+        t1 = u
+    else:  # step 1: t on the circle n0⊥ (the null space of the rank-1 fit)
+        _, t1 = _best_on_arc(crit, u, np.cross(n0, u), grid, fixed_n=n0)
+    n2, t2 = _best_on_arc(crit, n0, t1, grid)
+    n3, t3, converged, used = _polish(crit, n2, t2, iterations)
     r = crit.evaluate(n3[None, :], t3[None, :])
     if not r["log_phi"][0] > _NEG:
         return None
@@ -329,4 +391,6 @@ def search_surface(
         distance=float(r["distance"][0]),
         criterion=float(np.exp(r["log_phi"][0])),
         gate=crit.gate,
+        converged=converged,
+        iterations=used,
     )
