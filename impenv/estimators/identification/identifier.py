@@ -10,8 +10,8 @@ is independent of ``n`` and of ``x_d``; it is the instrument.
 
 Method: instrumental variables (two-stage least squares / GMM) on band-passed signals.
 
-1. Every signal (``ẍ, ẋ, x, u, e``) passes the same causal band-pass ``F`` (2nd-order
-   Butterworth high-pass at ``band[0] / 2`` and, when it fits below Nyquist, 2nd-order
+1. Every signal (``ẍ, ẋ, x, u, e``) passes the same causal band-pass ``F`` (4th-order
+   Butterworth high-pass at ``0.75 band[0]`` and, when it fits below Nyquist, 2nd-order
    Butterworth low-pass at ``2 band[1]``). ``F`` is linear and time-invariant, so
    ``F u = −M F ẍ − D F ẋ − K F x + ε`` still holds, while the slow intention terms
    (``M ẍ_d + D ẋ_d + K x_d``, unknown) are suppressed in ``ε``.
@@ -33,10 +33,11 @@ forgetting_time)`` per closed block (their squares for ``S``), giving a slowly f
 average of a time-varying impedance; ``None`` gives the time average of the whole stream.
 
 Sample screening: a sample with a non-finite entry or an entry beyond ``limits`` (defaults:
-``|x| ≤ 10 m``, ``|ẋ| ≤ 100 m/s``, ``|ẍ| ≤ 1e4 m/s²``, ``|u| ≤ 1e4 N``, ``|e| ≤ 1e4 N``) is
-rejected and counted; the filters are fed the last accepted sample instead, and the following
-``settle_time`` seconds (filter transients) are filtered but not accumulated. The first
-accepted sample initialises the filters at their steady state and starts the same settling.
+``|x| ≤ 10 m``, ``|ẋ| ≤ 10 m/s``, ``|ẍ| ≤ 1e3 m/s²``, ``|u| ≤ 1e3 N``, ``|e| ≤ 1e3 N``) is
+rejected and counted; the filters are fed the last accepted sample instead. A run of rejected
+samples longer than ``bridge_time`` is a gap: the ``settle_time`` seconds after it (filter
+transients) are filtered but not accumulated. The first accepted sample initialises the filters
+at their steady state and starts the same settling.
 
 Validity: ``valid`` is True only when the moments are identified (excitation present, ``Σ z zᵀ``
 and ``H`` well conditioned), at least ``min_blocks`` effective blocks were seen and the relative
@@ -62,10 +63,12 @@ from scipy.signal import butter, sosfilt, sosfilt_zi
 __all__ = ["DEFAULT_LIMITS", "HandImpedance", "HandImpedanceIdentifier", "vech_indices"]
 
 #: Screening thresholds (absolute value per entry): x m, ẋ m/s, ẍ m/s², u N, excitation N.
-DEFAULT_LIMITS = (10.0, 100.0, 1.0e4, 1.0e4, 1.0e4)
+DEFAULT_LIMITS = (10.0, 10.0, 1.0e3, 1.0e3, 1.0e3)
 _SETTLE_TOLERANCE = 1e-2  # default settle time: slowest filter mode decays to this fraction
 _MAX_CONDITION = 1e12  # scaled condition number above which the moments count as unidentified
 _CHUNK = 256  # single-sample updates buffered before they are processed together
+_HP_ORDER = 4  # high-pass order: suppresses the slow intention terms (K x_d, ...) in the band
+_HP_RATIO = 0.75  # high-pass corner / band[0]
 
 
 def vech_indices(dim: int) -> list[tuple[int, int]]:
@@ -150,8 +153,10 @@ class HandImpedanceIdentifier:
         min_blocks: effective blocks needed before ``valid`` can be True, >= 2.
         max_relative_se: largest relative standard error of a diagonal entry of M, D, K for
             ``valid``, finite > 0.
-        settle_time: seconds not accumulated after start and after a rejected sample (s >= 0);
+        settle_time: seconds not accumulated after start and after a long gap (s >= 0);
             ``None``: until the slowest filter mode has decayed to 1 %.
+        bridge_time: longest run of rejected samples (s) bridged by holding the last accepted
+            sample without a new settling period, finite >= 0.
         prior: (mass, damping, stiffness) returned while not valid: scalars (× identity),
             (dim,) diagonals or (dim, dim) symmetric matrices; default a typical human arm.
         prior_relative_se: standard error of the prior relative to its diagonal entries
@@ -171,6 +176,7 @@ class HandImpedanceIdentifier:
         min_blocks: int = 8,
         max_relative_se: float = 0.3,
         settle_time: float | None = None,
+        bridge_time: float = 0.005,
         prior: tuple[Any, Any, Any] = (1.5, 30.0, 400.0),
         prior_relative_se: float = 1.0,
         limits: Sequence[float] = DEFAULT_LIMITS,
@@ -224,7 +230,7 @@ class HandImpedanceIdentifier:
         self._lim_row = np.repeat(lim[[2, 1, 0, 3, 4]], d)
 
         fs = 1.0 / self.dt
-        hp = butter(2, 0.5 * lo, "highpass", fs=fs, output="sos")
+        hp = butter(_HP_ORDER, _HP_RATIO * lo, "highpass", fs=fs, output="sos")
         sections = [hp]
         if 2.0 * hi < 0.9 * nyquist:
             sections.append(butter(2, 2.0 * hi, "lowpass", fs=fs, output="sos"))
@@ -242,6 +248,11 @@ class HandImpedanceIdentifier:
                 raise ValueError(f"settle_time must be None or a finite number >= 0, got {st!r}")
             n_settle = round(st / self.dt)
         self.settle_time = n_settle * self.dt
+        bt = float(bridge_time)
+        if not (math.isfinite(bt) and bt >= 0):
+            raise ValueError(f"bridge_time must be a finite number >= 0, got {bridge_time!r}")
+        self._n_bridge = round(bt / self.dt)
+        self.bridge_time = self._n_bridge * self.dt
         self._n_settle = int(n_settle)
         self._block = max(1, round(self.block_time / self.dt))
         self._decay = (
@@ -273,7 +284,8 @@ class HandImpedanceIdentifier:
         self.n_samples = 0
         self.n_rejected = 0
         self._started = False  # classification: a sample has been accepted
-        self._since = 0  # classification: samples since the last start/rejection event
+        self._since = 0  # classification: samples since the last start / long-gap event
+        self._gap = 0  # classification: consecutive rejected samples just seen
         self._pending: list[np.ndarray] = []
         self._pending_flags: list[tuple[bool, bool]] = []
         self._filter_on = False
@@ -314,15 +326,19 @@ class HandImpedanceIdentifier:
         rejected by the screening, or within a settling period)."""
         row = self._row(x, xdot, xddot, u, excitation)
         ok = bool(np.all(np.abs(row) <= self._lim_row))
+        used = False
         if not ok:
             self.n_rejected += 1
             if self._started:
-                self._since = 0
-            used = False
+                self._gap = min(self._gap + 1, self._n_bridge + 1)
+                self._since = min(self._since + 1, self._n_settle + 1)
         elif not self._started:
-            self._started, self._since, used = True, 0, False
+            self._started, self._since, self._gap = True, 0, 0
+        elif self._gap > self._n_bridge:
+            self._since, self._gap = 0, 0
         else:
             self._since = min(self._since + 1, self._n_settle + 1)
+            self._gap = 0
             used = self._since > self._n_settle
             self.n_samples += used
         self._pending.append(row)
@@ -367,20 +383,20 @@ class HandImpedanceIdentifier:
         pos = np.arange(m)
         self.n_rejected += int(m - ok.sum())
         if self._started:
-            start, ev = 0, ~ok
-            init = -1 - self._since
+            start, init_ok, init_ev = -1, -1 - self._gap, -1 - self._since
         else:
             good = np.flatnonzero(ok)
             if good.size == 0:
                 return np.zeros(m, dtype=bool)
-            start = int(good[0])
-            ev = ~ok | (pos == start)
-            init = -1
+            start, init_ok, init_ev = int(good[0]), -1, -1
             self._started = True
-        last = np.maximum.accumulate(np.where(ev, pos, init))
-        since = pos - last
+        last_ok = np.maximum.accumulate(np.where(ok, pos, init_ok))
+        prev_ok = np.concatenate([[init_ok], last_ok[:-1]])
+        ev = ok & ((pos - prev_ok - 1 > self._n_bridge) | (pos == start))
+        since = pos - np.maximum.accumulate(np.where(ev, pos, init_ev))
         used = ok & ~ev & (since > self._n_settle) & (pos >= start)
         self._since = int(min(since[-1], self._n_settle + 1))
+        self._gap = int(min(m - 1 - last_ok[-1], self._n_bridge + 1))
         self.n_samples += int(used.sum())
         return used
 

@@ -1,0 +1,114 @@
+"""A numpy closed-loop simulator: admittance handle + impedance hand + known multisine excitation.
+
+Independent of the env (no pymunk). Handle ``M_r ẍ + D_r ẋ = u + f_slow + e``; hand
+``u = M (ẍ_d − ẍ) + D (ẋ_d − ẋ) + K (x_d − x) + n`` with (dim, dim) matrices (off-diagonals
+allowed), a slow Lissajous x_d (< 0.5 Hz), ``n`` first-order low-pass Gaussian motor noise and
+white force-sensor noise on the measured u. The recorded ``ẍ`` is the acceleration the
+semi-implicit Euler step applies, so the hand equation holds exactly at every sample. Many
+seeds are simulated at once (leading axis).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# A two-link-like Cartesian hand: off-diagonals ≈ −0.45 × the geometric mean of the diagonal.
+HAND_M = np.array([[1.6, -0.55], [-0.55, 1.3]])
+HAND_D = np.array([[25.0, -11.0], [-11.0, 30.0]])
+HAND_K = np.array([[300.0, -135.0], [-135.0, 360.0]])
+
+
+@dataclass(frozen=True)
+class Record:
+    """(seeds, n, dim) arrays: x m, xdot m/s, xddot m/s², u N (measured), e N, x_d m."""
+
+    x: np.ndarray
+    xdot: np.ndarray
+    xddot: np.ndarray
+    u: np.ndarray
+    e: np.ndarray
+    x_d: np.ndarray
+
+    def seed(self, i: int) -> tuple[np.ndarray, ...]:
+        """(x, xdot, xddot, u, e) of seed ``i``, (n, dim) each."""
+        return self.x[i], self.xdot[i], self.xddot[i], self.u[i], self.e[i]
+
+
+def multisine(
+    rng: np.random.Generator,
+    n: int,
+    dt: float,
+    *,
+    seeds: int = 1,
+    dim: int = 2,
+    rms: float = 1.0,
+    band: tuple[float, float] = (2.0, 15.0),
+    lines: int = 12,
+) -> np.ndarray:
+    """(seeds, n, dim) zero-mean multisine: ``lines`` log-spaced frequencies (on a 0.1 Hz grid)
+    in ``band``, random phases per seed and axis, ``rms`` N per axis."""
+    freqs = np.unique(np.round(np.geomspace(band[0], band[1], lines) * 10.0) / 10.0)
+    t = np.arange(n) * dt
+    phase = rng.uniform(0.0, 2.0 * np.pi, size=(seeds, dim, len(freqs)))
+    amp = rms * np.sqrt(2.0 / len(freqs))
+    arg = 2.0 * np.pi * freqs[None, None, None, :] * t[None, :, None, None] + phase[:, None]
+    return amp * np.cos(arg).sum(axis=-1)
+
+
+def simulate(
+    mass: np.ndarray = HAND_M,
+    damping: np.ndarray = HAND_D,
+    stiffness: np.ndarray = HAND_K,
+    *,
+    seconds: float = 20.0,
+    seeds: int = 1,
+    seed: int = 0,
+    excitation_rms: float = 1.0,
+    noise_std: float = 0.3,
+    noise_tau: float = 0.02,
+    sensor_noise: float = 0.05,
+    robot_mass: float = 2.0,
+    robot_damping: float = 6.0,
+    dt: float = 1e-3,
+    band: tuple[float, float] = (2.0, 15.0),
+    path_amplitude: float = 0.05,
+    slow_force: float = 1.5,
+) -> Record:
+    """Simulate ``seeds`` independent closed-loop runs of ``seconds`` s at ``dt`` (``slow_force``:
+    amplitude (N) of a slow 0.13 Hz robot assist force)."""
+    rng = np.random.default_rng(seed)
+    m, dmp, k = (np.asarray(a, dtype=float) for a in (mass, damping, stiffness))
+    dim = m.shape[0]
+    n = round(seconds / dt)
+    t = np.arange(n) * dt
+    e = (
+        multisine(rng, n, dt, seeds=seeds, dim=dim, rms=excitation_rms, band=band)
+        if excitation_rms > 0
+        else np.zeros((seeds, n, dim))
+    )
+    # slow desired path: Lissajous (path_amplitude m, 0.23 / 0.31 Hz), random phase per seed, axis
+    w = 2.0 * np.pi * np.array([0.23, 0.31, 0.19])[:dim]
+    ph = rng.uniform(0.0, 2.0 * np.pi, size=(seeds, 1, dim))
+    arg = w * t[None, :, None] + ph
+    amp = path_amplitude
+    xd, vd, ad = amp * np.sin(arg), amp * w * np.cos(arg), -amp * w**2 * np.sin(arg)
+    slow = slow_force * np.sin(2.0 * np.pi * 0.13 * t)[None, :, None] * np.ones((seeds, 1, dim))
+    a_n = np.exp(-dt / noise_tau)
+    b_n = noise_std * np.sqrt(1.0 - a_n * a_n)
+    white = rng.standard_normal((n, seeds, dim))
+    inv_tot = np.linalg.inv(robot_mass * np.eye(dim) + m)
+    x, v = xd[:, 0].copy(), vd[:, 0].copy()
+    noise = noise_std * rng.standard_normal((seeds, dim))
+    X, V, A, U = (np.empty((seeds, n, dim)) for _ in range(4))
+    for i in range(n):
+        hand_free = ad[:, i] @ m + (vd[:, i] - v) @ dmp + (xd[:, i] - x) @ k + noise
+        acc = (hand_free + slow[:, i] + e[:, i] - robot_damping * v) @ inv_tot
+        X[:, i], V[:, i], A[:, i] = x, v, acc
+        U[:, i] = hand_free - acc @ m
+        v = v + dt * acc
+        x = x + dt * v
+        noise = a_n * noise + b_n * white[i]
+    U += sensor_noise * rng.standard_normal(U.shape)
+    return Record(X, V, A, U, e, xd)
