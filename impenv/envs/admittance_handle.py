@@ -38,6 +38,7 @@ from impenv.envs.config import (
     require_nonnegative,
     require_positive,
 )
+from impenv.envs.excitation import Excitation, ExcitationConfig
 from impenv.envs.humans import ARM_LENGTHS, ARM_SHOULDER, ARM_U_CNS, HUMANS, PRESETS
 from impenv.envs.paths import PATH_NAMES, PeriodicPath, make_path
 
@@ -104,12 +105,18 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
     sample, 0 at reset; not the simulated acceleration: the physics step that follows the
     last sample of a step applies the next action, and at a workspace limit, where the
     velocity into the wall is zeroed, it is still the commanded value), ``force`` (n, 2) N
-    (measured u_int with noise).
+    (measured u_int with noise), ``assist`` (n, 2) N (the total robot force at t_k: the step's
+    action force plus the excitation, so that ``M_r ẍ + D_r ẋ = u_int + assist`` holds sample
+    by sample with the noise-free u_int) and ``excitation`` (n, 2) N (the known probing force
+    of the config key ``excitation``, see :mod:`impenv.envs.excitation`; ``None`` when off).
     ``info["truth"]``, an :class:`impenv.contracts.HandleTruth`: ``x_d``, ``xdot_d``,
     ``force_true`` (n, 2) aligned with the sensor.
 
-    **Other info**: ``x_d``, ``xdot_d``, ``xddot_d`` (2,) at the current time; ``human_mass``,
-    ``human_damping``, ``human_stiffness`` (2,) (two_link: current Cartesian diagonals);
+    **Other info**: ``x_d``, ``xdot_d``, ``xddot_d`` (2,) at the current time;
+    ``human_mass_matrix``, ``human_damping_matrix``, ``human_stiffness_matrix`` (2, 2) (kg,
+    Ns/m, N/m; two_link: the current Cartesian ``J⁻ᵀ X J⁻¹``) and their diagonals
+    ``human_mass``, ``human_damping``, ``human_stiffness`` (2,); ``excitation_lines`` (2, L) Hz
+    (multisine line frequencies per axis; only with excitation on);
     ``force_true`` (2,); ``u_assist`` (2,) N; ``path_phase``; ``path_duration`` s;
     ``hand_position`` (2,) m; ``human_params`` (this episode's draws).
 
@@ -146,6 +153,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
             "shoulder": ARM_SHOULDER,  # m, two-link shoulder position in the workspace frame
             "waypoint_speed": 0.1,  # m/s, mean speed along a waypoint path
             "path_smoothing": 5e-3,  # m, arc-length smoothing of the paper path's corners
+            "excitation": None,  # known robot probing force (impenv.envs.excitation), None: off
         }
 
     def __init__(
@@ -179,6 +187,9 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         self._dt = float(cfg["physics_dt"])
         self._n_sub = round(cfg["agent_dt"] / cfg["physics_dt"])
         self._sub = np.arange(self._n_sub + 1, dtype=np.float64)
+        self._excitation_cfg = ExcitationConfig.parse(
+            cfg["excitation"], self._dt, float(cfg["max_assist_force"])
+        )
         self._m = np.asarray(cfg["robot_mass"], dtype=np.float64) * np.ones(2)
         self._d = np.asarray(cfg["robot_damping"], dtype=np.float64) * np.ones(2)
         w = float(cfg["workspace_half_width"])
@@ -309,11 +320,36 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         fcy = kg * (hy - ry) + dg * (hvy - rvy)
         self._state = (rx, ry, rvx, rvy, fcx, fcy)
         m, d = self._m, self._d
-        sample = np.array(
-            [[rx, ry, rvx, rvy, (fcx - d[0] * rvx) / m[0], (fcy - d[1] * rvy) / m[1], fcx, fcy]]
-        )
         noise = self.np_random.normal(0.0, self.config["force_noise_std"], size=(1, 2))
-        obs, _, info = self._finish(sample, noise, np.zeros(1), x0[None], v0[None], a0[None])
+        if self._excitation_cfg is None:
+            self._excitation = None
+            ex = None
+            sample = np.array(
+                [[rx, ry, rvx, rvy, (fcx - d[0] * rvx) / m[0], (fcy - d[1] * rvy) / m[1], fcx, fcy]]
+            )
+        else:
+            self._excitation = Excitation(self._excitation_cfg, self._dt)
+            ex = self._excitation.reset(self.np_random)
+            ex0, ey0 = ex[0].tolist()
+            sample = np.array(
+                [
+                    [
+                        rx,
+                        ry,
+                        rvx,
+                        rvy,
+                        (fcx + ex0 - d[0] * rvx) / m[0],
+                        (fcy + ey0 - d[1] * rvy) / m[1],
+                        fcx,
+                        fcy,
+                    ]
+                ]
+            )
+        self._e_last = ex
+        assist = np.zeros((1, 2)) if ex is None else ex.copy()
+        obs, _, info = self._finish(
+            sample, noise, np.zeros(1), x0[None], v0[None], a0[None], ex, assist
+        )
         if self.render_mode == "human":
             self.render()
         return obs, info
@@ -329,6 +365,14 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         times = (self._k + self._sub) * dt
         xd, vd, ad = self._desired(self._k, n + 1)
         rnd = self.np_random.standard_normal((n, 4))
+        if self._excitation is None:
+            ex = None
+            assist_rows = [(float(u[0]), float(u[1]))] * (n + 1)
+        else:
+            ex = self._excitation.advance(n, self.np_random)
+            assist = u + np.concatenate([self._e_last[-1:], ex])  # (n + 1, 2) at t_k .. t_k+n
+            self._e_last = ex
+            assist_rows = assist.tolist()
         human = self.human
         human.prepare(xd[:n], vd[:n], ad[:n], rnd[:, :2])
 
@@ -337,7 +381,6 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         mx, my = float(self._m[0]), float(self._m[1])
         dx, dy = float(self._d[0]), float(self._d[1])
         yscale = mx / my  # the body has mass m_x; y forces are scaled to give a_y = F_y / m_y
-        ux, uy = float(u[0]), float(u[1])
         rx, ry, rvx, rvy, fcx, fcy = self._state
         hand_state = human.hand_state
         actuate = human.actuate
@@ -346,6 +389,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         rows = []
         for k in range(n):
             actuate(k, fcx, fcy)
+            ux, uy = assist_rows[k]
             set_force(handle, (fcx + ux - dx * rvx, (fcy + uy - dy * rvy) * yscale))
             step(dt)
             rx, ry = handle.position
@@ -364,6 +408,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
             hx, hy, hvx, hvy = hand_state()
             fcx = kg * (hx - rx) + dg * (hvx - rvx)
             fcy = kg * (hy - ry) + dg * (hvy - rvy)
+            ux, uy = assist_rows[k + 1]
             rows.append(
                 (rx, ry, rvx, rvy, (fcx + ux - dx * rvx) / mx, (fcy + uy - dy * rvy) / my, fcx, fcy)
             )
@@ -371,7 +416,14 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         self._k += n
         samples = np.array(rows)
         noise = rnd[:, 2:] * self.config["force_noise_std"]
-        obs, reward, info = self._finish(samples, noise, times[1:], xd[1:], vd[1:], ad[1:])
+        if ex is None:
+            assist = np.empty((n, 2))
+            assist[:] = u
+        else:
+            assist = np.array(assist_rows[1:])
+        obs, reward, info = self._finish(
+            samples, noise, times[1:], xd[1:], vd[1:], ad[1:], ex, assist
+        )
         if self.render_mode == "human":
             self.render()
         return obs, reward, False, False, info
@@ -384,8 +436,11 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         xd: np.ndarray,
         vd: np.ndarray,
         ad: np.ndarray,
+        excitation: np.ndarray | None,
+        assist: np.ndarray,
     ) -> tuple[np.ndarray, float, dict]:
-        """Build observation, reward and info from the step's samples (n, 8)."""
+        """Build observation, reward and info from the step's samples (n, 8), the excitation
+        (n, 2) (None when off) and the total robot force (n, 2) at each sample."""
         force_true = samples[:, 6:8]
         force = force_true + noise
         pos = samples[:, 0:2]
@@ -399,7 +454,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         obs = np.clip(
             np.concatenate([samples[-1, 0:4], force[-1]]), self._obs_low, self._obs_high
         ).astype(np.float32)
-        mass, damping, stiffness = self.human.impedance()
+        mass_m, damping_m, stiffness_m = self.human.impedance_matrices()
         hx, hy, _, _ = self.human.hand_state()
         t_now = self._k * self._dt
         self._last = (pos[-1].copy(), xd[-1].copy(), force_true[-1].copy())
@@ -410,14 +465,19 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
                 velocity=samples[:, 2:4].copy(),
                 acceleration=samples[:, 4:6].copy(),
                 force=force,
+                excitation=excitation,
+                assist=assist,
             ),
             "truth": HandleTruth(x_d=xd.copy(), xdot_d=vd.copy(), force_true=force_true.copy()),
             "x_d": xd[-1].copy(),
             "xdot_d": vd[-1].copy(),
             "xddot_d": ad[-1].copy(),
-            "human_mass": mass,
-            "human_damping": damping,
-            "human_stiffness": stiffness,
+            "human_mass": mass_m.diagonal().copy(),
+            "human_damping": damping_m.diagonal().copy(),
+            "human_stiffness": stiffness_m.diagonal().copy(),
+            "human_mass_matrix": mass_m,
+            "human_damping_matrix": damping_m,
+            "human_stiffness_matrix": stiffness_m,
             "force_true": force_true[-1].copy(),
             "u_assist": self._u.copy(),
             "hand_position": np.array([hx, hy]),
@@ -426,6 +486,8 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
             "path_duration": self.path.duration,
             "human_params": {k: np.copy(v) for k, v in self.human_params.items()},
         }
+        if self._excitation is not None:
+            info["excitation_lines"] = self._excitation.frequencies.copy()
         return obs, reward, info
 
     # --- rendering ------------------------------------------------------------------------

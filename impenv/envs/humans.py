@@ -159,6 +159,7 @@ class ImpedanceHuman:
         self.body.velocity = (float(v0[0]), float(v0[1]))
         space.add(self.body)
         self._my_scale = float(m[0] / m[1])
+        self._matrices = tuple(np.diag(params[k]) for k in ("mass", "damping", "stiffness"))
         self._d = tuple(float(v) for v in params["damping"])
         self._k = tuple(float(v) for v in params["stiffness"])
         self._ff = tuple(float(m[i] * (1.0 + params["ff_error"][i])) for i in range(2))
@@ -170,6 +171,10 @@ class ImpedanceHuman:
         """Hand mass (kg), damping (Ns/m), stiffness (N/m), each (2,)."""
         p = self.params
         return p["mass"].copy(), p["damping"].copy(), p["stiffness"].copy()
+
+    def impedance_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Hand mass (kg), damping (Ns/m), stiffness (N/m) as diagonal (2, 2) matrices."""
+        return tuple(m.copy() for m in self._matrices)  # type: ignore[return-value]
 
     def prepare(self, xd: np.ndarray, vd: np.ndarray, ad: np.ndarray, w: np.ndarray) -> None:
         """Desired state at this step's substep times ((n, 2) each) and noise draws (n, 2)."""
@@ -398,16 +403,18 @@ class TwoLinkArmHuman:
         _SET_FORCE(self.fore, (-fcx, -fcy))
         _SET_TORQUE(self.fore, t2 - rx * fcy + ry * fcx)
 
-    def impedance(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Current Cartesian hand mass (kg), damping (Ns/m), stiffness (N/m) diagonals (2,):
-        ``J⁻ᵀ X J⁻¹`` for X = M_q, D_q, K_q at the current joint angles."""
+    def impedance_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Current Cartesian hand mass (kg), damping (Ns/m), stiffness (N/m), each (2, 2):
+        ``J⁻ᵀ X J⁻¹`` for X = M_q, D_q, K_q at the current joint angles (symmetric)."""
         q1, q2, _, _ = self.joint_state()
         jinv = np.linalg.inv(self.jacobian(np.array(q1), np.array(q2)))
+        return tuple(  # type: ignore[return-value]
+            jinv.T @ x @ jinv for x in (self.mass_matrix(np.array(q2)), self.dq_gain, self.kq)
+        )
 
-        def cart(x: np.ndarray) -> np.ndarray:
-            return np.diag(jinv.T @ x @ jinv).copy()
-
-        return cart(self.mass_matrix(np.array(q2))), cart(self.dq_gain), cart(self.kq)
+    def impedance(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Diagonals (2,) of :meth:`impedance_matrices`."""
+        return tuple(np.diag(x).copy() for x in self.impedance_matrices())  # type: ignore[return-value]
 
     def draw(self, canvas: Any, handle: np.ndarray) -> None:
         sx, sy = self.shoulder.tolist()
@@ -456,6 +463,9 @@ class NoHuman:
 
     def impedance(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return np.zeros(2), np.zeros(2), np.zeros(2)
+
+    def impedance_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2))
 
     def draw(self, canvas: Any, handle: np.ndarray) -> None:
         pass

@@ -1,0 +1,190 @@
+"""Known robot probing forces for the AdmittanceHandle: multisine and band-limited noise.
+
+An :class:`Excitation` is a zero-mean force (N, per axis, independent between axes) that the
+robot adds to the assistive action at the physics rate, so that the hand's impedance can be
+identified from the response (the excitation is the only signal independent of the human's own
+motor noise). It is configured by the AdmittanceHandle config key ``excitation``:
+
+``{"kind": "multisine" | "noise", "rms": N, "band": (f_lo, f_hi) Hz, "lines": int,
+"start": s, "stop": s | None}`` (missing keys take :data:`EXCITATION_DEFAULTS`).
+
+- ``multisine``: ``e_i(t) = a Σ_l sin(2π f_il t + φ_il)`` with ``a = rms √(2 / lines)``, so the
+  long-time RMS per axis is ``rms``. The band is cut into ``2·lines`` log-spaced slots; axis x
+  takes the even slots and axis y the odd ones (disjoint lines, so the axes are uncorrelated),
+  each line's frequency is drawn log-uniformly inside its slot and each phase uniformly in
+  [0, 2π), all from the env's ``np_random`` at reset.
+- ``noise``: white Gaussian noise through a 2nd-order Butterworth band-pass (``band``), scaled to
+  the stationary RMS ``rms`` and started in its stationary regime; ``lines`` is unused.
+
+The force is applied while ``start <= t < stop`` (episode time of the physics sample, s;
+``stop=None``: to the end of the episode) and is exactly 0 outside that window.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import signal
+
+from impenv.envs.config import require_choice, require_nonnegative
+
+#: Defaults of the ``excitation`` keys (N, Hz, s).
+EXCITATION_DEFAULTS: dict[str, Any] = {
+    "kind": "multisine",
+    "rms": 1.0,
+    "band": (2.0, 15.0),
+    "lines": 12,
+    "start": 0.0,
+    "stop": None,
+}
+EXCITATION_KINDS = ("multisine", "noise")
+MIN_BAND_HZ = 0.05  # lowest band edge: bounds the noise filter's burn-in and impulse response
+MAX_LINES = 500  # multisine lines per axis (the per-step cost is O(lines))
+
+
+@dataclass(frozen=True)
+class ExcitationConfig:
+    """Validated excitation settings (see the module docstring for the meaning of each)."""
+
+    kind: str
+    rms: float  # N per axis
+    band: tuple[float, float]  # Hz
+    lines: int
+    start: float  # s
+    stop: float | None  # s
+
+    @classmethod
+    def parse(
+        cls, value: Mapping[str, Any] | None, physics_dt: float, max_rms: float
+    ) -> ExcitationConfig | None:
+        """Validate the ``excitation`` config value; ``None`` (excitation off) passes through.
+
+        ``max_rms`` (N) bounds ``rms``; the band must lie inside [``MIN_BAND_HZ``, Nyquist) of
+        the physics rate ``1 / physics_dt``. Raises ``ValueError`` naming the field.
+        """
+        if value is None:
+            return None
+        if not isinstance(value, Mapping):
+            raise ValueError(f"excitation must be None or a dict, got {value!r}")
+        unknown = sorted(set(value) - set(EXCITATION_DEFAULTS))
+        if unknown:
+            raise ValueError(
+                f"unknown excitation key(s) {unknown}; allowed keys are {list(EXCITATION_DEFAULTS)}"
+            )
+        v = {**EXCITATION_DEFAULTS, **value}
+        require_choice("excitation['kind']", v["kind"], EXCITATION_KINDS)
+        rms = _finite("excitation['rms']", v["rms"])
+        require_nonnegative("excitation['rms']", rms)
+        if rms > max_rms:
+            raise ValueError(
+                f"excitation['rms'] must lie in [0, {max_rms}] N (max_assist_force), got {rms!r}"
+            )
+        band = v["band"]
+        if np.shape(band) != (2,):
+            raise ValueError(f"excitation['band'] must be (f_lo, f_hi) in Hz, got {band!r}")
+        lo = _finite("excitation['band']", band[0])
+        hi = _finite("excitation['band']", band[1])
+        nyquist = 0.5 / physics_dt
+        if not MIN_BAND_HZ <= lo < hi < nyquist:
+            raise ValueError(
+                f"excitation['band'] must satisfy {MIN_BAND_HZ} <= f_lo < f_hi < {nyquist} Hz "
+                f"(the physics Nyquist frequency), got {band!r}"
+            )
+        lines = v["lines"]
+        if isinstance(lines, bool) or not isinstance(lines, int | np.integer):
+            raise ValueError(f"excitation['lines'] must be an integer, got {lines!r}")
+        if not 1 <= lines <= MAX_LINES:
+            raise ValueError(f"excitation['lines'] must lie in [1, {MAX_LINES}], got {lines!r}")
+        start = _finite("excitation['start']", v["start"])
+        require_nonnegative("excitation['start']", start)
+        stop = v["stop"]
+        if stop is not None:
+            stop = _finite("excitation['stop']", stop)
+            if stop <= start:
+                raise ValueError(
+                    f"excitation['stop'] must be None or > start ({start} s), got {stop!r}"
+                )
+        return cls(str(v["kind"]), rms, (lo, hi), int(lines), start, stop)
+
+
+def _finite(name: str, value: Any) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
+    if not math.isfinite(out):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return out
+
+
+class Excitation:
+    """The excitation signal of one episode, evaluated at physics samples ``k`` (t = k·dt).
+
+    :meth:`reset` draws the episode's random parts from the env's generator and returns the
+    force at sample 0; :meth:`advance` returns the forces at the next ``n`` samples (2 per
+    axis). Both give (·, 2) float64 arrays in N.
+    """
+
+    def __init__(self, cfg: ExcitationConfig, physics_dt: float) -> None:
+        self.cfg = cfg
+        self.dt = float(physics_dt)
+        self._k = 0
+        if cfg.kind == "noise":
+            fs = 1.0 / self.dt
+            self._sos = signal.butter(2, cfg.band, btype="bandpass", fs=fs, output="sos")
+            impulse = np.zeros(int(20 * fs / cfg.band[0]) + 64)
+            impulse[0] = 1.0
+            h = signal.sosfilt(self._sos, impulse)
+            self._gain = cfg.rms / float(np.sqrt(np.sum(h * h)))
+            self._burn_in = int(5 * fs / cfg.band[0])
+
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        """Draw this episode's phases/lines (or noise state); the force (1, 2) at t = 0."""
+        cfg = self.cfg
+        self._k = 0
+        if cfg.kind == "multisine":
+            edges = np.log(np.geomspace(cfg.band[0], cfg.band[1], 2 * cfg.lines + 1))
+            lo = edges[:-1].reshape(cfg.lines, 2).T  # (2, lines): axis x even, y odd slots
+            hi = edges[1:].reshape(cfg.lines, 2).T
+            self.frequencies = np.exp(rng.uniform(lo, hi))  # Hz, (2, lines)
+            self.phases = rng.uniform(0.0, 2.0 * math.pi, size=(2, cfg.lines))  # rad
+            self.amplitude = cfg.rms * math.sqrt(2.0 / cfg.lines)  # N per line
+            self._omega = 2.0 * math.pi * self.frequencies
+            return self._window(self._multisine(np.zeros(1)), np.zeros(1))
+        self.frequencies = np.empty((2, 0))
+        self._zi = np.zeros((self._sos.shape[0], 2, 2))
+        if cfg.rms > 0.0:
+            self._filter(self._burn_in, rng)
+        self._last = self._filter(1, rng)
+        return self._window(self._last.copy(), np.zeros(1))
+
+    def advance(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """Forces (n, 2) N at the next ``n`` physics samples."""
+        k0 = self._k
+        self._k += n
+        t = (k0 + 1 + np.arange(n, dtype=np.float64)) * self.dt
+        if self.cfg.kind == "multisine":
+            return self._window(self._multisine(t), t)
+        return self._window(self._filter(n, rng), t)
+
+    def _multisine(self, t: np.ndarray) -> np.ndarray:
+        arg = self._omega[None] * t[:, None, None] + self.phases[None]
+        return self.amplitude * np.sin(arg).sum(axis=2)
+
+    def _filter(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        if self.cfg.rms == 0.0:
+            return np.zeros((n, 2))
+        y, self._zi = signal.sosfilt(self._sos, rng.standard_normal((n, 2)), axis=0, zi=self._zi)
+        return y * self._gain
+
+    def _window(self, e: np.ndarray, t: np.ndarray) -> np.ndarray:
+        cfg = self.cfg
+        inside = t >= cfg.start - 1e-12
+        if cfg.stop is not None:
+            inside &= t < cfg.stop - 1e-12
+        e[~inside] = 0.0
+        return e
