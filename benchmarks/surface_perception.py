@@ -2,31 +2,61 @@
 
 Accuracy: the six paper cases on SlidingProbe (acrylic, file, sponge × 0°, 30°), zero action,
 pooled over seeds, over the contact phase (true contact, excluding the first 0.2 s after each
-detected contact), for the paper's weighting (halve after 1 mm or 0.1 s) and a 3 mm variant;
-plus 3-D synthetic sliding (``impenv.estimators.perception.synthetic``). Speed: per-sample
-update, one surface search in 2-D and 3-D, and wrapped-env steps/s, next to the real-time
-budgets and to references measured in the same run. Writes a figure like the paper's Figs. 6-7.
+detected contact), at the default settings and, for comparison, with the paper's weighting
+exactly (halve after 1 mm or 0.1 s, ``min_halving_samples=0``); plus 3-D synthetic sliding
+(``impenv.estimators.perception.synthetic``) on rigid and soft surfaces. ``--seed-offset``
+draws an independent seed set. Every row ends in a yes/no column (all targets met) and names
+the targets it misses.
 
-    python benchmarks/surface_perception.py [--seeds 5] [--out out/surface_perception.png]
+Speed: per-sample update, one surface search in 2-D and 3-D, and wrapped-env steps/s, each
+interleaved with a reference operation measured in the same run (repeated; medians and the
+spread of the ratio), next to the real-time budgets with a yes/no column.
+
+Writes a figure (``--out``): per case, the normal error against the truth (deg), κ̂ and μ̂
+against the truth with their bounds, and the detected and true contact/release events, for
+the default settings.
+
+    python benchmarks/surface_perception.py [--seeds 5] [--seed-offset 0] [--out PATH]
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from impenv.contracts import SensorBatch
 from impenv.envs.sliding_probe import SlidingProbeEnv
 from impenv.estimators.perception import ImpedancePerception
 from impenv.estimators.perception.synthetic import sliding_contact
 from impenv.wrappers.surface_perception import SurfacePerception
 
 CASES = [(s, a) for s in ("acrylic", "file", "sponge") for a in (0.0, 30.0)]
-SETTINGS = {"paper 1 mm": {}, "3 mm": {"halving_distance": 3e-3}}
+DEFAULT = "default"
+SETTINGS = {DEFAULT: {}, "paper 1 mm": {"min_halving_samples": 0}}
 EVENT_TOL = 0.03  # s
 SETTLE = 0.2  # s excluded after each detected contact
+
+# (column, label, test on the pooled metric)
+TARGETS: list[tuple[str, str, Callable[[float], bool]]] = [
+    ("valid_frac", "valid ≥.90", lambda v: v >= 0.90),
+    ("ne_med", "n° med ≤1", lambda v: v <= 1.0),
+    ("ne_p90", "n° p90 ≤3", lambda v: v <= 3.0),
+    ("k_med", "κ med ±5%", lambda v: abs(v) <= 0.05),
+    ("k_p90", "κ p90 ≤15%", lambda v: v <= 0.15),
+    ("mu_med", "μ med ±.02", lambda v: abs(v) <= 0.02),
+    ("mu_p90", "μ p90 ≤.08", lambda v: v <= 0.08),
+    ("k_cov", "κ cov ≥.80", lambda v: v >= 0.80),
+    ("mu_cov", "μ cov ≥.80", lambda v: v >= 0.80),
+    ("false_valid", "val∉c 0", lambda v: v == 0),
+    ("delay_max", "ev ≤30 ms", lambda v: v <= 30.0),
+    ("misses", "miss 0", lambda v: v == 0),
+    ("false_det", "false 0", lambda v: v == 0),
+]
+TARGETS_3D = {"rigid": 1.5, "soft": 5.0}  # median normal error (deg)
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
@@ -44,13 +74,17 @@ def run_episode(surface: str, angle: float, seed: int, kwargs: dict) -> dict:
     for _ in range(steps):
         _, _, _, _, info = env.step(np.zeros(2))
         rec["t"].append(info["time"])
-        rec["p"].append(info["sensor"]["position"][-1])
+        rec["p"].append(SensorBatch.of(info).position[-1])
         rec["est"].append(info["surface_estimate"])
         rec["in_contact"].append(info["in_contact"])
         rec["true_events"] += info["events"]
         rec["detected"] += info["detected_events"]
     rec.update(
-        normal=info["surface_normal"], stiffness=info["stiffness"], friction=info["friction"]
+        normal=np.asarray(info["surface_normal"]),
+        stiffness=float(info["stiffness"]),
+        friction=float(info["friction"]),
+        case=f"{surface} {int(angle)}°",
+        seed=seed,
     )
     env.close()
     return rec
@@ -63,7 +97,7 @@ def score(recs: list[dict]) -> dict:
     delays, misses, false_det = [], 0, 0
     for r in recs:
         contacts = [t for t, k in r["detected"] if k == "contact"]
-        for t, est, inc in zip(r["t"], r["est"], r["in_contact"], strict=False):
+        for t, est, inc in zip(r["t"], r["est"], r["in_contact"], strict=True):
             if est["valid"] and not inc:
                 false_valid += 1
             prev = [c for c in contacts if c <= t]
@@ -114,57 +148,83 @@ def score(recs: list[dict]) -> dict:
     }
 
 
+def missed(m: dict) -> list[str]:
+    """Labels of the targets a row misses (NaN misses)."""
+    return [label for key, label, ok in TARGETS if not ok(m[key])]
+
+
 HEADER = (
     f"{'case':>12} {'valid':>6} {'n°med':>6} {'n°p90':>6} {'κ med':>7} {'κ p90':>6} "
     f"{'μ med':>7} {'μ p90':>6} {'κ cov':>6} {'μ cov':>6} {'val∉c':>6} "
-    f"{'ev ms':>6} {'miss':>5} {'false':>5}"
+    f"{'ev ms':>6} {'miss':>5} {'false':>5} {'ok':>4}  missed"
 )
-TARGET = (
-    f"{'target':>12} {'':>6} {'≤1':>6} {'≤3':>6} {'±5%':>7} {'≤15%':>6} {'±.02':>7} "
+TARGET_ROW = (
+    f"{'target':>12} {'≥.90':>6} {'≤1':>6} {'≤3':>6} {'±5%':>7} {'≤15%':>6} {'±.02':>7} "
     f"{'≤.08':>6} {'≥.80':>6} {'≥.80':>6} {'0':>6} {'≤30':>6} {'0':>5} {'0':>5}"
 )
 
 
+def _yes(ok: bool) -> str:
+    return "yes" if ok else "no"
+
+
 def row(name: str, m: dict) -> str:
+    miss = missed(m)
     return (
         f"{name:>12} {m['valid_frac']:6.2f} {m['ne_med']:6.2f} {m['ne_p90']:6.2f} "
         f"{100 * m['k_med']:+6.1f}% {100 * m['k_p90']:5.1f}% {m['mu_med']:+7.3f} "
         f"{m['mu_p90']:6.3f} {m['k_cov']:6.2f} {m['mu_cov']:6.2f} {m['false_valid']:6d} "
-        f"{m['delay_max']:6.1f} {m['misses']:5d} {m['false_det']:5d}"
+        f"{m['delay_max']:6.1f} {m['misses']:5d} {m['false_det']:5d} {_yes(not miss):>4}  "
+        + ", ".join(miss)
     )
 
 
-def accuracy(seeds: int) -> dict[str, dict]:
-    all_recs = {}
+def accuracy(seeds: range) -> tuple[dict, dict[str, bool]]:
+    """Tables per weighting; (records, {setting: every row meets every target})."""
+    all_recs, verdict = {}, {}
     for label, kwargs in SETTINGS.items():
-        print(f"\nSlidingProbe accuracy, weighting '{label}' ({seeds} seeds pooled per case):")
+        print(
+            f"\nSlidingProbe accuracy, weighting '{label}' "
+            f"(seeds {seeds.start}-{seeds.stop - 1} pooled per case):"
+        )
         print(HEADER)
-        print(TARGET)
-        pooled = []
+        print(TARGET_ROW)
+        pooled, ok = [], True
         for surface, angle in CASES:
-            recs = [run_episode(surface, angle, s, kwargs) for s in range(seeds)]
+            recs = [run_episode(surface, angle, s, kwargs) for s in seeds]
             pooled += recs
             all_recs[(label, surface, angle)] = recs
-            print(row(f"{surface} {int(angle)}°", score(recs)))
-        print(row("all six", score(pooled)))
-    return all_recs
+            m = score(recs)
+            ok &= not missed(m)
+            print(row(f"{surface} {int(angle)}°", m))
+        m = score(pooled)
+        ok &= not missed(m)
+        print(row("all six", m))
+        verdict[label] = ok
+    return all_recs, verdict
 
 
-def accuracy_3d(seeds: int) -> None:
-    print("\n3-D synthetic sliding (random normal, 1 s each, search every 10 ms after 0.3 s):")
+def accuracy_3d(seeds: range) -> dict[str, bool]:
+    """3-D synthetic sliding table; {setting: all rows meet their targets}."""
     print(
-        f"{'weighting':>12} {'surface':>8} {'valid':>6} {'n° med':>7} {'target':>7} "
-        f"{'κ med':>7} {'target':>7}"
+        f"\n3-D synthetic sliding (random normal, 1 s each, search every 10 ms after 0.3 s, "
+        f"seeds {seeds.start}-{seeds.stop - 1}):"
     )
+    print(
+        f"{'weighting':>12} {'surface':>8} {'valid':>6} {'target':>6} {'n° med':>7} "
+        f"{'target':>7} {'κ med':>7} {'target':>7} {'ok':>4}"
+    )
+    verdict = {}
     for label, kwargs in SETTINGS.items():
-        for name, ks, target in (("rigid", 5e4, 1.5), ("soft", 260.0, 5.0)):
+        verdict[label] = True
+        for name, ks in (("rigid", 5e4), ("soft", 260.0)):
             ang, kerr, n_inst = [], [], 0
-            for seed in range(seeds):
+            for seed in seeds:
                 rng = np.random.default_rng(100 + seed)
                 normal = rng.normal(size=3)
                 run = sliding_contact(normal / np.linalg.norm(normal), ks, 0.41, seed=seed)
                 est = ImpedancePerception(3, run.dt, detect=False, **kwargs)
-                for i, (p, f) in enumerate(zip(run.position, run.force, strict=False)):
+                for i, (p, f) in enumerate(zip(run.position, run.force, strict=True)):
                     est.update(p, f)
                     if i >= 150 and i % 5 == 0:
                         n_inst += 1
@@ -172,146 +232,254 @@ def accuracy_3d(seeds: int) -> None:
                         if s.valid:
                             ang.append(_angle(s.normal, run.normal))
                             kerr.append(s.stiffness / run.stiffness - 1.0)
+            valid = len(ang) / n_inst
+            ne = float(np.median(ang)) if ang else float("nan")
+            ke = float(np.median(kerr)) if kerr else float("nan")
+            ok = valid >= 0.90 and ne <= TARGETS_3D[name] and abs(ke) <= 0.05
+            verdict[label] &= ok
             print(
-                f"{label:>12} {name:>8} {len(ang) / n_inst:6.2f} {np.median(ang):7.2f} "
-                f"{'≤' + str(target):>7} {100 * np.median(kerr):+6.1f}% {'±5%':>7}"
+                f"{label:>12} {name:>8} {valid:6.2f} {'≥.90':>6} {ne:7.2f} "
+                f"{'≤' + str(TARGETS_3D[name]):>7} {100 * ke:+6.1f}% {'±5%':>7} {_yes(ok):>4}"
             )
+    return verdict
 
 
-def _time(fn, repeat: int) -> float:
-    best = float("inf")
-    for _ in range(3):
+def _interleaved(candidate: Callable[[], float], reference: Callable[[], float], repeats: int):
+    """Run candidate and reference alternately; medians of each and of their ratio, and the
+    ratio's spread (min, max). Each callable returns its own time per operation (s)."""
+    c, r = [], []
+    for _ in range(repeats):
+        c.append(candidate())
+        r.append(reference())
+    c, r = np.array(c), np.array(r)
+    ratio = c / r
+    return float(np.median(c)), float(np.median(r)), float(np.median(ratio)), ratio
+
+
+def _per_call(fn: Callable[[], object], calls: int) -> Callable[[], float]:
+    def timed() -> float:
         t0 = time.perf_counter()
-        for _ in range(repeat):
+        for _ in range(calls):
             fn()
-        best = min(best, (time.perf_counter() - t0) / repeat)
-    return best
+        return (time.perf_counter() - t0) / calls
+
+    return timed
 
 
-def speed() -> None:
-    print("\nSpeed (best of 3; one core shared with other processes):")
-    print(f"{'operation':>34} {'measured':>11} {'budget':>10} {'reference (same run)':>36}")
+def speed(repeats: int = 7) -> bool:
+    """Timing table; True when every budget is met (on the medians)."""
+    print(
+        f"\nSpeed (candidate and reference interleaved, {repeats} repeats, medians; "
+        "ratio = candidate / reference with its min-max over repeats):"
+    )
+    print(
+        f"{'operation':>30} {'median':>10} {'budget':>9} {'ok':>4}   "
+        f"{'reference (same run)':>32} {'ratio':>8} {'spread':>15}"
+    )
     env = SlidingProbeEnv(surface="sponge")
     _, info = env.reset(seed=0)
-    pos, frc = [info["sensor"]["position"]], [info["sensor"]["force"]]
+    batches = [SensorBatch.of(info)]
     for _ in range(300):
         _, _, _, _, info = env.step(np.zeros(2))
-        pos.append(info["sensor"]["position"])
-        frc.append(info["sensor"]["force"])
-    pos, frc = np.concatenate(pos), np.concatenate(frc)
+        batches.append(SensorBatch.of(info))
+    pos = np.concatenate([b.position for b in batches])
+    frc = np.concatenate([b.force for b in batches])
     est = ImpedancePerception(2, 2e-3)
+    n = len(pos)
 
-    def feed() -> None:
+    def feed() -> float:
         est.reset()
-        for p, f in zip(pos, frc, strict=False):
+        t0 = time.perf_counter()
+        for p, f in zip(pos, frc, strict=True):
             est.update(p, f)
+        return (time.perf_counter() - t0) / n
 
-    t_upd = _time(feed, 1) / len(pos)
     g = np.zeros((9, 9))
     z = np.ones(9)
 
-    def ref_outer() -> None:
-        nonlocal g
-        for _ in range(len(pos)):
-            g += np.outer(z, z)
+    def outer() -> float:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            g.__iadd__(np.outer(z, z))
+        return (time.perf_counter() - t0) / n
 
-    t_ref = _time(ref_outer, 1) / len(pos)
-    print(
-        f"{'update() per sample, 2-D':>34} {1e6 * t_upd:9.1f}µs {'20 µs':>10} "
-        f"{'np.outer + add per sample: ' + f'{1e6 * t_ref:.1f} µs':>36}"
+    rows, all_ok = [], True
+
+    def report(name, budget_text, ok, med, ref_med, ref_name, ratio, spread, scale, unit):
+        nonlocal all_ok
+        all_ok &= ok
+        rows.append(
+            f"{name:>30} {scale * med:8.1f}{unit:>2} {budget_text:>9} {_yes(ok):>4}   "
+            f"{ref_name + f': {scale * ref_med:.1f} {unit}':>32} {ratio:7.2f}× "
+            f"{f'{spread.min():.2f}-{spread.max():.2f}':>15}"
+        )
+
+    med, ref, ratio, spread = _interleaved(feed, outer, repeats)
+    report(
+        "update() per sample, 2-D",
+        "20 µs",
+        med <= 20e-6,
+        med,
+        ref,
+        "np.outer + add",
+        ratio,
+        spread,
+        1e6,
+        "µs",
     )
     est.reset()
-    for p, f in zip(pos[: len(pos) * 9 // 10], frc[: len(pos) * 9 // 10], strict=False):
+    for p, f in zip(pos[: n * 9 // 10], frc[: n * 9 // 10], strict=True):
         est.update(p, f)  # ends in sliding contact
-    assert est.surface().valid
-    t_s2 = _time(est.surface, 200)
+    if not est.surface().valid:
+        raise RuntimeError("the 2-D timing stream must end in a valid estimate")
     r7 = np.eye(7) + 0.1
-    t_solve = _time(lambda: np.linalg.solve(r7, np.ones((7, 4))), 2000)
-    print(
-        f"{'surface() 2-D (fit + search)':>34} {1e6 * t_s2:9.1f}µs {'1000 µs':>10} "
-        f"{'np.linalg.solve 7×7: ' + f'{1e6 * t_solve:.1f} µs':>36}"
+    solve = _per_call(lambda: np.linalg.solve(r7, np.ones((7, 4))), 2000)
+    med, ref, ratio, spread = _interleaved(_per_call(est.surface, 100), solve, repeats)
+    report(
+        "surface() 2-D (fit + search)",
+        "1000 µs",
+        med <= 1e-3,
+        med,
+        ref,
+        "np.linalg.solve 7×7",
+        ratio,
+        spread,
+        1e6,
+        "µs",
     )
     run = sliding_contact(np.array([0.2, 0.3, 1.0]), 260.0, 0.41, seed=0, duration=0.5)
     est3 = ImpedancePerception(3, run.dt, detect=False)
-    for p, f in zip(run.position, run.force, strict=False):
+    for p, f in zip(run.position, run.force, strict=True):
         est3.update(p, f)
-    t_s3 = _time(est3.surface, 100)
-    print(
-        f"{'surface() 3-D (fit + search)':>34} {1e6 * t_s3:9.1f}µs {'5000 µs':>10} "
-        f"{'(same reference)':>36}"
+    med, ref, ratio, spread = _interleaved(_per_call(est3.surface, 50), solve, repeats)
+    report(
+        "surface() 3-D (fit + search)",
+        "5000 µs",
+        med <= 5e-3,
+        med,
+        ref,
+        "np.linalg.solve 7×7",
+        ratio,
+        spread,
+        1e6,
+        "µs",
     )
     wrapped = SurfacePerception(SlidingProbeEnv(surface="sponge"))
     raw = SlidingProbeEnv(surface="sponge")
 
-    def episode(e) -> None:
-        e.reset(seed=0)
-        for _ in range(500):
-            e.step(np.zeros(2))
+    def episode(e) -> Callable[[], float]:
+        def timed() -> float:
+            e.reset(seed=0)
+            t0 = time.perf_counter()
+            for _ in range(300):
+                e.step(np.zeros(2))
+            return (time.perf_counter() - t0) / 300
 
-    sps = 500 / _time(lambda: episode(wrapped), 1)
-    sps_raw = 500 / _time(lambda: episode(raw), 1)
-    print(
-        f"{'wrapped SlidingProbe steps/s':>34} {sps:11.0f} {'≥ 1000':>10} "
-        f"{'unwrapped env: ' + f'{sps_raw:.0f} steps/s':>36}"
+        return timed
+
+    med, ref, ratio, spread = _interleaved(episode(wrapped), episode(raw), max(3, repeats // 2))
+    rows.append(
+        f"{'wrapped SlidingProbe steps/s':>30} {1 / med:10.0f} {'≥ 1000':>9} "
+        f"{_yes(1 / med >= 1000):>4}   {f'unwrapped env: {1 / ref:.0f} steps/s':>32} "
+        f"{1 / ratio:7.2f}× {f'{(1 / spread).min():.2f}-{(1 / spread).max():.2f}':>15}"
     )
+    all_ok &= 1 / med >= 1000
+    print("\n".join(rows))
+    return all_ok
 
 
-def figure(recs: dict, path: Path) -> None:
-    """Figs. 6-7 analogue: trajectory with normals; κ̂ and μ̂ with bound bands and events."""
+def figure(recs: list[dict], path: Path, setting: str = DEFAULT):
+    """Per case (one episode each): normal error (deg), κ̂ and μ̂ against the truth with their
+    bounds, detected and true contact/release events. Returns the matplotlib Figure."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(CASES), 3, figsize=(15, 3.0 * len(CASES)))
-    for i, (surface, angle) in enumerate(CASES):
-        r = recs[("paper 1 mm", surface, angle)][0]
+    fig, axes = plt.subplots(len(recs), 3, figsize=(15, 2.6 * len(recs) + 1.2), squeeze=False)
+    for i, r in enumerate(recs):
         t = np.array(r["t"])
-        p = np.array(r["p"])
-        valid = np.array([e["valid"] for e in r["est"]])
-        kap = np.array([e["stiffness"] for e in r["est"]])
-        kb = np.array([e["stiffness_bound"] for e in r["est"]])
-        mu = np.array([e["friction"] for e in r["est"]])
-        mb = np.array([e["friction_bound"] for e in r["est"]])
+        est = r["est"]
+        valid = np.array([e["valid"] for e in est])
+        err = np.full(len(est), np.nan)
+        for j in np.flatnonzero(valid):
+            err[j] = max(_angle(np.asarray(est[j]["normal"]), r["normal"]), 1e-3)
         ax = axes[i, 0]
-        ax.plot(p[:, 0], p[:, 1], "k-", lw=1)
-        idx = np.where(valid)[0][::4]
-        nrm = np.array([r["est"][j]["normal"] for j in idx]).reshape(-1, 2)
-        ax.quiver(
-            p[idx, 0], p[idx, 1], nrm[:, 0], nrm[:, 1], color="tab:red", scale=25, width=0.004
+        ax.semilogy(t, err, "k-", lw=1, label="normal error ∠(n̂, n), valid samples")
+        ax.set_ylim(1e-2, 30.0)
+        ax.set_ylabel("normal error (deg)")
+        ax.set_title(f"{r['case']}: normal", fontsize=9, loc="left")
+        panels = (
+            (axes[i, 1], "stiffness", "stiffness_bound", r["stiffness"], "κ (N/m)", "κ"),
+            (axes[i, 2], "friction", "friction_bound", r["friction"], "μ (–)", "μ"),
         )
-        ax.set_aspect("equal")
-        ax.set_title(f"{surface} {int(angle)}°: trajectory and n̂")
-        for ax, val, bnd, truth, name in (
-            (axes[i, 1], kap, kb, r["stiffness"], "κ̂ (N/m)"),
-            (axes[i, 2], mu, mb, r["friction"], "μ̂"),
-        ):
-            v = np.where(valid, val, np.nan)
-            b = np.where(valid, bnd, np.nan)
-            ax.fill_between(t, v - b, v + b, color="0.8", step="mid")
-            ax.plot(t, v, "k-", lw=1)
-            ax.axhline(truth, color="tab:blue", ls="--", lw=1)
+        for ax, key, bkey, truth, ylabel, sym in panels:
+            v = np.where(valid, [e[key] for e in est], np.nan)
+            b = np.where(valid, [e[bkey] for e in est], np.nan)
+            name = "κ̂ ± bound of eq. (20)" if sym == "κ" else "μ̂ ± its bound (half-width)"
+            ax.fill_between(t, v - b, v + b, color="0.8", step="mid", label=name)
+            ax.plot(t, v, "k-", lw=1, label="estimate (valid samples)")
+            ax.axhline(truth, color="tab:blue", ls="--", lw=1, label="truth")
+            ax.set_ylim(0.0, 2.0 * truth)
+            ax.set_ylabel(ylabel)
+            ax.set_title(f"{r['case']}: {sym} (true {truth:.3g})", fontsize=9, loc="left")
+        on = [te for te, k in r["true_events"] if k == "contact"]
+        off = [te for te, k in r["true_events"] if k == "separation"]
+        for ax in axes[i]:
             for te, kind in r["detected"]:
-                ax.axvline(te, color="tab:green" if kind == "contact" else "tab:orange", lw=0.8)
-            ax.set_ylim(0, 2 * truth)
-            ax.set_xlim(2.0, 4.7)
-            ax.set_ylabel(name)
-        axes[i, 2].set_xlabel("t (s)")
-    fig.tight_layout()
+                color = "tab:green" if kind == "contact" else "tab:orange"
+                ax.axvline(te, color=color, lw=1.2, label=f"detected {kind}")
+            for te, kind in r["true_events"]:
+                ax.axvline(te, color="tab:red", ls=":", lw=1.0, label=f"true {kind}")
+            if on and off:
+                ax.set_xlim(min(on) - 0.2, max(off) + 0.2)
+            ax.set_xlabel("time (s)")
+    handles: dict[str, object] = {}
+    for ax in axes.flat:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lab, h)
+    fig.suptitle(
+        f"SlidingProbe impedance perception, zero action, '{setting}' weighting, "
+        f"seed {recs[0]['seed']}: normal error, stiffness κ and friction μ against the truth",
+        fontsize=11,
+    )
+    fig.legend(
+        list(handles.values()),
+        list(handles),
+        loc="lower center",
+        ncol=5,
+        fontsize=8,
+        frameon=False,
+    )
+    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=80)
-    print(f"\nfigure written to {path}")
+    return fig
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--seeds", type=int, default=5, help="seeds per case (default 5)")
+    parser.add_argument(
+        "--seed-offset", type=int, default=0, help="first seed (default 0; e.g. 100: independent)"
+    )
     parser.add_argument("--out", type=Path, default=Path("out/surface_perception.png"))
+    parser.add_argument("--no-speed", action="store_true", help="skip the timing table")
     args = parser.parse_args()
-    recs = accuracy(args.seeds)
-    accuracy_3d(args.seeds)
-    speed()
-    figure(recs, args.out)
+    if args.seeds < 1:
+        parser.error("--seeds must be >= 1")
+    seeds = range(args.seed_offset, args.seed_offset + args.seeds)
+    recs, verdict = accuracy(seeds)
+    verdict_3d = accuracy_3d(seeds)
+    fast = True if args.no_speed else speed()
+    fig = figure([recs[(DEFAULT, s, a)][0] for s, a in CASES], args.out)
+    print(f"\nfigure written to {args.out}")
+    del fig
+    print(
+        f"\nAt the default settings: all SlidingProbe targets {_yes(verdict[DEFAULT])}, "
+        f"3-D targets {_yes(verdict_3d[DEFAULT])}, "
+        f"budgets {'not measured' if args.no_speed else _yes(fast)}."
+    )
 
 
 if __name__ == "__main__":

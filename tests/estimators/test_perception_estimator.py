@@ -76,9 +76,12 @@ def test_recursive_sums_equal_batch_weighted_least_squares() -> None:
     _feed(est, run.position, run.force)
     fit = est.fit()
     step = np.linalg.norm(np.diff(run.position, axis=0), axis=1)
-    lam = np.concatenate(
-        [[1.0], 2.0 ** -np.maximum(step / est.halving_distance, dt / est.halving_time)]
-    )
+    # halving per 1 mm or 0.1 s, but never within fewer than min_halving_samples samples
+    n_min = est.min_halving_samples
+    assert n_min == pytest.approx(7 * est.correlation)  # "auto": (1 + 3d) x correlation
+    decay = np.maximum(np.minimum(step / est.halving_distance, 1.0 / n_min), dt / est.halving_time)
+    assert np.mean(step / est.halving_distance > 1.0 / n_min) > 0.5  # the floor is active
+    lam = np.concatenate([[1.0], 2.0**-decay])
     k_b, p_b, s_b = _paper_batch(run.position, run.force, dt, kv, bv, lam)
     np.testing.assert_allclose(fit.stiffness, k_b, rtol=1e-5, atol=1e-5 * np.abs(k_b).max())
     # Π = P ⊗ S is basis independent (the paper's φ is 4× ours: P·16, S/16 cancel)
@@ -158,7 +161,8 @@ def test_non_finite_samples_are_skipped_and_counted() -> None:
             est.update(np.array([bad[i][0], 0.0]), np.array([0.0, bad[i][1]]))
         est.update(p, f)
     assert est.n_skipped == 3
-    assert est.n_samples == len(run.position) + 3
+    assert est.n_samples == len(run.position)  # skipped samples are not counted as samples
+    assert est.time == pytest.approx((len(run.position) + 3 - 1) * run.dt)  # but keep their slot
     fit = est.fit()
     assert fit.valid and np.all(np.isfinite(fit.stiffness))
     assert est.surface().valid
@@ -221,6 +225,32 @@ def test_invalid_configuration_raises() -> None:
         ImpedancePerception(2, 2e-3, soft_finger_stiffness=-1.0)
     with pytest.raises(ValueError, match="halving_distance"):
         ImpedancePerception(2, 2e-3, halving_distance=float("nan"))
+    with pytest.raises(ValueError, match="min_halving_samples"):
+        ImpedancePerception(2, 2e-3, min_halving_samples="paper")
+    with pytest.raises(ValueError, match="min_halving_samples"):
+        ImpedancePerception(2, 2e-3, min_halving_samples=-1.0)
+    with pytest.raises(TypeError, match="contact_force"):
+        ImpedancePerception(2, 2e-3, contact_force="0.05")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name", "allowed"),
+    [
+        ({"filter_cutoff": 1e-6}, "filter_cutoff", r"\[0.05, 250\) Hz"),  # was 149 GiB
+        ({"filter_cutoff": 250.0}, "filter_cutoff", r"\[0.05, 250\) Hz"),
+        ({"filter_order": 100}, "filter_order", r"\[1, 16\]"),
+        ({"grid": 10**9}, "grid", r"\[8, 10000\]"),
+        ({"grid": 7}, "grid", r"\[8, 10000\]"),
+        ({"iterations": 10**9}, "iterations", r"\[0, 10000\]"),
+        ({"dt": 1e-9}, "dt", r"\[1e-06, 1\] s"),
+        ({"holdoff": 1e6}, "holdoff", r"\[0, 20\] s"),
+    ],
+)
+def test_allocation_driving_parameters_are_bounded(kwargs: dict, name: str, allowed: str) -> None:
+    """Parameters that size arrays or loops are refused up front, naming the allowed range."""
+    args = {"dim": 2, "dt": 2e-3, **kwargs}
+    with pytest.raises(ValueError, match=f"{name} must be .*{allowed}"):
+        ImpedancePerception(**args)
 
 
 @pytest.mark.parametrize(
@@ -241,9 +271,10 @@ def test_invalid_configuration_raises() -> None:
     ],
 )
 def test_invalid_detector_config_raises_naming_field(field: str, value: float) -> None:
-    bad = dataclasses.replace(DetectorConfig(), **{field: value})
-    with pytest.raises(ValueError, match=f"detector.{field}"):
-        ImpedancePerception(2, 2e-3, detector=bad)
+    with pytest.raises(ValueError, match=f"DetectorConfig.{field}"):
+        dataclasses.replace(DetectorConfig(), **{field: value})
+    with pytest.raises(TypeError, match="detector"):
+        ImpedancePerception(2, 2e-3, detector={field: value})
 
 
 @pytest.mark.parametrize(("cutoff", "order"), [(50.0, 4), (20.0, 2), (100.0, 1)])
@@ -265,8 +296,9 @@ def test_residual_correlation_matches_filtered_noise(cutoff: float, order: int) 
 def test_calibrated_bounds_scale_with_correlation() -> None:
     """Bounds with Π_c = c Π: half-widths sqrt((c + D̂_L) V_L), gate / c; the maximiser is kept."""
     run = sliding_contact(np.array([0.3, 1.0]), 260.0, 0.41, seed=3, duration=0.5)
-    plain = ImpedancePerception(2, run.dt, detect=False, filter_cutoff=None)
-    filt = ImpedancePerception(2, run.dt, detect=False)
+    # (the same forgetting for both: "auto" would follow the correlation)
+    plain = ImpedancePerception(2, run.dt, detect=False, filter_cutoff=None, min_halving_samples=30)
+    filt = ImpedancePerception(2, run.dt, detect=False, min_halving_samples=30)
     for p, f in zip(run.position, run.force, strict=False):
         plain.update(p, f)
         filt.update(p, f)

@@ -73,26 +73,30 @@ def test_criterion_matches_kronecker_definitions() -> None:
 
 
 @pytest.mark.parametrize("stiffness", [5e4, 260.0])
-def test_wrong_force_sign_shows_as_negative_friction(stiffness: float) -> None:
-    """t̂ is oriented against the sliding velocity, so f → −f gives μ̂ < 0 (NOTES.md)."""
+def test_wrong_force_sign_shows_as_negative_friction_or_no_estimate(stiffness: float) -> None:
+    """t̂ is oriented against the sliding velocity, so f → −f gives μ̂ < 0 (NOTES.md) where the
+    finger keeps κ̂ > 0 (rigid: the virtual position then follows −f/K_v). On a surface softer
+    than the finger, −f makes κ < 0 in every frame (Φ = 0): no valid estimate at all."""
     run = sliding_contact(np.array([0.3, 1.0]), stiffness, 0.41, seed=1)
     for sign in (1.0, -1.0):
         est = ImpedancePerception(2, run.dt, detect=False)
-        mu = []
-        for i, (p, f) in enumerate(zip(run.position, sign * run.force, strict=False)):
+        mu, n = [], 0
+        for i, (p, f) in enumerate(zip(run.position, sign * run.force, strict=True)):
             est.update(p, f)
             if i >= 150 and i % 5 == 0:
+                n += 1
                 s = est.surface()
                 if s.valid:
                     mu.append(s.friction)
-        assert len(mu) >= 3
+        if sign < 0.0 and stiffness < est.soft_finger_stiffness:
+            assert len(mu) <= 0.05 * n
+            continue
+        assert len(mu) >= 0.8 * n
         assert np.sign(np.median(mu)) == sign
 
 
-def _run_estimates(run, every: int = 5, start: int = 150):
-    # 3 mm halving distance: the setting benchmarks/surface_perception.py reports next to the
-    # paper's 1 mm (with 1 mm the 3-D soft-surface normal error is ~7°, see the benchmark)
-    est = ImpedancePerception(run.position.shape[1], run.dt, detect=False, halving_distance=3e-3)
+def _run_estimates(run, every: int = 5, start: int = 150, **kwargs):
+    est = ImpedancePerception(run.position.shape[1], run.dt, detect=False, **kwargs)
     out = []
     for i, (p, f) in enumerate(zip(run.position, run.force, strict=False)):
         est.update(p, f)

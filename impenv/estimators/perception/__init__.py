@@ -4,12 +4,18 @@ discontinuity detection, and surface normal / stiffness / friction with uncertai
 Pure numpy/scipy; no gymnasium or pymunk import.
 """
 
-from impenv.estimators.perception.detector import DetectorConfig, DiscontinuityDetector
-from impenv.estimators.perception.perception import DetectedEvent, ImpedancePerception
+from impenv.estimators.perception.detector import (
+    ContactStateMachine,
+    DetectedEvent,
+    DetectorConfig,
+    DiscontinuityDetector,
+)
+from impenv.estimators.perception.perception import ImpedancePerception
 from impenv.estimators.perception.rls import ImpedanceFit, solve_sums
 from impenv.estimators.perception.surface import SearchResult, SurfaceEstimate, search_surface
 
 __all__ = [
+    "ContactStateMachine",
     "DetectedEvent",
     "DetectorConfig",
     "DiscontinuityDetector",

@@ -19,18 +19,19 @@ This detector is designed here and uses the data alone:
    a-priori residual of an unfitted model is meaningless). The caller resets it after an
    alarm and holds it off while the filtered impact transient passes.
 
-5. A complementary force-level test runs in :class:`.perception.ImpedancePerception` (its
-   parameters are here): with u the unit compressive direction of the current contact (the
-   force at the contact alarm, then the segment's mean force every 16 samples), a contact ends
-   when u·f stays below ``release_force`` for ``release_samples`` samples (a soft lift-off
-   where the force fades out; also a rigid bounce, whose filtered impulse returns to zero
-   within the hold-off). During the bounce window after a separation (hold-off plus arming,
-   when the CUSUM is blind), once u·f has fallen below ``release_force``, a re-contact is
-   reported when u·f exceeds max(contact_force, ``recontact_margin`` · ring · peak), ring
-   being the sensor filter's ring ratio and peak the largest u·f of the closed contact, so
-   the filter's ringing is never taken for a contact. A CUSUM contact alarm rejected because
-   the force was still below contact_force is confirmed if the force exceeds it within
-   ``arm_samples`` samples (slow, soft touchdowns).
+5. A complementary force-level test (:class:`ContactStateMachine`, which also accepts or
+   rejects the CUSUM alarms and holds the contact state): with u the unit compressive
+   direction of the current contact (the force at the contact alarm, then the segment's mean
+   force every 16 samples), a contact ends when u·f stays below ``release_force`` for
+   ``release_samples`` samples (a soft lift-off where the force fades out; also a rigid
+   bounce, whose filtered impulse returns to zero within the hold-off). During the bounce
+   window after a separation (hold-off plus arming, when the CUSUM is blind), once u·f has
+   fallen below ``release_force``, a re-contact is reported when u·f exceeds
+   max(contact_force, ``recontact_margin`` · ring · peak), ring being the sensor filter's ring
+   ratio and peak the largest u·f of the closed contact, so the filter's ringing is never
+   taken for a contact. A CUSUM contact alarm rejected because the force was still below
+   contact_force is confirmed if the force exceeds it within ``arm_samples`` samples (slow,
+   soft touchdowns).
 
 An alarm is labelled "contact" when the measured force is larger than the predicted one
 (|y| > |ŷ|) and "separation" otherwise. No np.linalg call: the inverse is propagated with
@@ -41,14 +42,34 @@ ever makes it indefinite); its trace is capped (no forgetting once trace P excee
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg.blas import dger as _dger
 
+from impenv.estimators.perception.validation import (
+    as_float,
+    check_int,
+    check_nonnegative,
+    check_positive,
+)
+
 NO_EVENT = 0
 CONTACT = 1
 SEPARATION = -1
+# The RLS forgetting factor is floored at 2^-_MAX_DETECTOR_DECAY per sample: P grows by 1/λ
+# between the trace checks (every 16 samples), so λ -> 0 (a jump of the probe) cannot
+# overflow it or divide by zero.
+_MAX_DETECTOR_DECAY = 1.0
+
+
+@dataclass(frozen=True)
+class DetectedEvent:
+    """A discontinuity found by the detector: time (s since reset) and kind."""
+
+    time: float
+    kind: str  # "contact" or "separation"
 
 
 @dataclass(frozen=True)
@@ -84,6 +105,22 @@ class DetectorConfig:
     release_force: float = 0.02
     release_samples: int = 5
     recontact_margin: float = 2.0
+
+    def __post_init__(self) -> None:
+        """Validate every field (ValueError naming it and its allowed range)."""
+        for name in ("halving_distance", "halving_time", "threshold", "p_initial", "p_cap"):
+            check_positive(f"DetectorConfig.{name}", getattr(self, name))
+        check_positive("DetectorConfig.clip", self.clip)
+        for name in ("drift", "release_force", "recontact_margin"):
+            check_nonnegative(f"DetectorConfig.{name}", getattr(self, name))
+        v = as_float("DetectorConfig.variance_forgetting", self.variance_forgetting)
+        if not 0.0 < v <= 1.0:
+            raise ValueError(
+                f"DetectorConfig.variance_forgetting must be in (0, 1], got "
+                f"{self.variance_forgetting!r}"
+            )
+        for name in ("arm_samples", "release_samples"):
+            check_int(f"DetectorConfig.{name}", getattr(self, name), 1, 100_000)
 
 
 class DiscontinuityDetector:
@@ -178,8 +215,151 @@ class DiscontinuityDetector:
             self._capped = bool(pm.trace() > cfg.p_cap)
         if self._capped:
             lam = 1.0
+        elif lam < 0.5**_MAX_DETECTOR_DECAY:
+            lam = 0.5**_MAX_DETECTOR_DECAY
         inv = 1.0 / (lam + r)
         _dger(inv, px, np.concatenate((-px, e)), a=block, overwrite_a=1)
         if lam != 1.0:
             block[:, :m] *= 1.0 / lam
+        return event
+
+
+class ContactStateMachine:
+    """Contact state, hold-off, force-level test and acceptance of the CUSUM alarms.
+
+    Sample indices ``k`` count every sensor slot since reset (event time k·``dt``); ``y`` is the
+    smoothed force (f_k + 2 f_k-1 + f_k-2)/4 (N, on the environment). The caller resets its
+    sums whenever a method returns CONTACT or SEPARATION (an accepted event).
+
+    Args:
+        config: detector tuning (its force-test fields).
+        dt: sample period (s).
+        contact_force: N; a contact needs |y| above it, a separation a closed segment whose mean
+            force exceeds it.
+        holdoff_samples: samples after an event during which nothing is accumulated.
+        ring: ring ratio of the sensor filter's impulse response (0 without a filter).
+        cusum: the residual test, reset whenever an alarm is accepted or rejected.
+    """
+
+    def __init__(
+        self,
+        config: DetectorConfig,
+        dt: float,
+        contact_force: float,
+        holdoff_samples: int,
+        ring: float,
+        cusum: DiscontinuityDetector,
+    ) -> None:
+        self.config = config
+        self.dt = float(dt)
+        self.contact_force = float(contact_force)
+        self.holdoff_samples = int(holdoff_samples)
+        self.ring = float(ring)
+        self.cusum = cusum
+        self._bounce_samples = self.holdoff_samples + int(config.arm_samples)
+        self.reset()
+
+    def reset(self) -> None:
+        """No events; state NO_EVENT until the first event."""
+        self.events: list[DetectedEvent] = []
+        self.state = NO_EVENT
+        self._u = np.zeros(self.cusum.d)  # unit compressive direction of the current contact
+        self._peak = 0.0  # largest u·y in the current contact
+        self._below = 0  # consecutive samples with u·y below release_force
+        self._bounce_until = -1
+        self._released = False
+        self._pending_until = -1  # a weak contact alarm awaits force confirmation until then
+        self._recontact_force = math.inf
+        self._holdoff_until = -1
+        self.cusum.reset()
+
+    def holding_off(self, k: int) -> bool:
+        """True while sample ``k`` falls in the hold-off after an accepted event."""
+        return k < self._holdoff_until
+
+    def follow(self, mean_force: np.ndarray) -> None:
+        """In contact: the compressive direction u follows the segment's mean force (N)."""
+        if self.state == CONTACT:
+            nf = math.sqrt(float(mean_force @ mean_force))
+            if nf > 0.0:
+                self._u = mean_force * (1.0 / nf)
+
+    def force_test(self, k: int, y: np.ndarray) -> int:
+        """Confirm a pending weak contact, then the force-level test (module docstring, 5).
+
+        In contact: a separation when u·y stays below ``release_force`` for
+        ``release_samples`` samples. Within the bounce window after a separation: a contact
+        when u·y exceeds the re-contact level (above the filter's ringing of the closed
+        contact), once the force has vanished."""
+        cfg = self.config
+        if k < self._pending_until and float(y @ y) > self.contact_force**2:
+            return self._accept(k, CONTACT, y)
+        if self.state == NO_EVENT:
+            return NO_EVENT
+        fn = float(self._u @ y)
+        if self.state == CONTACT:
+            if fn > self._peak:
+                self._peak = fn
+            if fn < cfg.release_force:
+                self._below += 1
+                if self._below >= cfg.release_samples:
+                    return self._accept(k, SEPARATION, y)
+            else:
+                self._below = 0
+        elif k < self._bounce_until:
+            if fn < cfg.release_force:
+                self._released = True
+            elif self._released and fn > self._recontact_force:
+                return self._accept(k, CONTACT, y)
+        return NO_EVENT
+
+    def alarm(self, k: int, event: int, y: np.ndarray, mean_force: np.ndarray | None) -> int:
+        """Label and accept or reject a CUSUM alarm at sample ``k``.
+
+        Label: "contact" if |y| exceeds the mean force of the segment just closed (free space
+        has f̄ ≈ 0), else "separation" (the CUSUM's own label without a segment). Accepted
+        only if physically possible: contacts and separations alternate, a contact needs
+        |y| > ``contact_force`` and a separation a closed segment with |f̄| > ``contact_force``.
+        A rejected alarm keeps the caller's sums and restarts the residual test; a contact
+        alarm rejected for a weak force alone is confirmed by :meth:`force_test` if the force
+        exceeds ``contact_force`` within ``arm_samples`` samples (a soft, slow touchdown)."""
+        yy = float(y @ y)
+        if mean_force is not None:
+            event = CONTACT if yy > float(mean_force @ mean_force) else SEPARATION
+        kind = "contact" if event == CONTACT else "separation"
+        cf2 = self.contact_force**2
+        if event == CONTACT:
+            ok = yy > cf2
+        else:
+            ok = mean_force is not None and float(mean_force @ mean_force) > cf2
+        repeated = bool(self.events) and self.events[-1].kind == kind
+        if not ok or repeated:
+            if event == CONTACT and not repeated:
+                self._pending_until = k + self.config.arm_samples + 1
+            self.cusum.reset()
+            return NO_EVENT
+        return self._accept(k, event, y)
+
+    def _accept(self, k: int, event: int, y: np.ndarray) -> int:
+        """Record an event at sample ``k``, hold off, set the state; return the event."""
+        cfg = self.config
+        self.events.append(
+            DetectedEvent(k * self.dt, "contact" if event == CONTACT else "separation")
+        )
+        self._holdoff_until = k + self.holdoff_samples + 1
+        self.cusum.reset()
+        self._pending_until = -1
+        # re-contact is armed once the force has vanished (at once for a force-test release)
+        self._released = float(self._u @ y) < cfg.release_force
+        self.state = event
+        self._below = 0
+        if event == CONTACT:
+            ny = math.sqrt(float(y @ y))
+            self._u = y * (1.0 / ny)  # ny > contact_force >= 0 (checked before accepting)
+            self._peak = ny
+        else:
+            self._bounce_until = k + self._bounce_samples + 1
+            self._recontact_force = max(
+                self.contact_force, cfg.recontact_margin * self.ring * self._peak
+            )
         return event
