@@ -8,13 +8,21 @@ the simulator's ground truth (noise-free interaction force ``u_int`` and true de
 SurfaceForce metrics use the ground-truth normal force ``f_n = -f . n`` (N, the force the probe
 presses into the surface; ``f`` is the force applied by the probe on the surface and ``n`` the
 outward normal) and the signed tangential velocity ``v . t`` (m/s, along the env's tangent).
+
+:class:`Episode` is the record of one evaluation episode that the evaluation loop fills and the
+plots, videos and datasets read; :func:`handle_samples` and :func:`surface_samples` turn it
+into per-sensor-sample arrays through the sensor contract (:mod:`impenv.contracts`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+
+from impenv.contracts import FeatureLayout, HandleTruth, ProbeTruth, SensorBatch, concatenate
 
 #: Metric key -> (label, unit) for tables; the order is the table order.
 HANDLE_METRICS: dict[str, tuple[str, str]] = {
@@ -148,3 +156,110 @@ def summarize(records: Sequence[Mapping[str, float]]) -> dict[str, dict[str, flo
 def relative_reduction(value: float, baseline: float) -> float:
     """Fractional reduction ``1 - value / baseline`` (0.4 = 40 % lower than the baseline)."""
     return float(1.0 - value / baseline)
+
+
+@dataclass
+class Episode:
+    """Everything recorded in one episode (agent rate unless stated).
+
+    ``infos`` has the reset info first (T + 1 entries, like ``obs``); ``actions``, ``rewards``,
+    ``terminations`` and ``truncations`` have one entry per step (T). ``layout`` is the
+    observation layout of the env the policy ran on (:func:`impenv.contracts.observation_layout`),
+    so consumers find the observation blocks by name. ``frames`` are ``rgb_array`` renders taken
+    after the steps listed in ``frame_steps`` (0: after reset). ``meta`` describes the run for
+    titles: ``env_id``, ``policy``, ``variant`` (e.g. "human=impedance, preset=low").
+    """
+
+    seed: int
+    obs: list[np.ndarray] = field(default_factory=list)
+    actions: list[np.ndarray] = field(default_factory=list)
+    rewards: list[float] = field(default_factory=list)
+    infos: list[dict] = field(default_factory=list)
+    frames: list[np.ndarray] = field(default_factory=list)
+    terminations: list[bool] = field(default_factory=list)
+    truncations: list[bool] = field(default_factory=list)
+    frame_steps: list[int] = field(default_factory=list)
+    layout: FeatureLayout | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def kind(self) -> str:
+        """``"handle"`` (info truth is a HandleTruth), ``"surface"`` (a ProbeTruth) or other."""
+        truth = self.infos[0].get("truth") if self.infos else None
+        if isinstance(truth, HandleTruth):
+            return "handle"
+        if isinstance(truth, ProbeTruth):
+            return "surface"
+        return "other"
+
+    def observations(self) -> np.ndarray:
+        """The observations as one float64 (T + 1, obs_dim) array."""
+        return np.asarray(self.obs, dtype=np.float64)
+
+    def block(self, name: str) -> np.ndarray | None:
+        """Observation block ``name`` (T + 1, size) by its layout name, ``None`` if absent."""
+        if self.layout is None or name not in self.layout:
+            return None
+        return self.observations()[:, self.layout.slice(name)]
+
+    def title(self) -> str:
+        """One line naming env, variant, policy and seed (for figure and video titles)."""
+        m = self.meta
+        parts = [m.get("env_id", "env"), m.get("variant", ""), f"policy {m.get('policy', '?')}"]
+        return " | ".join(p for p in parts if p) + f" | seed {self.seed}"
+
+
+def handle_samples(ep: Episode, max_assist_force: float | None = None) -> dict[str, np.ndarray]:
+    """Per-sensor-sample arrays of an AdmittanceHandle episode (reset sample excluded).
+
+    ``t`` (n,) s; ``position``, ``velocity``, ``acceleration`` (n, 2) from the sensor; ``force``
+    the true u_int and ``x_d`` the true desired position (n, 2) from the ground truth;
+    ``assist`` (n, 2) N the applied robot force: the sensor's ``assist`` stream when the env
+    publishes one, else the step's ``info["u_assist"]``, else the clipped action times
+    ``max_assist_force``.
+    """
+    steps = ep.infos[1:]
+    sensors = [SensorBatch.of(i) for i in steps]
+    sensor = concatenate(sensors)
+    truth = concatenate([HandleTruth.of(i) for i in steps])
+    counts = [len(s) for s in sensors]
+    if sensor.assist is not None:
+        assist = sensor.assist
+    elif all("u_assist" in i for i in steps):
+        assist = np.repeat(np.array([np.asarray(i["u_assist"], float) for i in steps]), counts, 0)
+    else:
+        if max_assist_force is None:
+            raise ValueError("max_assist_force is needed: the infos carry no applied assist")
+        actions = np.clip(np.asarray(ep.actions, dtype=np.float64), -1.0, 1.0)
+        assist = np.repeat(actions * max_assist_force, counts, axis=0)
+    return {
+        "t": sensor.t,
+        "position": sensor.position,
+        "velocity": sensor.velocity_or_zeros(),
+        "acceleration": sensor.acceleration_or_zeros(),
+        "force": truth.force_true,
+        "x_d": truth.x_d,
+        "assist": assist,
+    }
+
+
+def _stack(infos: Sequence[Mapping[str, Any]], key: str) -> np.ndarray:
+    return np.concatenate([np.atleast_2d(np.asarray(i[key], dtype=np.float64)) for i in infos])
+
+
+def surface_samples(ep: Episode) -> dict[str, np.ndarray]:
+    """Per-sensor-sample ground truth of a SlidingProbe/SurfaceForce episode (reset excluded):
+    ``t`` (n,) s, true ``force`` (probe on surface, N), ``velocity`` (m/s), ``gap`` (m, < 0 in
+    contact), the step's ``normal`` and ``tangent`` (n, 2) repeated per sample."""
+    steps = ep.infos[1:]
+    truths = [ProbeTruth.of(i) for i in steps]
+    truth = concatenate(truths)
+    counts = [len(tr) for tr in truths]
+    return {
+        "t": truth.t,
+        "force": truth.force,
+        "velocity": truth.velocity,
+        "gap": truth.gap,
+        "normal": np.repeat(_stack(steps, "surface_normal"), counts, axis=0),
+        "tangent": np.repeat(_stack(steps, "surface_tangent"), counts, axis=0),
+    }
