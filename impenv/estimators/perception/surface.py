@@ -33,6 +33,11 @@ import numpy as np
 _NEG = -1e300  # log Φ where Φ = 0 (κ̂_L <= 0)
 
 
+def _rowdot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of two (N, d) arrays."""
+    return np.einsum("ij,ij->i", x, y)
+
+
 @dataclass(frozen=True)
 class SurfaceEstimate:
     """Surface properties at one instant (SI units).
@@ -153,11 +158,14 @@ class SurfaceCriterion:
 
     def evaluate(self, n: np.ndarray, t: np.ndarray) -> dict[str, np.ndarray]:
         """For n, t of shape (N, d): kappa, gamma, v11, v12, v22, distance, log_phi (N,)."""
-        an, at = n @ self.a, t @ self.a  # S⁻¹ n, S⁻¹ t (rows; S⁻¹ symmetric)
+        rows = _rowdot
+        size = n.shape[0]
+        nt = np.concatenate((n, t))
+        ua, ub = nt @ self.a, nt @ self.b  # S⁻¹ n, S⁻¹ t, P⁻¹ n, P⁻¹ t (rows; symmetric)
         wn = n @ self.w.T  # S⁻¹ K̂ P⁻¹ n
-        a11, a12, a22 = (an * n).sum(1), (an * t).sum(1), (at * t).sum(1)
-        bnn, tbt = ((n @ self.b) * n).sum(1), ((t @ self.b) * t).sum(1)
-        h1, h2 = (wn * n).sum(1), (wn * t).sum(1)  # h = [n t]ᵀ S⁻¹ K̂ P⁻¹ n
+        a11, a12, a22 = rows(ua[:size], n), rows(ua[:size], t), rows(ua[size:], t)
+        bnn, tbt = rows(ub[:size], n), rows(ub[size:], t)
+        h1, h2 = rows(wn, n), rows(wn, t)  # h = [n t]ᵀ S⁻¹ K̂ P⁻¹ n
         det = bnn * (a11 * a22 - a12 * a12)
         v11 = a22 / det
         v12 = -a12 / det
@@ -167,17 +175,16 @@ class SurfaceCriterion:
         # D̂_L = ‖Laᵀ (K̂ − K_L) Lb‖²_F, K_L = (κ n + γ t) nᵀ: eq. (17) without its cancellation
         x = (kappa[:, None] * n + gamma[:, None] * t) @ self.la_t.T  # Laᵀ (κ n + γ t)
         r = self.k_white[None] - x[:, :, None] * (n @ self.lb)[:, None, :]
-        dist = (r * r).sum(axis=(1, 2))
-        log1d = np.log1p(dist)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            log_phi = (
-                2.0 * np.log(np.maximum(kappa, 0.0))
-                - np.log(v11)
-                + np.log(tbt)
-                - 2.0 * log1d
-                - self.log_tr_s
-            )
-        log_phi = np.where(np.isfinite(log_phi) & (kappa > 0.0), log_phi, _NEG)
+        dist = np.einsum("ijk,ijk->i", r, r)
+        ok = (kappa > 0.0) & (det > 0.0)  # (det = 0 only for n ∥ t)
+        log_phi = (
+            2.0 * np.log(np.where(ok, kappa, 1.0))
+            - np.log(np.where(ok, v11, 1.0))
+            + np.log(tbt)
+            - 2.0 * np.log1p(dist)
+            - self.log_tr_s
+        )
+        log_phi = np.where(ok & np.isfinite(log_phi), log_phi, _NEG)
         return {
             "kappa": kappa,
             "gamma": gamma,
@@ -227,8 +234,9 @@ def _best_on_arc(
     w: np.ndarray,
     grid: int,
     fixed_n: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Maximise Φ on a grid of β ∈ [0, π) (Φ is π-periodic in β, β = 0 included).
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Maximise Φ on a grid of β ∈ [0, π) (Φ is π-periodic in β, β = 0 included): (n, t, c),
+    c the |second difference| of log Φ at the best point (rad⁻², 0 if unknown).
 
     ``fixed_n`` given: n = ``fixed_n`` and t = cos β u + sin β w. Otherwise the frame rotates
     within the plane: n = cos β u + sin β w, t = cos β w − sin β u."""
@@ -240,8 +248,11 @@ def _best_on_arc(
     else:
         n = c * u + s * w
         t = c * w - s * u
-    i = int(np.argmax(crit.evaluate(n, t)["log_phi"]))
-    return _orthonormal_pair(n[i], t[i])
+    lp = crit.evaluate(n, t)["log_phi"]
+    i = int(np.argmax(lp))
+    f = lp[[i - 1, i, (i + 1) % grid]]  # Φ is π-periodic: the grid wraps around
+    curvature = abs(f[0] - 2.0 * f[1] + f[2]) / (np.pi / grid) ** 2 if f.min() > _NEG else 0.0
+    return (*_orthonormal_pair(n[i], t[i]), float(curvature))
 
 
 def _orthonormal_pair(n: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -284,42 +295,54 @@ def _derivatives(lp: np.ndarray, g: int, h: float) -> tuple[float, np.ndarray, n
 # round-off of log Φ. Steps are clipped to [_H_MIN, _H_MAX] rad.
 _H_REL, _H_MIN, _H_MAX = 2e-3, 1e-12, 1e-3
 _DECREMENT_TOL = 1e-12  # predicted increase of log Φ below which a maximum is reached
+_STEP_TOL = 1e-8  # rad: a Newton step this short is the last one
 _SHIFTS = 4.0 ** np.arange(-12, 7)  # damping ladder μ / max|eig H| of the step (H − μI) s = −g
+
+_Evaluation = dict[str, np.ndarray]
 
 
 def _polish(
-    crit: SurfaceCriterion, n: np.ndarray, t: np.ndarray, iterations: int
-) -> tuple[np.ndarray, np.ndarray, bool, int]:
-    """Step 3: maximise log Φ over rotations of the frame {n, t}; (n, t, converged, iterations).
+    crit: SurfaceCriterion, n: np.ndarray, t: np.ndarray, iterations: int, curvature: float = 0.0
+) -> tuple[np.ndarray, bool, int, _Evaluation | None]:
+    """Step 3: maximise log Φ over rotations of the frame {n, t}.
+
+    Returns the frame (2, d) (rows n, t), whether a maximum was verified, the iterations used
+    and the criterion's evaluation at the frame (None if it was not evaluated there).
+    ``curvature`` (rad⁻², 0: unknown) is a first guess of |∂² log Φ| that sizes the first
+    finite-difference step.
 
     Damped Newton (Levenberg-Marquardt form of a trust region): gradient and Hessian of log Φ
     by central differences over rotation parameters (1 in 2-D, a rotation vector in 3-D), with
     the step ``h`` matched to the curvature; then, in one vectorised batch, the Newton step
     (when the Hessian is negative definite) and the damped steps s(μ) = −(H − μI)⁻¹ ∇ for a
-    ladder of μ above max(0, max eig H); the best is taken if it increases log Φ. It stops
-    converged when the Hessian is negative definite and the Newton decrement ½ ∇ᵀ(−H)⁻¹∇ (the
-    predicted gain) is below 1e-12. When no step gains, the stencil is refined (fallback)."""
+    ladder of μ above max(0, max eig H); the best is taken if it increases log Φ. Converged:
+    the Hessian is negative definite and the Newton decrement ½ ∇ᵀ(−H)⁻¹∇ (the predicted
+    gain) is below 1e-12, or the Newton step is shorter than 1e-8 rad (then taken, if it does
+    not lose). When no step gains, the stencil is refined (fallback)."""
     d = n.shape[0]
     g = 1 if d == 2 else 3
     unit = _stencil(g)
     frame = np.stack((n, t))
-    h = 1e-4
+    here: _Evaluation | None = None  # evaluation at ``frame``
+    h = min(max(_H_REL / np.sqrt(curvature), _H_MIN), _H_MAX) if curvature > 0.0 else 1e-4
     for it in range(iterations):
         fr = _rotate(frame, unit * h)
-        lp = crit.evaluate(fr[:, 0], fr[:, 1])["log_phi"]
+        ev = crit.evaluate(fr[:, 0], fr[:, 1])
+        here = {key: v[:1] for key, v in ev.items()}
+        lp = ev["log_phi"]
         if np.any(lp <= _NEG):  # the stencil reaches κ̂_L <= 0: refine it
             if h <= _H_MIN:
-                return frame[0], frame[1], False, it
+                return frame, False, it, here
             h = max(0.01 * h, _H_MIN)
             continue
         f0, grad, hess = _derivatives(lp, g, h)
         lam, q = np.linalg.eigh(hess)
         scale = float(np.max(np.abs(lam)))
         if not (np.isfinite(scale) and np.all(np.isfinite(grad))):
-            return frame[0], frame[1], False, it
+            return frame, False, it, here
         if scale == 0.0:  # flat to round-off at this resolution
             if h <= _H_MIN:
-                return frame[0], frame[1], False, it
+                return frame, False, it, here
             h = max(0.01 * h, _H_MIN)
             continue
         h_fit = min(max(_H_REL / np.sqrt(scale), _H_MIN), _H_MAX)
@@ -328,9 +351,19 @@ def _polish(
             continue
         gq = q.T @ grad
         definite = bool(lam[-1] < 0.0)
-        decrement = 0.5 * float(np.sum(gq * gq / -lam)) if definite else np.inf
-        if decrement < _DECREMENT_TOL:
-            return frame[0], frame[1], True, it
+        if definite:
+            decrement = 0.5 * float(np.sum(gq * gq / -lam))
+            newton = -(q @ (gq / lam))
+            if decrement < _DECREMENT_TOL:
+                return frame, True, it, here
+            if float(np.linalg.norm(newton)) < _STEP_TOL:
+                fr = _rotate(frame, newton[None])
+                last = crit.evaluate(fr[:, 0], fr[:, 1])
+                if last["log_phi"][0] >= f0:
+                    return np.stack(_orthonormal_pair(fr[0, 0], fr[0, 1])), True, it, last
+                return frame, True, it, here
+        else:
+            decrement = np.inf
         mus = max(float(lam[-1]), 0.0) + scale * _SHIFTS
         if definite:
             mus = np.concatenate([[0.0], mus])
@@ -343,13 +376,14 @@ def _polish(
         h = h_fit
         if not cand[i] > f0:
             if definite and decrement < 1e3 * _DECREMENT_TOL:  # the round-off floor of log Φ
-                return frame[0], frame[1], True, it
+                return frame, True, it, here
             if h <= _H_MIN:
-                return frame[0], frame[1], False, it
+                return frame, False, it, here
             h = max(0.1 * h, _H_MIN)
             continue
         frame = np.stack(_orthonormal_pair(fr[i, 0], fr[i, 1]))
-    return frame[0], frame[1], False, iterations
+        here = None
+    return frame, False, iterations, here
 
 
 def search_surface(
@@ -375,10 +409,12 @@ def search_surface(
     if d == 2:
         t1 = u
     else:  # step 1: t on the circle n0⊥ (the null space of the rank-1 fit)
-        _, t1 = _best_on_arc(crit, u, np.cross(n0, u), grid, fixed_n=n0)
-    n2, t2 = _best_on_arc(crit, n0, t1, grid)
-    n3, t3, converged, used = _polish(crit, n2, t2, iterations)
-    r = crit.evaluate(n3[None, :], t3[None, :])
+        _, t1, _ = _best_on_arc(crit, u, np.cross(n0, u), grid, fixed_n=n0)
+    n2, t2, curvature = _best_on_arc(crit, n0, t1, grid)
+    frame, converged, used, r = _polish(crit, n2, t2, iterations, curvature)
+    n3, t3 = frame
+    if r is None:
+        r = crit.evaluate(frame[:1], frame[1:])
     if not r["log_phi"][0] > _NEG:
         return None
     v = np.array([[r["v11"][0], r["v12"][0]], [r["v12"][0], r["v22"][0]]])
