@@ -9,16 +9,21 @@ Per episode of T steps the dataset holds ``observations`` (T + 1, obs_dim), ``ac
 ``rewards``, ``terminations`` and ``truncations`` (T), and ``infos`` with T + 1 entries (the
 reset info first):
 
-- ``infos["sensor"]``: the raw :class:`~impenv.contracts.SensorBatch` streams, one field per
-  present sensor (``t`` (T + 1, n_max) s, ``position``/``force``/... (T + 1, n_max, d)). A step
+Minari 0.5.4's Arrow storage does not read nested info dicts back, so nested entries are
+flattened into ``"outer/inner"`` keys:
+
+- ``infos["sensor/<field>"]``: the raw :class:`~impenv.contracts.SensorBatch` streams, one per
+  present field (``sensor/t`` (T + 1, n_max) s, ``sensor/position``, ``sensor/force``, ...
+  (T + 1, n_max, d)). A step
   holds a variable number of samples (the reset one, every step after it ``agent_dt /
   sample period``), so every step is padded to the dataset's largest count ``n_max`` with NaN
   and ``infos["sample_count"]`` (T + 1,) says how many rows are real. :func:`sensor_batches`
   undoes the padding and returns the exact float64 batches the live run produced.
-- ``infos["truth"]``: the :class:`~impenv.contracts.HandleTruth` / :class:`ProbeTruth` per
-  sample, padded the same way (:func:`truths` rebuilds them).
+- ``infos["truth/<field>"]``: the :class:`~impenv.contracts.HandleTruth` / :class:`ProbeTruth`
+  per sample, padded the same way, its type in ``infos["truth_type"]`` (:func:`truths`).
 - every other info entry with one fixed shape in every step (numbers, flags, strings, arrays,
-  nested dicts such as ``reward_terms``, ``human_params``, ``surface_estimate``): the per-step
+  and the entries of dicts such as ``reward_terms/effort``, ``human_params/stiffness``,
+  ``surface_estimate/normal``): the per-step
   ground truth (``x_d``, ``human_stiffness``, ``surface_normal``, ``stiffness``, ``friction``,
   ``in_contact``, ...). Entries whose length changes between steps (event lists) are left
   out; the per-step flags (``contact_event``, ``separation_event``) carry the events.
@@ -248,10 +253,11 @@ def write_dataset(
     ]
     buffers = []
     for e in episodes:
-        infos: dict[str, Any] = {k: e.infos[k] for k in shared}
+        infos: dict[str, Any] = _flatten({k: e.infos[k] for k in shared})
         infos[COUNT_KEY] = [int(c) for c in e.counts]
         for n in names:
-            infos[n] = {f: _pad([r[f] for r in e.records[n]], n_max) for f in fields[n]}
+            for f in fields[n]:
+                infos[f"{n}/{f}"] = _pad([r[f] for r in e.records[n]], n_max)
         buffers.append(
             EpisodeBuffer(
                 id=e.episode_id,
@@ -274,6 +280,7 @@ def write_dataset(
         dataset_id=dataset_id,
         buffer=buffers,
         env=spec,
+        eval_env=spec,
         observation_space=env.observation_space,
         action_space=env.action_space,
         algorithm_name=algorithm_name,
@@ -283,6 +290,17 @@ def write_dataset(
         description=description,
         data_format="arrow",
     )
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested dicts as one level of ``"outer/inner"`` keys."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}/"))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 def _first(v: Any) -> Any:
@@ -338,7 +356,13 @@ def _infos(episode: Any) -> Mapping[str, Any]:
     return infos
 
 
-def _unpad(group: Mapping[str, np.ndarray], counts: np.ndarray) -> list[dict[str, np.ndarray]]:
+def _unpad(infos: Mapping[str, Any], name: str) -> list[dict[str, np.ndarray]]:
+    """The per-step rows of the padded record ``name`` (``sensor`` or ``truth``)."""
+    prefix = f"{name}/"
+    group = {k[len(prefix) :]: np.asarray(v) for k, v in infos.items() if k.startswith(prefix)}
+    if not group:
+        raise ValueError(f"the episode holds no {name} record")
+    counts = np.asarray(infos[COUNT_KEY])
     return [
         {f: np.asarray(a[k, : int(n)], dtype=np.float64) for f, a in group.items()}
         for k, n in enumerate(counts)
@@ -348,16 +372,13 @@ def _unpad(group: Mapping[str, np.ndarray], counts: np.ndarray) -> list[dict[str
 def sensor_batches(episode: Any) -> list[SensorBatch]:
     """The :class:`SensorBatch` of every step of a stored episode (T + 1, the reset one first),
     exactly as the live env produced them."""
-    infos = _infos(episode)
-    counts = np.asarray(infos[COUNT_KEY])
-    return [SensorBatch(**rows) for rows in _unpad(infos["sensor"], counts)]
+    return [SensorBatch(**rows) for rows in _unpad(_infos(episode), "sensor")]
 
 
 def truths(episode: Any) -> list[HandleTruth | ProbeTruth]:
     """The per-sample ground truth of every step of a stored episode (T + 1)."""
     infos = _infos(episode)
-    if "truth" not in infos:
+    if "truth_type" not in infos:
         raise ValueError("the episode holds no per-sample truth")
     cls = TRUTH_TYPES[str(np.asarray(infos["truth_type"])[0])]
-    counts = np.asarray(infos[COUNT_KEY])
-    return [cls(**rows) for rows in _unpad(infos["truth"], counts)]
+    return [cls(**rows) for rows in _unpad(infos, "truth")]
