@@ -16,6 +16,13 @@ Sign conventions (see the env docstrings): on AdmittanceHandle ``M_r xdd + D_r x
 u_assist`` with ``u_assist = action * max_assist_force`` (N); on SurfaceForce the measured force
 is the force applied BY the probe ON the surface, so pressing gives ``f . n < 0`` and the normal
 force is ``f_n = -f . n >= 0``.
+
+Observation layouts: controllers never index observations by number. They look their blocks up
+by name in the env's :class:`impenv.contracts.FeatureLayout` (``from_env(env)`` reads
+``observation_layout(env)``; direct construction takes ``layout=`` and defaults to the standard
+stacks :data:`INTENTION_LAYOUT` / :data:`PERCEPTION_LAYOUT`), so a wrapper that adds or moves
+blocks cannot silently shift what they read. Env constants (assist force scale, admittance, PD
+gain, set points) come from the env's ``config`` on top of its ``default_config()``.
 """
 
 from __future__ import annotations
@@ -25,25 +32,62 @@ from typing import Any
 
 import numpy as np
 
-# Observation layout of AdmittanceHandle-v0 and of its HumanIntention wrapper.
-HANDLE_POS = slice(0, 2)  # x (m)
-HANDLE_VEL = slice(2, 4)  # xdot (m/s)
-INTENTION_ERR = slice(6, 8)  # x_hat_d - x (m)
+from impenv.contracts import FeatureLayout, observation_layout
+from impenv.envs.admittance_handle import OBSERVATION_LAYOUT as HANDLE_LAYOUT
+from impenv.envs.admittance_handle import AdmittanceHandleEnv
+from impenv.envs.sliding_probe import OBSERVATION_LAYOUT as PROBE_LAYOUT
+from impenv.envs.sliding_probe import SurfaceForceEnv
+from impenv.wrappers.human_intention import FEATURES as INTENTION_FEATURES
+from impenv.wrappers.surface_perception import FEATURES as PERCEPTION_FEATURES
 
-# Observation layout of SlidingProbe/SurfaceForce [p (0-1), v (2-3), f (4-5), target (6-7)] and
-# of the SurfacePerception wrapper [normal (8-9), stiffness, friction, bounds (12-13),
-# in_contact (14), valid (15)]: the entries the force controller reads.
-PROBE_VEL = slice(2, 4)  # velocity (m/s)
-PROBE_FORCE = slice(4, 6)  # filtered force applied by the probe on the surface (N)
-PERC_NORMAL = slice(8, 10)  # estimated outward unit normal
-PERC_STIFFNESS = 10  # estimated series stiffness (N/m)
-PERC_VALID = 15  # estimate valid flag (0/1)
+#: Layout of AdmittanceHandle + HumanIntention (d = 2): the default of IntentionController.
+INTENTION_LAYOUT = HANDLE_LAYOUT.extend((name, 2) for name in INTENTION_FEATURES)
+#: Layout of SurfaceForce + SurfacePerception (d = 2): the default of SurfaceForceController.
+PERCEPTION_LAYOUT = PROBE_LAYOUT.extend(
+    (name, 2 if size is None else size) for name, size in PERCEPTION_FEATURES
+)
 
 
 def env_config(env: Any) -> dict:
     """The configuration dict of ``env``'s base env (its ``config`` attribute), else ``{}``."""
     base = getattr(env, "unwrapped", env)
     return dict(getattr(base, "config", None) or {})
+
+
+def env_constants(env: Any) -> dict:
+    """``env``'s configuration on top of its class's ``default_config()`` (either may be absent).
+
+    The controllers read the env's constants (assist force scale, admittance, PD gains, set
+    points) from here, so that a changed env default never leaves a stale copy behind.
+    """
+    base = getattr(env, "unwrapped", env)
+    default = getattr(type(base), "default_config", None)
+    return {**(default() if callable(default) else {}), **env_config(env)}
+
+
+def _resolve_layout(
+    layout: FeatureLayout, needs: dict[str, int], who: str, hint: str
+) -> dict[str, slice]:
+    """Slices of the blocks ``needs`` (name -> size) in ``layout``; ``ValueError`` naming the
+    missing or mis-sized blocks otherwise."""
+    if not isinstance(layout, FeatureLayout):
+        raise TypeError(f"layout must be an impenv.contracts.FeatureLayout, got {layout!r}")
+    missing = [n for n in needs if n not in layout]
+    if missing:
+        raise ValueError(
+            f"the {who} controller needs the observation blocks {missing} ({hint}); the "
+            f"observation has {list(layout.names)}"
+        )
+    out = {}
+    for name, size in needs.items():
+        sl = layout.slice(name)
+        if sl.stop - sl.start != size:
+            raise ValueError(
+                f"the {who} controller needs block {name!r} of size {size}, got "
+                f"{sl.stop - sl.start}"
+            )
+        out[name] = sl
+    return out
 
 
 def _as_batch(obs: Any) -> tuple[np.ndarray, bool]:
@@ -64,7 +108,15 @@ def _starts(episode_start: Any, n: int) -> np.ndarray:
 
 
 class Controller:
-    """Base class: SB3-style ``predict`` plus the ``observe_info`` ground-truth hook."""
+    """Base class: SB3-style ``predict`` plus the ``observe_info`` ground-truth hook.
+
+    Subclasses that read observation blocks set ``self.layout`` (a :class:`FeatureLayout`) and
+    ``_hint`` (what the observation should be); ``predict`` then rejects observations of
+    another width.
+    """
+
+    layout: FeatureLayout | None = None
+    _hint = ""
 
     def observe_info(self, info: dict) -> None:
         """Receive the latest env ``info`` (called by the evaluation loop). Default: ignore."""
@@ -78,6 +130,11 @@ class Controller:
     ) -> tuple[np.ndarray, Any]:
         """Return ``(action, state)`` for ``obs`` (see the module docstring)."""
         batch, single = _as_batch(obs)
+        if self.layout is not None and batch.shape[1] != self.layout.size:
+            raise ValueError(
+                f"{type(self).__name__} expects observations of {self.layout.size} values "
+                f"(blocks {list(self.layout.names)}; {self._hint}), got {batch.shape[1]}"
+            )
         action = np.clip(self._act(batch, _starts(episode_start, len(batch))), -1.0, 1.0)
         action = action.astype(np.float32)
         return (action[0] if single else action), state
@@ -91,6 +148,11 @@ class PassiveController(Controller):
 
     def __init__(self, action_dim: int = 2) -> None:
         self.action_dim = action_dim
+
+    @classmethod
+    def from_env(cls, env: Any) -> PassiveController:
+        """Zero actions of ``env``'s action size."""
+        return cls(int(np.prod(env.action_space.shape)))
 
     def _act(self, obs: np.ndarray, starts: np.ndarray) -> np.ndarray:
         return np.zeros((len(obs), self.action_dim))
@@ -112,42 +174,84 @@ class AssistGains:
     lookahead: float = 0.005  # s, the action is held for one agent step: aim at its middle
 
 
+def _handle_default(key: str) -> Any:
+    """A default factory reading ``AdmittanceHandleEnv.default_config()[key]``."""
+
+    def make() -> Any:
+        value = AdmittanceHandleEnv.default_config()[key]
+        if key.startswith("robot_"):
+            return np.broadcast_to(np.asarray(value, float), (2,)).copy()
+        return float(value)
+
+    return make
+
+
 @dataclass
 class HandleModel:
-    """The handle's admittance parameters the assistance compensates (from the env config)."""
+    """The handle's admittance parameters the assistance compensates (SI units, per axis).
 
-    robot_mass: np.ndarray = field(default_factory=lambda: np.array([2.0, 2.0]))  # kg
-    robot_damping: np.ndarray = field(default_factory=lambda: np.array([6.0, 6.0]))  # Ns/m
-    max_assist_force: float = 20.0  # N, action 1 maps to this force
-    agent_dt: float = 0.01  # s
+    Defaults are ``AdmittanceHandleEnv.default_config()``'s; :meth:`from_env` reads a live env.
+    """
+
+    robot_mass: np.ndarray = field(default_factory=_handle_default("robot_mass"))  # kg
+    robot_damping: np.ndarray = field(default_factory=_handle_default("robot_damping"))  # Ns/m
+    max_assist_force: float = field(default_factory=_handle_default("max_assist_force"))  # N
+    agent_dt: float = field(default_factory=_handle_default("agent_dt"))  # s
+
+    @classmethod
+    def from_config(cls, cfg: dict) -> HandleModel:
+        """From an AdmittanceHandle configuration dict; ``ValueError`` naming missing keys."""
+        keys = ("robot_mass", "robot_damping", "max_assist_force", "agent_dt")
+        missing = [k for k in keys if k not in cfg]
+        if missing:
+            raise ValueError(
+                f"the env configuration lacks {missing}: the assistance needs the "
+                "AdmittanceHandle admittance parameters"
+            )
+        return cls(
+            robot_mass=np.broadcast_to(np.asarray(cfg["robot_mass"], float), (2,)).copy(),
+            robot_damping=np.broadcast_to(np.asarray(cfg["robot_damping"], float), (2,)).copy(),
+            max_assist_force=float(cfg["max_assist_force"]),
+            agent_dt=float(cfg["agent_dt"]),
+        )
 
     @classmethod
     def from_env(cls, env: Any) -> HandleModel:
-        """Read the admittance parameters from ``env.unwrapped.config`` (defaults if absent)."""
-        cfg = env_config(env)
-        default = cls()
-        return cls(
-            robot_mass=np.broadcast_to(
-                np.asarray(cfg.get("robot_mass", default.robot_mass), float), (2,)
-            ).copy(),
-            robot_damping=np.broadcast_to(
-                np.asarray(cfg.get("robot_damping", default.robot_damping), float), (2,)
-            ).copy(),
-            max_assist_force=float(cfg.get("max_assist_force", default.max_assist_force)),
-            agent_dt=float(cfg.get("agent_dt", default.agent_dt)),
-        )
+        """Read the admittance parameters from ``env`` (:func:`env_constants`)."""
+        return cls.from_config(env_constants(env))
 
 
 class _AssistController(Controller):
     """Shared assistance law; subclasses supply the desired position (and derivatives)."""
 
-    def __init__(self, handle: HandleModel | None = None, gains: AssistGains | None = None) -> None:
+    #: blocks read (name -> size), the default layout and what the observation should be
+    NEEDS: dict[str, int] = {"position": 2, "velocity": 2}  # noqa: RUF012  (class constant)
+    DEFAULT_LAYOUT = HANDLE_LAYOUT
+    _hint = "the AdmittanceHandle observation"
+
+    def __init__(
+        self,
+        handle: HandleModel | None = None,
+        gains: AssistGains | None = None,
+        layout: FeatureLayout | None = None,
+    ) -> None:
         self.handle = handle or HandleModel()
         self.gains = gains or AssistGains()
+        self.layout = self.DEFAULT_LAYOUT if layout is None else layout
+        self._slices = _resolve_layout(self.layout, self.NEEDS, self._who(), self._hint)
         self._prev_offset: np.ndarray | None = None
         self._doffset: np.ndarray | None = None
         self._prev_vd: np.ndarray | None = None
         self._ad: np.ndarray | None = None
+
+    @classmethod
+    def _who(cls) -> str:
+        return cls.__name__.removesuffix("Controller").lower()
+
+    @classmethod
+    def from_env(cls, env: Any, gains: AssistGains | None = None) -> _AssistController:
+        """A controller with ``env``'s admittance constants and observation layout."""
+        return cls(HandleModel.from_env(env), gains, observation_layout(env))
 
     def _law(
         self, x: np.ndarray, v: np.ndarray, xd: np.ndarray, vd: np.ndarray, ad: np.ndarray
@@ -194,20 +298,22 @@ class _AssistController(Controller):
 class IntentionController(_AssistController):
     """Assistance along the HumanIntention estimate of the desired position.
 
-    Needs the HumanIntention observation (14 values): ``x̂_d = x + obs[6:8]``. The desired
+    Reads the blocks ``position``, ``velocity`` and ``intention_error`` (``x̂_d - x``) of the
+    HumanIntention observation: ``x̂_d = x + intention_error``. The desired
     velocity is the measured handle velocity plus the low-passed finite difference of the
     offset ``x̂_d - x``, the desired acceleration the low-passed difference of that velocity
     (time constants ``gains.velocity_filter``, ``gains.acceleration_filter``); the force is the
     :class:`AssistGains` law.
     """
 
+    NEEDS: dict[str, int] = {"position": 2, "velocity": 2, "intention_error": 2}  # noqa: RUF012
+    DEFAULT_LAYOUT = INTENTION_LAYOUT
+    _hint = "the HumanIntention-wrapped AdmittanceHandle observation"
+
     def _act(self, obs: np.ndarray, starts: np.ndarray) -> np.ndarray:
-        if obs.shape[1] < 8:
-            raise ValueError(
-                "the intention controller needs the HumanIntention observation "
-                f"(at least 8 values), got {obs.shape[1]}"
-            )
-        x, v, offset = obs[:, HANDLE_POS], obs[:, HANDLE_VEL], obs[:, INTENTION_ERR]
+        sl = self._slices
+        x, v = obs[:, sl["position"]], obs[:, sl["velocity"]]
+        offset = obs[:, sl["intention_error"]]
         vd, ad = self._differentiate(v, offset, starts)
         return self._law(x, v, x + offset, vd, ad)
 
@@ -225,8 +331,13 @@ class OracleController(_AssistController):
     :data:`ORACLE_GAINS`.
     """
 
-    def __init__(self, handle: HandleModel | None = None, gains: AssistGains | None = None) -> None:
-        super().__init__(handle, gains or ORACLE_GAINS)
+    def __init__(
+        self,
+        handle: HandleModel | None = None,
+        gains: AssistGains | None = None,
+        layout: FeatureLayout | None = None,
+    ) -> None:
+        super().__init__(handle, gains or ORACLE_GAINS, layout)
         self._truth: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def observe_info(self, info: dict) -> None:
@@ -242,7 +353,8 @@ class OracleController(_AssistController):
                 "use agents.evaluate.run_episode"
             )
         xd, vd, ad = self._truth
-        return self._law(obs[:, HANDLE_POS], obs[:, HANDLE_VEL], xd, vd, ad)
+        sl = self._slices
+        return self._law(obs[:, sl["position"]], obs[:, sl["velocity"]], xd, vd, ad)
 
 
 @dataclass
@@ -258,26 +370,44 @@ class SurfaceForceGains:
     normal_smoothing: float = 0.3  # [-], weight of each new valid normal estimate
 
 
+def _probe_default(key: str) -> Any:
+    """A default factory reading ``SurfaceForceEnv.default_config()[key]``."""
+    return lambda: float(SurfaceForceEnv.default_config()[key])
+
+
 @dataclass
 class ProbeModel:
-    """Task and probe parameters the force controller needs (from the SurfaceForce config)."""
+    """Task and probe parameters the force controller needs (SI units).
 
-    force_setpoint: float = 1.0  # N
-    speed_setpoint: float = 0.02  # m/s along +t
-    p_gain: float = 200.0  # N/m, PD stiffness of the probe controller
-    target_speed: float = 0.1  # m/s per unit action
-    agent_dt: float = 0.01  # s
-    finger_stiffness: float = 700.0  # N/m, the perception's virtual soft finger K_v
+    Defaults are ``SurfaceForceEnv.default_config()``'s; :meth:`from_env` reads a live env.
+    """
+
+    force_setpoint: float = field(default_factory=_probe_default("force_setpoint"))  # N
+    speed_setpoint: float = field(default_factory=_probe_default("speed_setpoint"))  # m/s, +t
+    p_gain: float = field(default_factory=_probe_default("p_gain"))  # N/m, PD stiffness
+    target_speed: float = field(default_factory=_probe_default("target_speed"))  # m/s per action
+    agent_dt: float = field(default_factory=_probe_default("agent_dt"))  # s
+    #: N/m, the perception's virtual soft finger K_v
+    finger_stiffness: float = field(default_factory=_probe_default("finger_stiffness"))
 
     @classmethod
     def from_env(cls, env: Any) -> ProbeModel:
-        """Read the parameters from ``env.unwrapped.config`` (defaults if absent)."""
-        cfg = env_config(env)
-        return cls(**{k: float(cfg[k]) for k in cls.__dataclass_fields__ if k in cfg})
+        """Read the parameters from ``env`` (:func:`env_constants`); missing keys raise."""
+        cfg = env_constants(env)
+        missing = [k for k in cls.__dataclass_fields__ if k not in cfg]
+        if missing:
+            raise ValueError(
+                f"the env configuration lacks {missing}: the surface_force controller needs "
+                "the SurfaceForce task parameters"
+            )
+        return cls(**{k: float(cfg[k]) for k in cls.__dataclass_fields__})
 
 
 class SurfaceForceController(Controller):
-    """Normal-force regulation while sliding, on the SurfacePerception observation (16 values).
+    """Normal-force regulation while sliding, on the SurfacePerception observation.
+
+    Reads the blocks ``velocity``, ``force``, ``surface_normal``, ``surface_stiffness`` and
+    ``estimate_valid`` of the observation layout.
 
     The normal ``n̂`` is the perception's estimate, exponentially smoothed over the steps where it
     is ``valid`` (weight ``normal_smoothing``) and held in between; before the first valid
@@ -297,11 +427,25 @@ class SurfaceForceController(Controller):
       (v_ref - v_t)) dt`` along t̂ (friction is overcome by the lead this integrator builds).
     """
 
+    NEEDS: dict[str, int] = {  # noqa: RUF012  (class constant)
+        "velocity": 2,
+        "force": 2,
+        "surface_normal": 2,
+        "surface_stiffness": 1,
+        "estimate_valid": 1,
+    }
+    _hint = "the SurfacePerception-wrapped SurfaceForce observation"
+
     def __init__(
-        self, probe: ProbeModel | None = None, gains: SurfaceForceGains | None = None
+        self,
+        probe: ProbeModel | None = None,
+        gains: SurfaceForceGains | None = None,
+        layout: FeatureLayout | None = None,
     ) -> None:
         self.probe = probe or ProbeModel()
         self.gains = gains or SurfaceForceGains()
+        self.layout = PERCEPTION_LAYOUT if layout is None else layout
+        self._slices = _resolve_layout(self.layout, self.NEEDS, "surface_force", self._hint)
         self._normal: np.ndarray | None = None
         self._contact: np.ndarray | None = None
         self._have_estimate: np.ndarray | None = None
@@ -309,8 +453,8 @@ class SurfaceForceController(Controller):
 
     @classmethod
     def from_env(cls, env: Any, gains: SurfaceForceGains | None = None) -> SurfaceForceController:
-        """A controller with the env's task parameters."""
-        return cls(ProbeModel.from_env(env), gains)
+        """A controller with the env's task parameters and observation layout."""
+        return cls(ProbeModel.from_env(env), gains, observation_layout(env))
 
     def plant_gain(self, stiffness: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """Target-to-normal-force gain ``K_eff`` (N/m) from the estimated series stiffness."""
@@ -321,15 +465,10 @@ class SurfaceForceController(Controller):
         return np.where(soft, pr.p_gain * k_s / (pr.p_gain + np.where(soft, k_s, 1.0)), pr.p_gain)
 
     def _act(self, obs: np.ndarray, starts: np.ndarray) -> np.ndarray:
-        if obs.shape[1] < 16:
-            raise ValueError(
-                "the surface_force controller needs the SurfacePerception observation "
-                f"(16 values), got {obs.shape[1]}"
-            )
-        pr, g = self.probe, self.gains
+        pr, g, sl = self.probe, self.gains, self._slices
         n = len(obs)
-        force, vel = obs[:, PROBE_FORCE], obs[:, PROBE_VEL]
-        valid = obs[:, PERC_VALID] > 0.5
+        force, vel = obs[:, sl["force"]], obs[:, sl["velocity"]]
+        valid = obs[:, sl["estimate_valid"]][:, 0] > 0.5
         if self._normal is None or len(self._normal) != n:
             starts = np.ones(n, dtype=bool)
             self._normal = np.tile([0.0, 1.0], (n, 1))
@@ -344,7 +483,7 @@ class SurfaceForceController(Controller):
         # Normal: smoothed valid perception estimates, held while the estimate is not valid;
         # before the first valid one, the measured force direction in contact.
         fmag = np.linalg.norm(force, axis=1)
-        est = obs[:, PERC_NORMAL]
+        est = obs[:, sl["surface_normal"]]
         est = est / np.maximum(np.linalg.norm(est, axis=1), 1e-12)[:, None]
         est[est[:, 1] < 0] *= -1.0  # outward normal of a surface below the probe: n_y > 0
         first = valid & ~self._have_estimate
@@ -356,7 +495,8 @@ class SurfaceForceController(Controller):
         self._normal[use_force] = -force[use_force] / fmag[use_force][:, None]
         self._normal[self._normal[:, 1] < 0] *= -1.0
         self._have_estimate |= valid
-        self._k_eff[valid] = self.plant_gain(obs[valid, PERC_STIFFNESS], valid[valid])
+        stiffness = obs[:, sl["surface_stiffness"]][:, 0]
+        self._k_eff[valid] = self.plant_gain(stiffness[valid], valid[valid])
         nrm = self._normal
         tan = np.stack([nrm[:, 1], -nrm[:, 0]], axis=1)  # +x-ish tangent, (t, n) right-handed
 

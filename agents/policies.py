@@ -9,10 +9,20 @@
                    through ``observe_info`` (called by :func:`agents.evaluate.run_episode`)
 ``surface_force``  :class:`~agents.controllers.SurfaceForceController`; wraps
                    ``SurfacePerception``
-``sb3:PATH``       a stable-baselines3 model saved by ``impenv-train``: PATH is the model zip or
-                   its directory; the ``config.json`` beside it names the algorithm and the
-                   wrappers to apply, ``vecnormalize.pkl`` (if present) the observation scaling
+``sb3:PATH``       a policy saved by ``impenv-train``: PATH is a policy directory
+                   (``RUN/model``, ``RUN/best``, ``RUN/checkpoints/step_N``) or the run
+                   directory ``RUN`` (its final ``model``). Read with JSON + safetensors only
+                   (:mod:`agents.model_io`); its ``policy.json`` names the algorithm, the wrappers
+                   to apply and the observation layout, ``vecnormalize.safetensors`` its own
+                   observation statistics
+``zoo:PATH``       a model trained by rl-zoo3 (:mod:`agents.zoo`): PATH is the run folder
+                   (``logs/ppo/ENV_1``) or a zip in it; zoo models are pickles
 =================  ===========================================================================
+
+Pickled artefacts (SB3 ``.zip`` models, ``vecnormalize.pkl``: legacy ``impenv-train`` runs and
+every ``zoo:`` model) can run code when loaded: :func:`build_policy` refuses them unless
+``trust_pickle=True`` (``impenv-eval --trust-pickle``). A model trained with observation
+normalisation is refused when its own statistics are missing.
 
 Wrapper names (``impenv-train --wrappers``): ``intention`` (HumanIntention) and ``perception``
 (SurfacePerception); their keyword arguments are passed through unchanged.
@@ -23,7 +33,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import json
-import pickle
+import re
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import fields, replace
@@ -33,18 +43,19 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from agents import model_io
 from agents.controllers import (
     ORACLE_GAINS,
     AssistGains,
     Controller,
-    HandleModel,
     IntentionController,
     OracleController,
     PassiveController,
     SurfaceForceController,
     SurfaceForceGains,
-    env_config,
+    env_constants,
 )
+from impenv.contracts import FeatureLayout, observation_layout
 
 #: Wrapper name -> (module, class).
 WRAPPERS: dict[str, tuple[str, str]] = {
@@ -54,7 +65,9 @@ WRAPPERS: dict[str, tuple[str, str]] = {
 SCRIPTED = ("passive", "intention", "oracle", "surface_force")
 ALGOS = ("ppo", "sac")
 CONFIG_NAME = "config.json"
-VECNORM_NAME = "vecnormalize.pkl"
+VECNORM_NAME = "vecnormalize.pkl"  # legacy (pickled) statistics, read only with trust_pickle
+#: the final policy directory inside an ``impenv-train`` run folder
+MODEL_DIR = "model"
 
 
 def source_digest() -> str:
@@ -91,6 +104,11 @@ class PolicyError(ValueError):
     """A policy spec that cannot be built (unknown name, missing model, bad configuration)."""
 
 
+def layout_to_json(layout: FeatureLayout) -> list[list]:
+    """A layout as a JSON list of ``[name, size]``."""
+    return [[name, size] for name, size in layout.blocks]
+
+
 def apply_wrappers(env: gym.Env, wrappers: Sequence[Mapping[str, Any]]) -> gym.Env:
     """Wrap ``env`` in order; each item is ``{"name": <WRAPPERS key>, "kwargs": {...}}``."""
     for spec in wrappers:
@@ -121,7 +139,11 @@ def _gains(base: Any, kwargs: Mapping[str, Any], what: str) -> Any:
 
 
 class SB3Policy(Controller):
-    """A loaded SB3 model behind the common ``predict`` interface (optional obs normalisation)."""
+    """A trained SB3 policy behind the common ``predict`` interface (optional obs normalisation).
+
+    ``model`` is anything with SB3's ``predict`` (a model or a ``BasePolicy``);
+    ``obs_normalizer`` has ``normalize_obs`` (:class:`agents.model_io.NormalizationStats`).
+    """
 
     def __init__(self, model: Any, obs_normalizer: Any = None) -> None:
         self.model = model
@@ -143,14 +165,26 @@ class SB3Policy(Controller):
         )
 
 
+def _policy_dir(path: Path) -> Path | None:
+    """The safe policy directory ``path`` names (itself or its ``model``), else ``None``."""
+    for d in (path, path / MODEL_DIR):
+        if d.is_dir() and (d / model_io.POLICY_JSON).is_file():
+            return d
+    return None
+
+
 def resolve_model_path(path: str) -> Path:
-    """The model zip for ``path`` (a zip, a path without ``.zip``, or a training directory)."""
+    """A pickled SB3 model zip for ``path`` (a zip, a path without ``.zip``, or a legacy
+    ``impenv-train`` directory holding ``model.zip``)."""
     p = Path(path)
     candidates = [p / "model.zip", p] if p.is_dir() else [p, p.with_name(p.name + ".zip")]
     for c in candidates:
         if c.is_file():
             return c
-    raise PolicyError(f"model file not found: {path}")
+    raise PolicyError(
+        f"model not found: {path} (expected an impenv-train run folder, a policy directory "
+        f"with {model_io.POLICY_JSON}, or an SB3 .zip)"
+    )
 
 
 def load_training_config(model_path: Path) -> dict:
@@ -165,48 +199,115 @@ def load_training_config(model_path: Path) -> dict:
     raise PolicyError(f"no {CONFIG_NAME} beside the model {model_path}")
 
 
-def load_sb3(path: str, env: gym.Env) -> tuple[SB3Policy, gym.Env]:
-    """Load an ``impenv-train`` model and wrap ``env`` as it was wrapped in training."""
+def _legacy_stats_path(model_path: Path) -> Path | None:
+    """Where SB3/impenv saved the pickled statistics of ``model_path`` (None: nowhere)."""
+    if model_path.name == "model.zip":
+        return model_path.parent / VECNORM_NAME
+    m = re.fullmatch(r"(.+)_(\d+)_steps\.zip", model_path.name)
+    if m:  # CheckpointCallback(save_vecnormalize=True): PREFIX_vecnormalize_N_steps.pkl
+        return model_path.parent / f"{m.group(1)}_vecnormalize_{m.group(2)}_steps.pkl"
+    return None
+
+
+def _load_legacy(
+    path: str, trust_pickle: bool
+) -> tuple[Any, model_io.NormalizationStats | None, dict, Path]:
+    """A pickled ``impenv-train`` model (SB3 zip + vecnormalize pkl): trusted only."""
     model_path = resolve_model_path(path)
+    if not trust_pickle:
+        raise model_io.refuse_pickle(model_path, "a stable-baselines3 zip")
     cfg = load_training_config(model_path)
     algo = cfg.get("algo")
     if algo not in ALGOS:
         raise PolicyError(f"training config names algo {algo!r}; expected one of {ALGOS}")
-    import stable_baselines3 as sb3
+    model = model_io.load_sb3_zip(model_path, algo, trust_pickle=True)
+    stats = None
+    if cfg.get("normalize"):
+        stats_path = _legacy_stats_path(model_path)
+        if stats_path is None or not stats_path.is_file():
+            raise PolicyError(
+                f"{model_path} was trained with observation normalisation but its own "
+                "statistics were not saved with it; it cannot be scored faithfully (retrain "
+                "with the current impenv-train, which saves every model with its statistics)"
+            )
+        stats = model_io.load_vecnormalize_pkl(stats_path, trust_pickle=True)
+    return model, stats, cfg, model_path
 
-    env = apply_wrappers(env, cfg.get("wrappers", []))
-    model = getattr(sb3, algo.upper()).load(str(model_path), device="cpu")
-    if model.observation_space.shape != env.observation_space.shape:
+
+def load_sb3(path: str, env: gym.Env, trust_pickle: bool = False) -> tuple[SB3Policy, gym.Env]:
+    """Load an ``impenv-train`` policy and wrap ``env`` as it was wrapped in training.
+
+    A safe policy directory is read with JSON + safetensors; a pickled SB3 zip (legacy runs)
+    only with ``trust_pickle=True``. The wrapped env's observation layout must equal the one
+    the policy was trained on.
+    """
+    directory = _policy_dir(Path(path))
+    if directory is not None:
+        try:
+            loaded = model_io.load_policy_dir(directory)
+        except model_io.ModelFileError as exc:
+            raise PolicyError(str(exc)) from None
+        training = loaded.config.get("training", {})
+        model, stats, where = loaded.policy, loaded.stats, directory
+        space = model.observation_space
+    else:
+        model, stats, training, where = _load_legacy(path, trust_pickle)
+        space = model.observation_space
+    env = apply_wrappers(env, training.get("wrappers", []))
+    if space.shape != env.observation_space.shape:
         raise PolicyError(
-            f"model expects observations of shape {model.observation_space.shape}, the wrapped "
-            f"env gives {env.observation_space.shape} (trained on {cfg.get('env_id')})"
+            f"model expects observations of shape {space.shape}, the wrapped env gives "
+            f"{env.observation_space.shape} (trained on {training.get('env_id')})"
         )
-    if cfg.get("source_digest") not in (None, source_digest()):
+    saved_layout = training.get("observation_layout")
+    if saved_layout is not None:
+        layout = observation_layout(env, env.observation_space.shape[0])
+        if layout_to_json(layout) != [list(b) for b in saved_layout]:
+            raise PolicyError(
+                f"model was trained on the observation layout {saved_layout}, the wrapped env "
+                f"gives {layout_to_json(layout)}"
+            )
+    if training.get("source_digest") not in (None, source_digest()):
         warnings.warn(
-            f"impenv's source changed since {model_path} was trained: its observations (env, "
+            f"impenv's source changed since {where} was trained: its observations (env, "
             "estimator wrappers) may differ from the training ones",
             stacklevel=2,
         )
-    normalizer = None
-    vecnorm = model_path.parent / VECNORM_NAME
-    if cfg.get("normalize") and vecnorm.is_file():
-        with vecnorm.open("rb") as fh:
-            normalizer = pickle.load(fh)
-    return SB3Policy(model, normalizer), env
+    return SB3Policy(model, stats), env
 
 
 def _check_env(spec: str, env: gym.Env) -> None:
-    """Reject a scripted controller on an env whose observation or action it does not fit."""
-    shape = env.observation_space.shape
-    if spec in ("intention", "oracle") and shape != (6,):
-        raise PolicyError(
-            f"policy {spec!r} needs the AdmittanceHandle observation (6 values), got shape {shape}"
-        )
-    if spec == "surface_force" and (shape != (8,) or "target_speed" not in env_config(env)):
-        raise PolicyError(
-            "policy 'surface_force' needs impenv/SurfaceForce-v0 (target-velocity actions), got "
-            f"{env.spec.id if env.spec else type(env.unwrapped).__name__}"
-        )
+    """Reject a scripted controller on an env whose observation layout or config it does not fit
+    (the controllers check the blocks they read again when built)."""
+    layout = observation_layout(env, int(np.prod(env.observation_space.shape)))
+    name = env.spec.id if env.spec else type(env.unwrapped).__name__
+    cfg = env_constants(env)
+    if spec in ("intention", "oracle"):
+        missing = [b for b in ("position", "velocity") if b not in layout]
+        if missing or "max_assist_force" not in cfg:
+            raise PolicyError(
+                f"policy {spec!r} needs an AdmittanceHandle env (observation blocks position, "
+                f"velocity and its admittance config), got {name} with blocks "
+                f"{list(layout.names)}"
+            )
+    if spec == "surface_force":
+        missing = [b for b in ("velocity", "force") if b not in layout]
+        if missing or "target_speed" not in cfg:
+            raise PolicyError(
+                "policy 'surface_force' needs impenv/SurfaceForce-v0 (target-velocity actions), "
+                f"got {name} with blocks {list(layout.names)}"
+            )
+
+
+def _ensure_wrapper(env: gym.Env, name: str, block: str, kwargs: Mapping[str, Any]) -> gym.Env:
+    """``env`` wrapped in wrapper ``name`` unless its layout already has ``block``."""
+    if block in observation_layout(env, int(np.prod(env.observation_space.shape))):
+        if kwargs:
+            raise PolicyError(
+                f"the env already carries the {name} features; wrapper kwargs cannot apply"
+            )
+        return env
+    return apply_wrappers(env, [{"name": name, "kwargs": dict(kwargs)}])
 
 
 def build_policy(
@@ -214,35 +315,53 @@ def build_policy(
     env: gym.Env,
     policy_kwargs: Mapping[str, Any] | None = None,
     wrapper_kwargs: Mapping[str, Any] | None = None,
+    trust_pickle: bool = False,
 ) -> tuple[Controller, gym.Env]:
     """Build the policy named by ``spec`` for ``env``; return it and the env it must run on.
 
     ``policy_kwargs`` override the controller gains (:class:`AssistGains` for intention,
     :data:`ORACLE_GAINS` for oracle, :class:`SurfaceForceGains` for surface_force);
-    ``wrapper_kwargs`` go to the wrapper the policy applies (HumanIntention / SurfacePerception).
+    ``wrapper_kwargs`` go to the wrapper the policy applies (HumanIntention / SurfacePerception;
+    an env that already carries those features is used as it is). ``trust_pickle=True`` allows
+    pickled model files (legacy ``sb3:`` zips, every ``zoo:`` model): only for files you trust.
+    Scripted controllers read the env's observation layout and constants (``from_env``).
     """
     policy_kwargs = dict(policy_kwargs or {})
     wrapper_kwargs = dict(wrapper_kwargs or {})
-    if spec.startswith("sb3:"):
-        if policy_kwargs or wrapper_kwargs:
-            raise PolicyError("sb3 policies take their wrappers from the saved config")
-        return load_sb3(spec[4:], env)
+    for prefix in ("sb3:", "zoo:"):
+        if spec.startswith(prefix) and (policy_kwargs or wrapper_kwargs):
+            raise PolicyError(f"{prefix[:-1]} policies take their wrappers from the saved config")
+    if spec.startswith(("sb3:", "zoo:")):
+        try:
+            if spec.startswith("sb3:"):
+                return load_sb3(spec[4:], env, trust_pickle=trust_pickle)
+            from agents.zoo import load_zoo
+
+            return load_zoo(spec[4:], env, trust_pickle=trust_pickle)
+        except model_io.ModelFileError as exc:  # refused pickle, corrupt or inconsistent file
+            raise PolicyError(str(exc)) from None
     if spec not in SCRIPTED:
-        raise PolicyError(f"unknown policy {spec!r}; choose from {[*SCRIPTED, 'sb3:PATH']}")
+        raise PolicyError(
+            f"unknown policy {spec!r}; choose from {[*SCRIPTED, 'sb3:PATH', 'zoo:PATH']}"
+        )
     if spec == "passive":
         if policy_kwargs or wrapper_kwargs:
             raise PolicyError("the passive policy takes no gains and no wrapper")
-        return PassiveController(int(np.prod(env.action_space.shape))), env
+        return PassiveController.from_env(env), env
     _check_env(spec, env)
-    if spec == "surface_force":
-        gains = _gains(SurfaceForceGains(), policy_kwargs, "surface_force")
-        env = apply_wrappers(env, [{"name": "perception", "kwargs": wrapper_kwargs}])
-        return SurfaceForceController.from_env(env, gains), env
-    gains = _gains(ORACLE_GAINS if spec == "oracle" else AssistGains(), policy_kwargs, spec)
-    handle = HandleModel.from_env(env)
-    if spec == "oracle":
-        if wrapper_kwargs:
-            raise PolicyError("the oracle policy uses no wrapper")
-        return OracleController(handle, gains), env
-    env = apply_wrappers(env, [{"name": "intention", "kwargs": wrapper_kwargs}])
-    return IntentionController(handle, gains), env
+    try:
+        if spec == "surface_force":
+            gains = _gains(SurfaceForceGains(), policy_kwargs, "surface_force")
+            env = _ensure_wrapper(env, "perception", "surface_normal", wrapper_kwargs)
+            return SurfaceForceController.from_env(env, gains), env
+        gains = _gains(ORACLE_GAINS if spec == "oracle" else AssistGains(), policy_kwargs, spec)
+        if spec == "oracle":
+            if wrapper_kwargs:
+                raise PolicyError("the oracle policy uses no wrapper")
+            return OracleController.from_env(env, gains), env
+        env = _ensure_wrapper(env, "intention", "intention_error", wrapper_kwargs)
+        return IntentionController.from_env(env, gains), env
+    except PolicyError:
+        raise
+    except ValueError as exc:  # a layout or config the controller cannot read
+        raise PolicyError(str(exc)) from None

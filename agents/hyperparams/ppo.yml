@@ -1,11 +1,11 @@
-# rl-zoo3 hyperparameters for impenv (mirror of agents.train.DEFAULT_HYPERPARAMS["ppo"]).
-#   python -m rl_zoo3.train --algo ppo --env impenv/AdmittanceHandle-v0 --gym-packages impenv \
+# rl-zoo3 hyperparameters for impenv
+# (mirror of agents.train.DEFAULT_HYPERPARAMS["ppo"]
+# and the impenv-train defaults; tests/agents/test_rl_zoo.py keeps them equal).
+#   python -m agents.zoo train --algo ppo --env impenv/AdmittanceHandle-v0 \
 #       --conf-file agents/hyperparams/ppo.yml
-# The HumanIntention-wrapped variant uses the same entry with
-#   env_wrapper: impenv.wrappers.human_intention.HumanIntention
 impenv/AdmittanceHandle-v0:
   n_envs: 2
-  n_timesteps: !!float 3e5
+  n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
   normalize: true
   n_steps: 1024
@@ -20,7 +20,7 @@ impenv/AdmittanceHandle-v0:
 
 impenv/SurfaceForce-v0:
   n_envs: 2
-  n_timesteps: !!float 3e5
+  n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
   normalize: true
   n_steps: 1024

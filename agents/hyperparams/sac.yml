@@ -1,8 +1,11 @@
-# rl-zoo3 hyperparameters for impenv (mirror of agents.train.DEFAULT_HYPERPARAMS["sac"]).
-#   python -m rl_zoo3.train --algo sac --env impenv/AdmittanceHandle-v0 --gym-packages impenv \
+# rl-zoo3 hyperparameters for impenv
+# (mirror of agents.train.DEFAULT_HYPERPARAMS["sac"]
+# and the impenv-train defaults; tests/agents/test_rl_zoo.py keeps them equal).
+#   python -m agents.zoo train --algo sac --env impenv/AdmittanceHandle-v0 \
 #       --conf-file agents/hyperparams/sac.yml
 impenv/AdmittanceHandle-v0:
-  n_timesteps: !!float 3e5
+  n_envs: 2
+  n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
   normalize: true
   learning_rate: !!float 3e-4
@@ -16,7 +19,8 @@ impenv/AdmittanceHandle-v0:
   policy_kwargs: "dict(net_arch=[64, 64])"
 
 impenv/SurfaceForce-v0:
-  n_timesteps: !!float 3e5
+  n_envs: 2
+  n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
   normalize: true
   learning_rate: !!float 3e-4

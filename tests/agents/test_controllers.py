@@ -21,7 +21,13 @@ HANDLE = HandleModel(np.array([2.0, 3.0]), np.array([6.0, 4.0]), 20.0, 0.01)
 
 
 def handle_obs(x, v, e=(0.0, 0.0)):
+    """HumanIntention-wrapped AdmittanceHandle observation (14 values)."""
     return np.concatenate([x, v, [0.0, 0.0], e, np.zeros(6)])
+
+
+def raw_obs(x, v):
+    """AdmittanceHandle observation (6 values): what the oracle reads."""
+    return np.concatenate([x, v, [0.0, 0.0]])
 
 
 def test_passive_is_zero_for_single_and_batch():
@@ -37,10 +43,10 @@ def test_oracle_needs_the_hook_then_applies_the_closed_form_law():
     pol = OracleController(HANDLE, gains)
     x, v = np.array([0.01, -0.02]), np.array([0.05, 0.0])
     with pytest.raises(RuntimeError, match="observe_info"):
-        pol.predict(handle_obs(x, v))
+        pol.predict(raw_obs(x, v))
     xd, vd, ad = np.array([0.012, -0.018]), np.array([0.06, 0.01]), np.array([0.3, -0.2])
     pol.observe_info({"x_d": xd, "xdot_d": vd, "xddot_d": ad})
-    a, _ = pol.predict(handle_obs(x, v))
+    a, _ = pol.predict(raw_obs(x, v))
     u = 0.5 * (HANDLE.robot_mass * ad + HANDLE.robot_damping * vd) + 100 * (xd - x) + 5 * (vd - v)
     np.testing.assert_allclose(a, u / 20.0, rtol=1e-6)
 
@@ -69,7 +75,7 @@ def test_intention_rejects_the_raw_observation():
 def test_actions_are_clipped_to_the_action_space():
     pol = OracleController(HANDLE, AssistGains(stiffness=1e6))
     pol.observe_info({"x_d": np.ones(2), "xdot_d": np.zeros(2), "xddot_d": np.zeros(2)})
-    a, _ = pol.predict(handle_obs(np.zeros(2), np.zeros(2)))
+    a, _ = pol.predict(raw_obs(np.zeros(2), np.zeros(2)))
     np.testing.assert_array_equal(a, [1.0, 1.0])
 
 
