@@ -1,7 +1,7 @@
 """Perturbation test of the simulated humans' hand impedance, compared with Table I.
 
 Run: ``python benchmarks/human_impedance.py``. For each human model and preset,
-:func:`impenv.envs.admittance_handle.perturbation_test` runs one repetition of the paper path
+:func:`impenv.envs.perturbation.perturbation_test` runs one repetition of the paper path
 twice (noise-free, same seed), once with smooth random force perturbations of the handle, and
 fits Δu = -M Δẍ - D Δẋ - K Δx in 0.96 s windows. The table lists the mean (std over windows)
 of the identified damping and stiffness diagonals, Table I of Medina et al. and the % error.
@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from impenv.envs.admittance_handle import perturbation_test
 from impenv.envs.humans import ARM_U_CNS, IMPEDANCE_HAND_MASS, TABLE_I
+from impenv.envs.perturbation import perturbation_test
 
 
 def main() -> None:

@@ -2,12 +2,13 @@
 
 Physics (pymunk, SI units). The handle is a free pymunk body of mass ``M_r`` moved by the
 admittance law ``M_r ẍ + D_r ẋ = u_int + u_assist``: the damping ``-D_r ẋ``, the grasp force
-``u_int`` and the assistive force are applied explicitly as body forces every physics step
+``u_int`` and the assistive force (action plus the optional excitation,
+:mod:`impenv.envs.excitation`) are applied explicitly as body forces every physics step
 (semi-implicit Euler of pymunk). The human's hand (a separate body, or the tip of a two-link
-arm, see :mod:`impenv.envs.humans`) is coupled to the handle by a stiff grasp spring-damper
-``u_int = k_g (x_hand - x) + d_g (ẋ_hand - ẋ)``; the F/T sensor *reads* this coupling force
-and adds white Gaussian noise (``force_noise_std``). ``u_int`` is never computed from the
-impedance model the estimators assume.
+arm; any :class:`impenv.envs.humans.Human`) is coupled to the handle by a stiff grasp
+spring-damper ``u_int = k_g (x_hand - x) + d_g (ẋ_hand - ẋ)``; the F/T sensor *reads* this
+coupling force and adds white Gaussian noise (``force_noise_std``). ``u_int`` is never computed
+from the impedance model the estimators assume.
 
 Workspace limits: the handle is confined to ``|x_i| <= workspace_half_width`` by clamping; a
 handle reaching a limit is put back on it and an outward velocity component along that axis is
@@ -20,30 +21,33 @@ accelerates the handle in +x. The impedance human pushes the handle toward ``x_d
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 import pymunk
 from gymnasium import spaces
-from gymnasium.utils import EzPickle
 
-from impenv.contracts import FeatureLayout, HandleTruth, SensorBatch, concatenate
+from impenv.contracts import FeatureLayout, HandleTruth, SensorBatch
 from impenv.envs.config import (
+    Check,
+    NonFiniteStateError,
+    Param,
+    Real,
+    bounded_ratio,
     check_action,
+    defaults,
     merge_config,
     require_choice,
-    require_nonnegative,
-    require_positive,
+    validate,
 )
 from impenv.envs.excitation import Excitation, ExcitationConfig
-from impenv.envs.humans import ARM_LENGTHS, ARM_SHOULDER, ARM_U_CNS, HUMANS, PRESETS
+from impenv.envs.humans import HUMANS, PRESETS, Human, coupled_rates
 from impenv.envs.paths import PATH_NAMES, PeriodicPath, make_path
+from impenv.envs.replay import EpisodeReplay
 
-_MIN_COUPLED_MASS = 0.5  # kg, lower bound of the reduced mass of hand and handle (stability)
 _PATH_CHUNK = 20000  # physics samples of the desired path computed at once and cached
+_MAX_SUBSTEPS = 10000  # physics steps per agent step (bounds the per-step arrays)
 _SET_FORCE = pymunk.Body.force.fset  # direct property setter, skips pymunk's __setattr__ hook
 _OBS_MAX_VELOCITY = 5.0  # m/s, observation bound (observations are clipped to it)
 _OBS_MAX_FORCE = 500.0  # N, observation bound (observations are clipped to it)
@@ -51,16 +55,45 @@ _OBS_MAX_FORCE = 500.0  # N, observation bound (observations are clipped to it)
 OBSERVATION_LAYOUT = FeatureLayout((("position", 2), ("velocity", 2), ("force", 2)))
 
 
-class AdmittanceHandleEnv(gym.Env, EzPickle):
+def _check_excitation_type(name: str, value: Any) -> None:
+    if value is not None and not isinstance(value, dict):
+        raise ValueError(f"{name} must be None or a dict (impenv.envs.excitation), got {value!r}")
+
+
+_AXES = ((), (2,))
+#: The env's own config keys (the human's keys come from its ``config_table``).
+CONFIG_TABLE: dict[str, Param] = {
+    "robot_mass": Param((2.0, 2.0), Real(0.0, 1e3, low_open=True, shapes=_AXES), "kg, M_r"),
+    "robot_damping": Param((6.0, 6.0), Real(0.0, 1e5, shapes=_AXES), "Ns/m, D_r per axis"),
+    "physics_dt": Param(1e-3, Real(1e-4, 1e-2), "s, physics and sensor period"),
+    "agent_dt": Param(1e-2, Real(1e-4, 1.0), "s, agent period (a multiple of physics_dt)"),
+    "max_assist_force": Param(20.0, Real(0.0, 1e3, low_open=True), "N per axis at |action| = 1"),
+    "force_noise_std": Param(0.05, Real(0.0, 100.0), "N, F/T sensor white noise per sample"),
+    "workspace_half_width": Param(0.15, Real(0.0, 10.0, low_open=True), "m, workspace (-w, w)"),
+    "path_margin": Param(0.005, Real(0.0, 10.0), "m, the path stays this far inside"),
+    "grasp_stiffness": Param(1e5, Real(0.0, 1e9, low_open=True), "N/m, hand-handle coupling"),
+    "grasp_damping": Param(300.0, Real(0.0, 1e7), "Ns/m, hand-handle coupling damping"),
+    "w_effort": Param(0.01, Real(0.0, 1e6), "1/N², weight of the mean squared force"),
+    "w_deviation": Param(1e3, Real(0.0, 1e9), "1/m², weight of the mean squared deviation"),
+    "w_action": Param(0.01, Real(0.0, 1e6), "weight of the squared normalised action"),
+    "waypoint_speed": Param(0.1, Real(0.0, 2.0, low_open=True), "m/s, along a waypoint path"),
+    "path_smoothing": Param(5e-3, Real(0.0, 0.05), "m, smoothing of the paper path's corners"),
+    "excitation": Param(None, Check(_check_excitation_type), "probing force, None: off"),
+}
+
+
+class AdmittanceHandleEnv(EpisodeReplay, gym.Env):
     """A simulated human moves an admittance-controlled handle along a latent desired path.
 
     The agent adds an assistive force to the admittance dynamics; it should reduce the human's
     effort without pulling the handle away from where the human wants it.
 
     **Constructor**: ``AdmittanceHandleEnv(render_mode=None, human="impedance", preset="low",
-    path="paper", config=None)``; ``human`` in ``{"impedance", "two_link", "none"}`` ("none":
-    no grasp, u_int = 0, for admittance tests), ``preset`` in ``{"low", "high"}`` (Table I of
-    Medina et al.), ``path`` in ``{"paper", "flower", "circle"}`` or an (N, 2) waypoint array (m).
+    path="paper", config=None)``; ``human`` a name in :data:`impenv.envs.humans.HUMANS`
+    (``"impedance"``, ``"two_link"``, ``"none"``: no grasp, u_int = 0, for admittance tests),
+    ``preset`` in ``{"low", "high"}`` (Table I of the GP paper), ``path`` in ``{"paper",
+    "flower", "circle"}`` or an (N, 2) waypoint array (m). ``config``: see
+    :meth:`default_config` (the env's :data:`CONFIG_TABLE` plus the human's keys).
 
     **Action space** ``Box(-1, 1, (2,), float32)``:
 
@@ -87,7 +120,11 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
 
     **Reward** ``-(w_effort mean‖u_int‖² + w_deviation mean‖x - x_d‖² + w_action ‖a‖²)``, means
     over the step's physics samples of the noise-free force; the terms are in
-    ``info["reward_terms"]``.
+    ``info["reward_terms"]``. Scale (default weights): per step, 1 N RMS of interaction force
+    costs 0.01, 1 cm RMS deviation from x_d costs 0.1 and a saturated action (‖a‖² = 2) costs
+    0.02. The return is negative, and 0 only for a human who needs no force and never
+    deviates. The registered ``reward_threshold`` is the scripted intention controller's
+    return (see ``impenv/__init__.py``).
 
     **Episode**: starts on the path at ``t = 0`` (handle, hand and arm at ``x_d(0)`` moving
     with ``ẋ_d(0)``); never terminates; truncation by the registered ``max_episode_steps``
@@ -120,6 +157,15 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
     ``force_true`` (2,); ``u_assist`` (2,) N; ``path_phase``; ``path_duration`` s;
     ``hand_position`` (2,) m; ``human_params`` (this episode's draws).
 
+    **Copies**: ``pickle`` and ``copy.deepcopy`` mid-episode continue bit-identically (the copy
+    replays the episode, :mod:`impenv.envs.replay`).
+
+    **Physics validity**: the config and every episode's human parameters are checked against
+    the explicit integrator's limits (largest damping rate × physics_dt < 1 and largest angular
+    frequency × physics_dt < 1 of the handle–grasp–hand system); violations raise
+    ``ValueError`` naming the dominant parameter. A non-finite state raises
+    :class:`impenv.envs.config.NonFiniteStateError` (a ValueError).
+
     **Reset options**: ``{"human_params": {...}}`` fixes any of the human's parameters
     (impedance: mass, damping, stiffness (2,), ff_error (2,), noise; two_link: u_cns,
     ff_error (2,), noise).
@@ -128,33 +174,11 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
 
     @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        """Default configuration (units in comments)."""
-        return {
-            "robot_mass": (2.0, 2.0),  # kg, M_r per axis
-            "robot_damping": (6.0, 6.0),  # Ns/m, D_r per axis
-            "physics_dt": 1e-3,  # s, physics and sensor period
-            "agent_dt": 1e-2,  # s, agent period (an integer multiple of physics_dt)
-            "max_assist_force": 20.0,  # N, per-axis force at |action| = 1
-            "force_noise_std": 0.05,  # N, F/T sensor white noise per sample and axis
-            "workspace_half_width": 0.15,  # m, workspace is (-w, w) per axis
-            "path_margin": 0.005,  # m, the path must stay this far inside the workspace
-            "grasp_stiffness": 1e5,  # N/m, hand-handle coupling (the F/T sensor)
-            "grasp_damping": 300.0,  # Ns/m, hand-handle coupling damping
-            "w_effort": 0.01,  # 1/N², weight of the mean squared interaction force
-            "w_deviation": 1e3,  # 1/m², weight of the mean squared deviation from x_d
-            "w_action": 0.01,  # weight of the squared normalised action
-            "human_param_range": 0.1,  # relative half-width of the U(1-r, 1+r) draws
-            "feedforward_error": 0.05,  # std of the relative feedforward scale error
-            "neural_noise": 0.02,  # signal-dependent noise coefficient (relative std)
-            "neural_noise_tau": 0.02,  # s, low-pass time constant of the neural noise
-            "u_cns": ARM_U_CNS,  # co-contraction of the two-link arm's six muscles
-            "handle_model": 0.0,  # fraction of the handle's dynamics in the arm's feedforward
-            "shoulder": ARM_SHOULDER,  # m, two-link shoulder position in the workspace frame
-            "waypoint_speed": 0.1,  # m/s, mean speed along a waypoint path
-            "path_smoothing": 5e-3,  # m, arc-length smoothing of the paper path's corners
-            "excitation": None,  # known robot probing force (impenv.envs.excitation), None: off
-        }
+    def default_config(cls, human: str = "impedance") -> dict[str, Any]:
+        """Default configuration for ``human``: the env's :data:`CONFIG_TABLE` merged with the
+        human's ``config_table`` (units in the tables' docs)."""
+        require_choice("human", human, tuple(HUMANS))
+        return {**defaults(CONFIG_TABLE), **HUMANS[human].default_config()}
 
     def __init__(
         self,
@@ -164,34 +188,36 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         path: str | np.ndarray = "paper",
         config: dict[str, Any] | None = None,
     ) -> None:
-        EzPickle.__init__(self, render_mode, human, preset, path, config)
+        EpisodeReplay.__init__(self, render_mode, human, preset, path, config)
         require_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
         require_choice("human", human, tuple(HUMANS))
         require_choice("preset", preset, PRESETS)
         if isinstance(path, str):
             require_choice("path", path, PATH_NAMES)
-        cfg = merge_config(self.default_config(), config)
+        human_cls = HUMANS[human]
+        _reject_other_humans_keys(human, config)
+        cfg = merge_config(self.default_config(human), config)
         self.config = cfg
-        self._validate(cfg)
+        validate(CONFIG_TABLE, cfg)
+        human_cls.validate_config(cfg)
         self.render_mode = render_mode
         self.human_name = human
         self.preset = preset
+        self._dt = float(cfg["physics_dt"])
+        self._n_sub = bounded_ratio("agent_dt", cfg["agent_dt"], self._dt, _MAX_SUBSTEPS)
+        self._excitation_cfg = ExcitationConfig.parse(
+            cfg["excitation"], self._dt, float(cfg["max_assist_force"])
+        )
         self.path: PeriodicPath = make_path(
             path, waypoint_speed=cfg["waypoint_speed"], smoothing=cfg["path_smoothing"]
         )
         self.path.check_workspace(cfg["workspace_half_width"], cfg["path_margin"])
-        self.human = HUMANS[human](preset, cfg)
-        if human == "two_link":
-            self._check_reach()
-
-        self._dt = float(cfg["physics_dt"])
-        self._n_sub = round(cfg["agent_dt"] / cfg["physics_dt"])
+        self.human: Human = human_cls(preset, cfg)
+        self.human.check_path(self.path)
         self._sub = np.arange(self._n_sub + 1, dtype=np.float64)
-        self._excitation_cfg = ExcitationConfig.parse(
-            cfg["excitation"], self._dt, float(cfg["max_assist_force"])
-        )
         self._m = np.asarray(cfg["robot_mass"], dtype=np.float64) * np.ones(2)
         self._d = np.asarray(cfg["robot_damping"], dtype=np.float64) * np.ones(2)
+        self._check_stability(self.human.hand_bounds(None), "config")
         w = float(cfg["workspace_half_width"])
         self._w = w
         vmax, fmax = _OBS_MAX_VELOCITY, _OBS_MAX_FORCE
@@ -220,71 +246,42 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         i = k - c0
         return tab[0][i : i + m], tab[1][i : i + m], tab[2][i : i + m]
 
-    # --- configuration --------------------------------------------------------------------
-    @staticmethod
-    def _validate(cfg: dict[str, Any]) -> None:
-        for key in ("robot_mass", "robot_damping", "shoulder"):
-            if np.shape(cfg[key]) not in ((), (2,)):
-                raise ValueError(f"{key} must be a scalar or have shape (2,), got {cfg[key]!r}")
-        if np.shape(cfg["shoulder"]) != (2,):
-            raise ValueError(f"shoulder must have shape (2,), got {cfg['shoulder']!r}")
-        for key in (
-            "robot_mass",
-            "physics_dt",
-            "agent_dt",
-            "max_assist_force",
-            "workspace_half_width",
-            "grasp_stiffness",
-            "waypoint_speed",
-        ):
-            require_positive(key, cfg[key])
-        for key in (
-            "robot_damping",
-            "force_noise_std",
-            "path_margin",
-            "grasp_damping",
-            "w_effort",
-            "w_deviation",
-            "w_action",
-            "feedforward_error",
-            "neural_noise",
-            "neural_noise_tau",
-            "u_cns",
-            "path_smoothing",
-            "handle_model",
-        ):
-            require_nonnegative(key, cfg[key])
-        require_nonnegative("human_param_range", cfg["human_param_range"])
-        if cfg["human_param_range"] >= 1:
+    # --- physics validity -----------------------------------------------------------------
+    def _check_stability(self, hand: tuple[float, float, float] | None, source: str) -> None:
+        """Reject parameters beyond the explicit integrator's limits, per axis: the largest
+        damping rate (1/s) and angular frequency (rad/s) of the handle (M_r, D_r) coupled by the
+        grasp (k_g, d_g) to the hand (``hand``: smallest mass, largest damping and stiffness)
+        must stay below 1 / physics_dt. ``source`` says what is checked ("config" or
+        "human_params")."""
+        cfg, dt = self.config, self._dt
+        kg, dg = float(cfg["grasp_stiffness"]), float(cfg["grasp_damping"])
+        for axis in range(2):
+            m, d = float(self._m[axis]), float(self._d[axis])
+            rate, omega = coupled_rates(m, d, kg, dg, hand)
+            if rate * dt < 1.0 and omega * dt < 1.0:
+                continue
+            mu = m if hand is None else m * hand[0] / (m + hand[0])
+            hp = "human_params" if source == "human_params" else "the human's parameters"
+            if rate * dt >= 1.0:
+                terms = {
+                    "robot_damping / robot_mass": d / m,
+                    "grasp_damping / reduced mass (robot_mass with the hand)": dg / mu,
+                }
+                if hand is not None:
+                    terms[f"hand damping / hand mass ({hp})"] = hand[1] / hand[0]
+                what, value = f"damping rate {rate:.4g} 1/s", rate * dt
+            else:
+                terms = {"grasp_stiffness / reduced mass (robot_mass with the hand)": kg / mu}
+                if hand is not None:
+                    terms[f"hand stiffness / hand mass ({hp})"] = hand[2] / hand[0]
+                what, value = f"angular frequency {omega:.4g} rad/s", omega * dt
+            dominant = max(terms, key=terms.get)  # type: ignore[arg-type]
             raise ValueError(
-                f"human_param_range must lie in [0, 1), got {cfg['human_param_range']!r}"
-            )
-        ratio = cfg["agent_dt"] / cfg["physics_dt"]
-        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
-            raise ValueError(
-                f"agent_dt must be a positive integer multiple of physics_dt, got agent_dt="
-                f"{cfg['agent_dt']} and physics_dt={cfg['physics_dt']}"
-            )
-        dt = cfg["physics_dt"]
-        if math.sqrt(cfg["grasp_stiffness"] / _MIN_COUPLED_MASS) * dt >= 1.0 or (
-            cfg["grasp_damping"] * dt / _MIN_COUPLED_MASS >= 1.0
-        ):
-            raise ValueError(
-                "grasp_stiffness / grasp_damping too stiff for physics_dt: need "
-                f"sqrt(grasp_stiffness / {_MIN_COUPLED_MASS}) * physics_dt < 1 and grasp_damping"
-                f" * physics_dt / {_MIN_COUPLED_MASS} < 1, got grasp_stiffness="
-                f"{cfg['grasp_stiffness']}, grasp_damping={cfg['grasp_damping']}, "
-                f"physics_dt={dt}"
-            )
-
-    def _check_reach(self) -> None:
-        l1, l2 = ARM_LENGTHS
-        dist = np.linalg.norm(self.path.outline(2000) - np.asarray(self.config["shoulder"]), axis=1)
-        if dist.max() >= 0.98 * (l1 + l2) or dist.min() <= 1.2 * abs(l1 - l2):
-            raise ValueError(
-                f"shoulder {self.config['shoulder']!r}: the two-link arm cannot reach the whole "
-                f"path comfortably (hand distance {dist.min():.3f}..{dist.max():.3f} m, "
-                f"allowed ({1.2 * abs(l1 - l2):.3f}, {0.98 * (l1 + l2):.3f}) m)"
+                f"unstable physics ({source}): the largest {what} times physics_dt = "
+                f"{value:.3g} must be < 1 (limit {1.0 / dt:.4g} for physics_dt={dt}); dominated "
+                f"by {dominant}. Got robot_mass={cfg['robot_mass']!r}, robot_damping="
+                f"{cfg['robot_damping']!r}, grasp_stiffness={kg}, grasp_damping={dg}, hand "
+                f"(mass, damping, stiffness) bounds={hand}"
             )
 
     # --- gymnasium API --------------------------------------------------------------------
@@ -296,28 +293,35 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         unknown = sorted(set(options) - {"human_params"})
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; allowed: ['human_params']")
-        self.human_params = self.human.sample_params(
-            self.np_random, dict(options.get("human_params") or {})
-        )
+        self._record_reset(options)
+        obs, info = self._start_episode(options)
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def _start_episode(self, options: dict[str, Any]) -> tuple[np.ndarray, dict]:
+        self._space = None  # an invalid draw below leaves the env un-reset
+        params = self.human.sample_params(self.np_random, dict(options.get("human_params") or {}))
+        self._check_stability(self.human.hand_bounds(params), "human_params")
+        self.human_params = params
         x0, v0, a0, _ = self.path.evaluate(0.0)
         space = pymunk.Space()
-        self._space = space
         handle = pymunk.Body(float(self._m[0]), float("inf"))
         handle.position = (float(x0[0]), float(x0[1]))
         handle.velocity = (float(v0[0]), float(v0[1]))
         space.add(handle)
         self._handle = handle
-        self.human.build(space, self.human_params, x0, v0, self._dt)
-        if self.human_name == "none":
-            self.human.attach(handle)
+        self.human.build(space, self.human_params, x0, v0, self._dt, handle)
+        self._space = space
         self._k = 0
         self._u = np.zeros(2)
         self._action = np.zeros(2)
         rx, ry, rvx, rvy = float(x0[0]), float(x0[1]), float(v0[0]), float(v0[1])
-        hx, hy, hvx, hvy = self.human.hand_state()
+        hand = self.human.hand_state()
+        self._hand = hand
         kg, dg = self.config["grasp_stiffness"], self.config["grasp_damping"]
-        fcx = kg * (hx - rx) + dg * (hvx - rvx)
-        fcy = kg * (hy - ry) + dg * (hvy - rvy)
+        fcx = kg * (hand[0] - rx) + dg * (hand[2] - rvx)
+        fcy = kg * (hand[1] - ry) + dg * (hand[3] - rvy)
         self._state = (rx, ry, rvx, rvy, fcx, fcy)
         m, d = self._m, self._d
         noise = self.np_random.normal(0.0, self.config["force_noise_std"], size=(1, 2))
@@ -350,14 +354,20 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         obs, _, info = self._finish(
             sample, noise, np.zeros(1), x0[None], v0[None], a0[None], ex, assist
         )
-        if self.render_mode == "human":
-            self.render()
         return obs, info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
         if self._space is None:
             raise RuntimeError("call reset() before step()")
         a = check_action(action, (2,))
+        self._record_action(a)
+        obs, reward, info = self._advance(a)
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward, False, False, info
+
+    def _advance(self, a: np.ndarray) -> tuple[np.ndarray, float, dict]:
+        """Simulate one agent step with the validated action ``a``."""
         self._action = a
         u = a * self.config["max_assist_force"]
         self._u = u
@@ -382,13 +392,14 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         dx, dy = float(self._d[0]), float(self._d[1])
         yscale = mx / my  # the body has mass m_x; y forces are scaled to give a_y = F_y / m_y
         rx, ry, rvx, rvy, fcx, fcy = self._state
+        hand = self._hand
         hand_state = human.hand_state
         actuate = human.actuate
         step = space.step
         set_force = _SET_FORCE
         rows = []
         for k in range(n):
-            actuate(k, fcx, fcy)
+            actuate(k, hand, fcx, fcy)
             ux, uy = assist_rows[k]
             set_force(handle, (fcx + ux - dx * rvx, (fcy + uy - dy * rvy) * yscale))
             step(dt)
@@ -405,16 +416,24 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
                     ry, rvy = -w, max(rvy, 0.0)
                 handle.position = (rx, ry)
                 handle.velocity = (rvx, rvy)
-            hx, hy, hvx, hvy = hand_state()
-            fcx = kg * (hx - rx) + dg * (hvx - rvx)
-            fcy = kg * (hy - ry) + dg * (hvy - rvy)
+            hand = hand_state()
+            fcx = kg * (hand[0] - rx) + dg * (hand[2] - rvx)
+            fcy = kg * (hand[1] - ry) + dg * (hand[3] - rvy)
             ux, uy = assist_rows[k + 1]
             rows.append(
                 (rx, ry, rvx, rvy, (fcx + ux - dx * rvx) / mx, (fcy + uy - dy * rvy) / my, fcx, fcy)
             )
         self._state = (rx, ry, rvx, rvy, fcx, fcy)
+        self._hand = hand
         self._k += n
         samples = np.array(rows)
+        if not np.isfinite(samples).all():
+            self._space = None
+            raise NonFiniteStateError(
+                f"the physics diverged (non-finite handle state or grasp force at t = "
+                f"{self._k * dt:.3f} s); the config or human_params lie outside the validated "
+                "ranges"
+            )
         noise = rnd[:, 2:] * self.config["force_noise_std"]
         if ex is None:
             assist = np.empty((n, 2))
@@ -424,9 +443,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
         obs, reward, info = self._finish(
             samples, noise, times[1:], xd[1:], vd[1:], ad[1:], ex, assist
         )
-        if self.render_mode == "human":
-            self.render()
-        return obs, reward, False, False, info
+        return obs, reward, info
 
     def _finish(
         self,
@@ -455,7 +472,7 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
             np.concatenate([samples[-1, 0:4], force[-1]]), self._obs_low, self._obs_high
         ).astype(np.float32)
         mass_m, damping_m, stiffness_m = self.human.impedance_matrices()
-        hx, hy, _, _ = self.human.hand_state()
+        hx, hy = self._hand[0], self._hand[1]
         t_now = self._k * self._dt
         self._last = (pos[-1].copy(), xd[-1].copy(), force_true[-1].copy())
         info = {
@@ -494,13 +511,10 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
     def _bounds(self) -> tuple[float, float, float, float]:
         w = self._w + 0.01
         x0, x1, y0, y1 = -w, w, -w, w
-        if self.human_name == "two_link":
-            sx, sy = (float(v) for v in self.config["shoulder"])
-            q1, _ = self.human.inverse_kinematics(self.path.outline(200))
-            ex = sx + ARM_LENGTHS[0] * np.cos(q1)
-            ey = sy + ARM_LENGTHS[0] * np.sin(q1)
-            x0, x1 = min(x0, sx, ex.min()) - 0.02, max(x1, sx, ex.max()) + 0.02
-            y0, y1 = min(y0, sy, ey.min()) - 0.02, max(y1, ey.max()) + 0.02
+        extra = self.human.view_points(self.path)
+        if len(extra):
+            x0, x1 = min(x0, extra[:, 0].min()) - 0.02, max(x1, extra[:, 0].max()) + 0.02
+            y0, y1 = min(y0, extra[:, 1].min()) - 0.02, max(y1, extra[:, 1].max()) + 0.02
         span = max(x1 - x0, y1 - y0)
         cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
         return (cx - span / 2, cx + span / 2, cy - span / 2, cy + span / 2)
@@ -544,107 +558,13 @@ class AdmittanceHandleEnv(gym.Env, EzPickle):
             self._canvas = None
 
 
-@dataclass
-class PerturbationResult:
-    """Hand impedance identified by a perturbation test (diagonals, per axis)."""
-
-    mass: np.ndarray  # kg
-    damping: np.ndarray  # Ns/m
-    stiffness: np.ndarray  # N/m
-    damping_std: np.ndarray  # Ns/m, spread of the windowed estimates
-    stiffness_std: np.ndarray  # N/m
-    model_mass: np.ndarray  # kg, the human's own (mean) Cartesian values, for comparison
-    model_damping: np.ndarray  # Ns/m
-    model_stiffness: np.ndarray  # N/m
-    rms_displacement: float  # m, RMS of the perturbation displacement
-    r2: float  # mean coefficient of determination of the windowed regressions
-
-
-def _smooth_perturbation(rng: np.random.Generator, n: int, cutoff_steps: float) -> np.ndarray:
-    """(n, 2) zero-mean, unit-RMS random signal: white noise through two first-order low-passes
-    of time constant ``cutoff_steps`` samples (applied forward and backward, zero phase)."""
-    from scipy.signal import filtfilt
-
-    a = math.exp(-1.0 / cutoff_steps)
-    x = filtfilt([1.0 - a], [1.0, -a], rng.standard_normal((n + 200, 2)), axis=0)[100:-100]
-    x -= x.mean(axis=0)
-    return x / np.sqrt(np.mean(x**2, axis=0))
-
-
-def perturbation_test(
-    human: str = "impedance",
-    preset: str = "low",
-    seed: int = 0,
-    force_amplitude: float | None = None,
-    n_steps: int = 960,
-    cutoff_steps: float = 10.0,
-    window_steps: int = 96,
-    human_params: dict[str, Any] | None = None,
-    config: dict[str, Any] | None = None,
-) -> PerturbationResult:
-    """Identify the hand's mass, damping and stiffness with random force perturbations.
-
-    Two noise-free episodes with the same seed are run along the paper path: one without
-    assistance and one where the handle is pushed by a smooth random force (low-pass filtered
-    Gaussian noise, bandwidth ``1 / (cutoff_steps * agent_dt)`` Hz, RMS ``force_amplitude`` N
-    per axis; smooth so that the stiff grasp coupling is not excited). With ``Δx`` the
-    displacement of the perturbed from the unperturbed handle, the change of the measured
-    interaction force obeys ``Δu = -M Δẍ - D Δẋ - K Δx`` (the latent x_d and the feedforward are
-    identical in both runs); M, D, K (2 × 2) are fitted by least squares in windows of
-    ``window_steps`` agent steps (the arm's impedance changes along the path) and the mean and
-    spread of the windows' diagonals are returned, like Table I's average (std).
-    ``force_amplitude`` defaults to ~5 mm of static displacement (0.005 m × the preset's
-    Table I stiffness).
-    """
-    from impenv.envs.humans import TABLE_I
-
-    cfg = {"force_noise_std": 0.0, "neural_noise": 0.0, **(config or {})}
-    params = dict(human_params or {})
-    if human in ("impedance", "two_link"):
-        params.setdefault("noise", 0.0)
-    if force_amplitude is None:
-        force_amplitude = 0.005 * float(np.mean(TABLE_I[preset]["stiffness"]))
-    pulses = _smooth_perturbation(np.random.default_rng(seed + 12345), n_steps, cutoff_steps)
-    runs = []
-    model = []
-    for perturbed in (False, True):
-        env = AdmittanceHandleEnv(human=human, preset=preset, config=cfg)
-        _, info = env.reset(seed=seed, options={"human_params": params})
-        scale = force_amplitude / env.config["max_assist_force"]
-        batches = []
-        for i in range(n_steps):
-            a = pulses[i] * scale if perturbed else np.zeros(2)
-            _, _, _, _, info = env.step(a)
-            batches.append(SensorBatch.of(info))
-            if not perturbed:
-                model.append((info["human_mass"], info["human_damping"], info["human_stiffness"]))
-        runs.append(concatenate(batches))
-        env.close()
-    base, pert = runs
-    dx = pert.position - base.position
-    dv = pert.velocity - base.velocity
-    da = pert.acceleration - base.acceleration
-    du = pert.force - base.force
-    phi = np.hstack([-da, -dv, -dx])
-    per_window = window_steps * (phi.shape[0] // n_steps)
-    diags, r2s = [], []
-    for i0 in range(0, phi.shape[0] - per_window + 1, per_window):
-        p_w, u_w = phi[i0 : i0 + per_window], du[i0 : i0 + per_window]
-        coef, *_ = np.linalg.lstsq(p_w, u_w, rcond=None)
-        resid = u_w - p_w @ coef
-        r2s.append(1.0 - float(np.sum(resid**2) / np.sum((u_w - u_w.mean(0)) ** 2)))
-        diags.append([np.diag(coef[2 * j : 2 * j + 2].T) for j in range(3)])
-    est = np.array(diags)  # (windows, 3, 2)
-    mod = np.array(model)  # (steps, 3, 2)
-    return PerturbationResult(
-        mass=est[:, 0].mean(0),
-        damping=est[:, 1].mean(0),
-        stiffness=est[:, 2].mean(0),
-        damping_std=est[:, 1].std(0),
-        stiffness_std=est[:, 2].std(0),
-        model_mass=mod[:, 0].mean(0),
-        model_damping=mod[:, 1].mean(0),
-        model_stiffness=mod[:, 2].mean(0),
-        rms_displacement=float(np.sqrt(np.mean(np.sum(dx**2, axis=1)))),
-        r2=float(np.mean(r2s)),
-    )
+def _reject_other_humans_keys(human: str, config: dict[str, Any] | None) -> None:
+    """A clear error for a config key that belongs to another human than ``human``."""
+    own = set(CONFIG_TABLE) | set(HUMANS[human].config_table)
+    for key in sorted(set(config or {}) - own):
+        owners = [name for name, cls in HUMANS.items() if key in cls.config_table]
+        if owners:
+            raise ValueError(
+                f"config key {key!r} belongs to human {owners}, not to human={human!r}; "
+                f"allowed keys are {sorted(own)}"
+            )

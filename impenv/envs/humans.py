@@ -6,6 +6,15 @@ The env couples the human's hand point to the handle by a stiff grasp spring-dam
 *reads* the interaction force from that coupling (F/T-sensor-like); no human computes
 ``u_int`` itself.
 
+The :class:`Human` abstract base class is the protocol between the env and a human model; the
+env holds one and never branches on its name. A human declares the config keys it reads
+(:meth:`Human.default_config`, merged into the env's config), validates them and its
+per-episode parameters, builds its pymunk bodies, and is stepped by the env at the physics rate:
+``prepare`` (once per agent step) → for every substep ``actuate(k, hand, fcx, fcy)`` → pymunk step
+→ ``hand = hand_state()``. The hand state returned by :meth:`Human.hand_state` is passed back
+into :meth:`Human.actuate`, nothing is cached between the two. Ground truth:
+:meth:`Human.impedance_matrices`. A new human is one subclass plus one line in :data:`HUMANS`.
+
 Sign conventions (shared with the env): positions in the handle's workspace frame (m, origin at
 the workspace centre); ``e = x_d - x``; forces in N; joint angles counter-clockwise (rad).
 
@@ -25,13 +34,21 @@ Noise models (documented once, used by both humans):
 
 from __future__ import annotations
 
+import abc
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pymunk
 
-from impenv.envs.config import require_nonnegative, require_positive
+from impenv.envs.config import (
+    Param,
+    Real,
+    defaults,
+    require_nonnegative,
+    require_positive,
+    validate,
+)
 
 # Table I of Medina et al.: average hand damping (Ns/m) and stiffness (N/m), (x, y).
 TABLE_I = {
@@ -84,11 +101,133 @@ def _check_keys(given: dict[str, Any], allowed: tuple[str, ...]) -> None:
         raise ValueError(f"unknown human_params key(s) {unknown}; allowed keys are {list(allowed)}")
 
 
+MAX_FF_ERROR = 1.0  # bound of |ff_error| (relative feedforward scale error)
+MAX_NOISE = 1.0  # bound of the signal-dependent noise coefficient (relative std)
+
+
 def _check_common_params(p: dict[str, Any]) -> None:
-    """Validate the parameters both humans share: ``ff_error`` (2,) finite, ``noise`` >= 0."""
-    if not np.all(np.isfinite(p["ff_error"])):
-        raise ValueError(f"human_params['ff_error'] must be finite, got {p['ff_error']}")
+    """Validate the parameters both humans share: ``ff_error`` (2,) in [-1, 1], ``noise`` in
+    [0, 1]."""
+    ff = np.asarray(p["ff_error"], dtype=float)
+    if not np.all(np.isfinite(ff)) or np.any(np.abs(ff) > MAX_FF_ERROR):
+        raise ValueError(
+            f"human_params['ff_error'] must lie in [-{MAX_FF_ERROR}, {MAX_FF_ERROR}], got {ff}"
+        )
     require_nonnegative("human_params['noise']", p["noise"])
+    if p["noise"] > MAX_NOISE:
+        raise ValueError(f"human_params['noise'] must lie in [0, {MAX_NOISE}], got {p['noise']}")
+
+
+class Human(abc.ABC):
+    """A simulated human grasping the handle (the env-human protocol, see the module docstring).
+
+    Constructed with the preset name and the env's merged config; :meth:`sample_params` draws
+    and validates one episode's parameters; :meth:`build` adds its bodies to the episode's
+    pymunk space (``handle`` is the handle body, for humans that need it).
+    """
+
+    #: registry name (the env's ``human=`` argument)
+    kind: ClassVar[str]
+    #: keys accepted in ``reset(options={"human_params": {...}})``
+    param_keys: ClassVar[tuple[str, ...]]
+    #: the env-config keys this human reads (merged into the env's config)
+    config_table: ClassVar[dict[str, Param]] = {}
+
+    def __init__(self, preset: str, cfg: dict[str, Any]) -> None:
+        self.preset = preset
+        self.cfg = cfg
+
+    @classmethod
+    def default_config(cls) -> dict[str, Any]:
+        """The env-config keys this human reads, with their defaults (see :attr:`config_table`)."""
+        return defaults(cls.config_table)
+
+    @classmethod
+    def validate_config(cls, cfg: dict[str, Any]) -> None:
+        """Raise ``ValueError`` naming the key if one of this human's config values is invalid."""
+        validate(cls.config_table, cfg)
+
+    def check_path(self, path: Any) -> None:  # noqa: B027 (optional hook)
+        """Raise ``ValueError`` if the human cannot follow ``path`` (a PeriodicPath)."""
+
+    @abc.abstractmethod
+    def sample_params(self, rng: np.random.Generator, overrides: dict[str, Any]) -> dict:
+        """This episode's parameters drawn from ``rng``; ``overrides`` fix any of
+        :attr:`param_keys`; invalid values raise ``ValueError``."""
+
+    def hand_bounds(self, params: dict | None) -> tuple[float, float, float] | None:
+        """Conservative scalars (smallest hand mass kg, largest hand damping Ns/m, largest hand
+        stiffness N/m, over axes and postures) for the env's stability check, for ``params``
+        or (``None``) the worst case over the configured draw range; ``None`` when nothing is
+        grasped."""
+        return None
+
+    @abc.abstractmethod
+    def build(
+        self,
+        space: pymunk.Space,
+        params: dict,
+        x0: np.ndarray,
+        v0: np.ndarray,
+        dt: float,
+        handle: pymunk.Body | None = None,
+    ) -> None:
+        """Add the bodies at the initial hand position (m) and velocity (m/s)."""
+
+    def prepare(self, xd: np.ndarray, vd: np.ndarray, ad: np.ndarray, w: np.ndarray) -> None:  # noqa: B027
+        """Desired state at this step's substep times ((n, 2) each) and noise draws (n, 2)."""
+
+    @abc.abstractmethod
+    def hand_state(self) -> tuple[float, ...]:
+        """Hand state; its first four entries are x, y (m), vx, vy (m/s)."""
+
+    def actuate(self, k: int, hand: tuple[float, ...], fcx: float, fcy: float) -> None:  # noqa: B027
+        """Set the forces for substep ``k`` given the hand state ``hand`` (from
+        :meth:`hand_state`) and the grasp force (fcx, fcy) N on the handle, whose reaction acts
+        on the hand."""
+
+    @abc.abstractmethod
+    def impedance_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Current Cartesian hand mass (kg), damping (Ns/m), stiffness (N/m), each (2, 2)."""
+
+    def impedance(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Diagonals (2,) of :meth:`impedance_matrices`."""
+        return tuple(x.diagonal().copy() for x in self.impedance_matrices())  # type: ignore[return-value]
+
+    def view_points(self, path: Any) -> np.ndarray:
+        """(n, 2) points (m) the rendering must show besides the workspace."""
+        return np.empty((0, 2))
+
+    def draw(self, canvas: Any, handle: np.ndarray) -> None:  # noqa: B027
+        """Draw the human on the env's canvas."""
+
+
+#: config keys shared by the two human models
+SHARED_CONFIG = {
+    "human_param_range": Param(
+        0.1, Real(0.0, 1.0, high_open=True), "relative half-width of the U(1-r, 1+r) draws"
+    ),
+    "feedforward_error": Param(
+        0.05, Real(0.0, MAX_FF_ERROR), "std of the relative feedforward scale error"
+    ),
+    "neural_noise": Param(
+        0.02, Real(0.0, MAX_NOISE), "signal-dependent noise coefficient (relative std)"
+    ),
+    "neural_noise_tau": Param(0.02, Real(0.0, 10.0), "s, low-pass time constant of the noise"),
+}
+
+
+def coupled_rates(m: float, dr: float, kg: float, dg: float, hand: tuple | None) -> tuple:
+    """Largest damping rate (1/s) and angular frequency (rad/s) of the handle (mass ``m``,
+    damping ``dr``) grasped by a spring-damper (``kg``, ``dg``) to a hand (mass, damping,
+    stiffness) anchored by its own impedance: eigenvalues of M^-1/2 C M^-1/2 and M^-1/2 K M^-1/2."""
+    if hand is None:
+        return dr / m, 0.0
+    mh, dh, kh = hand
+    s = np.array([1.0 / math.sqrt(m), 1.0 / math.sqrt(mh)])
+    c = np.array([[dr + dg, -dg], [-dg, dh + dg]]) * np.outer(s, s)
+    k = np.array([[kg, -kg], [-kg, kg + kh]]) * np.outer(s, s)
+    return float(np.linalg.eigvalsh(c)[-1]), math.sqrt(max(float(np.linalg.eigvalsh(k)[-1]), 0.0))
 
 
 class _NoiseFilter:
@@ -108,7 +247,7 @@ class _NoiseFilter:
         return f0 + c * abs(f0) * z[0], f1 + c * abs(f1) * z[1]
 
 
-class ImpedanceHuman:
+class ImpedanceHuman(Human):
     """Hand of mass m driven by the muscle force ``m ẍ_d + d (ẋ_d - ẋ) + k (x_d - x)``.
 
     With a stiff grasp the force on the handle is ``u_int = m ë + d ė + k e`` (paper eq. 9), plus
@@ -119,10 +258,11 @@ class ImpedanceHuman:
 
     kind = "impedance"
     param_keys = ("mass", "damping", "stiffness", "ff_error", "noise")
+    config_table = SHARED_CONFIG
+    MAX_MASS = 100.0  # kg, bound of human_params['mass']
 
     def __init__(self, preset: str, cfg: dict[str, Any]) -> None:
-        self.preset = preset
-        self.cfg = cfg
+        super().__init__(preset, cfg)
         self.nominal = {
             "mass": np.array(IMPEDANCE_HAND_MASS, dtype=float),
             "damping": np.array(TABLE_I[preset]["damping"], dtype=float),
@@ -144,11 +284,36 @@ class ImpedanceHuman:
             )
         for key in ("mass", "damping", "stiffness"):
             require_positive(f"human_params[{key!r}]", p[key])
+        if np.any(p["mass"] > self.MAX_MASS):
+            raise ValueError(
+                f"human_params['mass'] must lie in (0, {self.MAX_MASS}] kg, got {p['mass']}"
+            )
         _check_common_params(p)
         return p
 
+    def hand_bounds(self, params: dict | None) -> tuple[float, float, float]:
+        if params is None:
+            r = self.cfg["human_param_range"]
+            n = self.nominal
+            return (
+                float(np.min(n["mass"])) * (1.0 - r),
+                float(np.max(n["damping"])) * (1.0 + r),
+                float(np.max(n["stiffness"])) * (1.0 + r),
+            )
+        return (
+            float(np.min(params["mass"])),
+            float(np.max(params["damping"])),
+            float(np.max(params["stiffness"])),
+        )
+
     def build(
-        self, space: pymunk.Space, params: dict, x0: np.ndarray, v0: np.ndarray, dt: float
+        self,
+        space: pymunk.Space,
+        params: dict,
+        x0: np.ndarray,
+        v0: np.ndarray,
+        dt: float,
+        handle: pymunk.Body | None = None,
     ) -> None:
         """Add the hand body at the initial position (m) and velocity (m/s)."""
         self.params = params
@@ -187,13 +352,12 @@ class ImpedanceHuman:
         """Hand position (m) and velocity (m/s): x, y, vx, vy."""
         x, y = self.body.position
         vx, vy = self.body.velocity
-        self._state = (x, y, vx, vy)
         return x, y, vx, vy
 
-    def actuate(self, k: int, fcx: float, fcy: float) -> None:
+    def actuate(self, k: int, hand: tuple[float, ...], fcx: float, fcy: float) -> None:
         """Set the hand's forces for physics substep ``k``; (fcx, fcy) is the grasp force on the
         handle (N), whose reaction acts on the hand."""
-        x, y, vx, vy = self._state
+        x, y, vx, vy = hand
         xd, vd, ad = self._xd[k], self._vd[k], self._ad[k]
         d, kk, ff = self._d, self._k, self._ff
         fx = ff[0] * ad[0] + d[0] * (vd[0] - vx) + kk[0] * (xd[0] - x)
@@ -208,7 +372,7 @@ class ImpedanceHuman:
         canvas.circle(self.body.position, 0.006, (230, 150, 60))
 
 
-class TwoLinkArmHuman:
+class TwoLinkArmHuman(Human):
     """Planar shoulder-elbow arm of pymunk bodies and pivot joints, six muscles.
 
     Muscle stiffness ``K_λ = K_0 + K_1 u_CNS`` (N/m) and damping ``D_λ = K_λ / 12`` (Ns/m) act on
@@ -227,10 +391,19 @@ class TwoLinkArmHuman:
 
     kind = "two_link"
     param_keys = ("u_cns", "ff_error", "noise")
+    config_table: ClassVar[dict[str, Param]] = {
+        **SHARED_CONFIG,
+        "u_cns": Param(ARM_U_CNS, Real(0.0, 1e5), "co-contraction of the six muscles"),
+        "handle_model": Param(
+            0.0, Real(0.0, 1.0), "share of the handle's dynamics in the arm's feedforward"
+        ),
+        "shoulder": Param(
+            ARM_SHOULDER, Real(-10.0, 10.0, shapes=((2,),)), "m, shoulder in the workspace frame"
+        ),
+    }
 
     def __init__(self, preset: str, cfg: dict[str, Any]) -> None:
-        self.preset = preset
-        self.cfg = cfg
+        super().__init__(preset, cfg)
         self.k0 = ARM_K0[preset]
         self.shoulder = np.asarray(cfg["shoulder"], dtype=float)
         self.robot_mass = np.asarray(cfg["robot_mass"], dtype=float)
@@ -255,6 +428,36 @@ class TwoLinkArmHuman:
         require_nonnegative("human_params['u_cns']", p["u_cns"])
         _check_common_params(p)
         return p
+
+    def check_path(self, path: Any) -> None:
+        """Reach check, and the postures along the path for :meth:`hand_bounds`."""
+        l1, l2 = ARM_LENGTHS
+        outline = path.outline(2000)
+        dist = np.linalg.norm(outline - self.shoulder, axis=1)
+        if dist.max() >= 0.98 * (l1 + l2) or dist.min() <= 1.2 * abs(l1 - l2):
+            raise ValueError(
+                f"shoulder {self.cfg['shoulder']!r}: the two-link arm cannot reach the whole "
+                f"path comfortably (hand distance {dist.min():.3f}..{dist.max():.3f} m, "
+                f"allowed ({1.2 * abs(l1 - l2):.3f}, {0.98 * (l1 + l2):.3f}) m)"
+            )
+        q1, q2 = self.inverse_kinematics(outline[::10])
+        jinv = np.linalg.inv(self.jacobian(q1, q2))
+        mx = np.einsum("nji,njk,nkl->nil", jinv, self.mass_matrix(q2), jinv)
+        kx = np.einsum("nji,jk,nkl->nil", jinv, MOMENT_ARMS.T @ MOMENT_ARMS, jinv)
+        # smallest endpoint mass and largest endpoint stiffness per unit muscle stiffness
+        self._posture_bounds = (
+            float(np.linalg.eigvalsh(mx)[:, 0].min()),
+            float(np.linalg.eigvalsh(kx)[:, -1].max()),
+        )
+
+    def hand_bounds(self, params: dict | None) -> tuple[float, float, float]:
+        m_min, k_unit = self._posture_bounds
+        if params is None:
+            u_cns = self.cfg["u_cns"] * (1.0 + self.cfg["human_param_range"])
+        else:
+            u_cns = params["u_cns"]
+        k = self.k0 * (1.0 + ARM_K1_RATIO * u_cns) * k_unit
+        return m_min, ARM_DAMPING_RATIO * k, k
 
     # --- kinematics (vectorised over leading axes) -------------------------------------------
     def inverse_kinematics(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -325,7 +528,13 @@ class TwoLinkArmHuman:
 
     # --- simulation ----------------------------------------------------------------------
     def build(
-        self, space: pymunk.Space, params: dict, x0: np.ndarray, v0: np.ndarray, dt: float
+        self,
+        space: pymunk.Space,
+        params: dict,
+        x0: np.ndarray,
+        v0: np.ndarray,
+        dt: float,
+        handle: pymunk.Body | None = None,
     ) -> None:
         """Add the arm in the posture reaching ``x0`` with hand velocity ``v0``."""
         self.params = params
@@ -372,24 +581,24 @@ class TwoLinkArmHuman:
         self._tau = tau.tolist()
         self._w = w.tolist()
 
-    def hand_state(self) -> tuple[float, float, float, float]:
-        """Hand (forearm tip) position (m) and velocity (m/s): x, y, vx, vy."""
+    def hand_state(self) -> tuple[float, ...]:
+        """Hand (forearm tip) position (m) and velocity (m/s) x, y, vx, vy, then the forearm's
+        angle (rad), angular velocity (rad/s) and the tip offset from its centre (m)."""
         fore = self.fore
         px, py = fore.position
         vx, vy = fore.velocity
         th, w = fore.angle, fore.angular_velocity
         rx, ry = self._tip * math.cos(th), self._tip * math.sin(th)
-        self._fore = (th, w, rx, ry)
-        return px + rx, py + ry, vx - w * ry, vy + w * rx
+        return px + rx, py + ry, vx - w * ry, vy + w * rx, th, w, rx, ry
 
     def joint_state(self) -> tuple[float, float, float, float]:
         """q1, q2 (rad), q̇1, q̇2 (rad/s)."""
         q1, w1 = self.upper.angle, self.upper.angular_velocity
         return q1, self.fore.angle - q1, w1, self.fore.angular_velocity - w1
 
-    def actuate(self, k: int, fcx: float, fcy: float) -> None:
+    def actuate(self, k: int, hand: tuple[float, ...], fcx: float, fcy: float) -> None:
         """Set joint torques for substep ``k``; the grasp reaction (-fcx, -fcy) acts at the tip."""
-        th, w, rx, ry = self._fore
+        th, w, rx, ry = hand[4:]
         up = self.upper
         q1, w1 = up.angle, up.angular_velocity
         e1, e2 = self._q[k][0] - q1, self._q[k][1] - (th - q1)
@@ -412,63 +621,62 @@ class TwoLinkArmHuman:
             jinv.T @ x @ jinv for x in (self.mass_matrix(np.array(q2)), self.dq_gain, self.kq)
         )
 
-    def impedance(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Diagonals (2,) of :meth:`impedance_matrices`."""
-        return tuple(np.diag(x).copy() for x in self.impedance_matrices())  # type: ignore[return-value]
+    def view_points(self, path: Any) -> np.ndarray:
+        """Shoulder and elbow positions along the path (m)."""
+        q1, _ = self.inverse_kinematics(path.outline(200))
+        elbow = self.shoulder + ARM_LENGTHS[0] * np.stack([np.cos(q1), np.sin(q1)], -1)
+        return np.vstack([self.shoulder[None], elbow])
 
     def draw(self, canvas: Any, handle: np.ndarray) -> None:
         sx, sy = self.shoulder.tolist()
         q1 = self.upper.angle
         l1 = ARM_LENGTHS[0]
         elbow = (sx + l1 * math.cos(q1), sy + l1 * math.sin(q1))
-        x, y, _, _ = self.hand_state()
+        x, y = self.hand_state()[:2]
         canvas.line((sx, sy), elbow, (230, 150, 60), 6)
         canvas.line(elbow, (x, y), (230, 150, 60), 5)
         canvas.circle((sx, sy), 0.012, (120, 80, 40))
         canvas.circle(elbow, 0.009, (120, 80, 40))
 
 
-class NoHuman:
+class NoHuman(Human):
     """No grasp: the handle moves under the assist force only (for tests of the admittance)."""
 
     kind = "none"
     param_keys: tuple[str, ...] = ()
-
-    def __init__(self, preset: str, cfg: dict[str, Any]) -> None:
-        self.preset = preset
 
     def sample_params(self, rng: np.random.Generator, overrides: dict[str, Any]) -> dict:
         _check_keys(overrides, self.param_keys)
         return {}
 
     def build(
-        self, space: pymunk.Space, params: dict, x0: np.ndarray, v0: np.ndarray, dt: float
+        self,
+        space: pymunk.Space,
+        params: dict,
+        x0: np.ndarray,
+        v0: np.ndarray,
+        dt: float,
+        handle: pymunk.Body | None = None,
     ) -> None:
+        """The "hand" is the handle itself: the grasp force is identically zero."""
+        if handle is None:
+            raise ValueError("NoHuman.build needs the handle body")
         self.params = params
-        self.muscle = (0.0, 0.0)
-
-    def attach(self, handle: pymunk.Body) -> None:
         self.body = handle
-
-    def prepare(self, xd: np.ndarray, vd: np.ndarray, ad: np.ndarray, w: np.ndarray) -> None:
-        pass
+        self.muscle = (0.0, 0.0)
 
     def hand_state(self) -> tuple[float, float, float, float]:
         x, y = self.body.position
         vx, vy = self.body.velocity
         return x, y, vx, vy
 
-    def actuate(self, k: int, fcx: float, fcy: float) -> None:
-        pass
-
-    def impedance(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return np.zeros(2), np.zeros(2), np.zeros(2)
-
     def impedance_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2))
 
-    def draw(self, canvas: Any, handle: np.ndarray) -> None:
-        pass
 
-
-HUMANS = {"impedance": ImpedanceHuman, "two_link": TwoLinkArmHuman, "none": NoHuman}
+#: Registry of the humans the env accepts (``human=`` name → class).
+HUMANS: dict[str, type[Human]] = {
+    "impedance": ImpedanceHuman,
+    "two_link": TwoLinkArmHuman,
+    "none": NoHuman,
+}

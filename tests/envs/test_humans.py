@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from impenv.contracts import HandleTruth, SensorBatch
-from impenv.envs.admittance_handle import AdmittanceHandleEnv, perturbation_test
+from impenv.envs.admittance_handle import AdmittanceHandleEnv
 from impenv.envs.humans import (
     ARM_K0,
     ARM_LENGTHS,
@@ -12,6 +12,7 @@ from impenv.envs.humans import (
     TABLE_I,
     TwoLinkArmHuman,
 )
+from impenv.envs.perturbation import perturbation_test
 
 
 @pytest.mark.parametrize("preset", ["low", "high"])
