@@ -314,44 +314,58 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--env",
         default="impenv/AdmittanceHandle-v0",
+        metavar="ID",
         help="impenv Gymnasium id: impenv/AdmittanceHandle-v0, impenv/SlidingProbe-v0 or "
         "impenv/SurfaceForce-v0",
     )
     p.add_argument(
         "--policy",
         default="passive",
+        metavar="SPEC",
         help="passive | intention | oracle (AdmittanceHandle) | surface_force (SurfaceForce) | "
         "sb3:PATH (an impenv-train output directory or its model zip) | zoo:PATH (an rl-zoo3 "
         "model)",
     )
-    p.add_argument("--episodes", type=int, default=1, help="number of episodes (>= 1)")
+    p.add_argument("--episodes", type=int, default=1, metavar="N", help="number of episodes (>= 1)")
     p.add_argument(
-        "--seed", type=int, default=0, help="seed of the first episode; episode i uses seed + i"
+        "--seed",
+        type=int,
+        default=0,
+        metavar="S",
+        help="seed of the first episode; episode i uses seed + i",
     )
     p.add_argument(
         "--max-steps",
         type=int,
         default=None,
-        help="cap on agent steps per episode (>= 1); default: the registered episode length",
+        metavar="K",
+        help="cap on agent steps per episode (>= 1); None: the registered episode length",
     )
     p.add_argument(
         "--env-kwargs",
         default=None,
+        metavar="JSON",
         help='JSON object for gym.make, e.g. \'{"human": "two_link", "preset": "high"}\'',
     )
     p.add_argument(
         "--policy-kwargs",
         default=None,
-        help="JSON object of controller gains, e.g. '{\"stiffness\": 50}' (scripted policies)",
+        metavar="JSON",
+        help="JSON object of controller gains, e.g. '{\"stiffness\": 80}' (scripted policies)",
     )
     p.add_argument(
         "--wrapper-kwargs",
         default=None,
+        metavar="JSON",
         help="JSON object for the policy's estimator wrapper (HumanIntention for intention, "
         "SurfacePerception for surface_force)",
     )
     p.add_argument(
-        "--out", type=Path, default=None, help="output folder (see below); created if missing"
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output folder (see below); created if missing",
     )
     p.add_argument("--plot", action="store_true", help="write PNG figures of the first episode")
     p.add_argument(
@@ -361,6 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--frame-every",
         type=int,
         default=4,
+        metavar="K",
         help="with --video: one frame every this many agent steps (>= 1)",
     )
     p.add_argument(
