@@ -499,7 +499,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        N, n = self.num_envs, self._n
+        N = self.num_envs
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != (N, 2):
             raise ValueError(f"actions must have shape ({N}, 2), got {a.shape}")
