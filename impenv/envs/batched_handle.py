@@ -318,7 +318,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         self._autoreset[idx] = False
         self._steps[idx] = 0
         obs, _, info = self._finish(raw, idx)
-        return obs, info
+        return obs, _remask(info, mask)
 
     def _alloc(self) -> None:
         N = self.num_envs
