@@ -15,8 +15,9 @@ import time
 import numpy as np
 
 from impenv.contracts import ProbeTruth
+from impenv.envs.press_test import press_test
 from impenv.envs.sensors import ButterworthLowPass
-from impenv.envs.sliding_probe import SlidingProbeEnv, press_test
+from impenv.envs.sliding_probe import SlidingProbeEnv
 
 CASES = [(m, a) for m in ("acrylic", "file", "sponge") for a in (0.0, 30.0)]
 

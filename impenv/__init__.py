@@ -32,7 +32,7 @@ register(
 )
 register(
     id="impenv/SurfaceForce-v0",
-    entry_point="impenv.envs.sliding_probe:SurfaceForceEnv",
+    entry_point="impenv.envs.surface_force:SurfaceForceEnv",
     max_episode_steps=500,  # 5 s at 10 ms agent steps
 )
 
@@ -41,7 +41,7 @@ register(
 _EXPORTS = {
     "AdmittanceHandleEnv": "impenv.envs.admittance_handle",
     "SlidingProbeEnv": "impenv.envs.sliding_probe",
-    "SurfaceForceEnv": "impenv.envs.sliding_probe",
+    "SurfaceForceEnv": "impenv.envs.surface_force",
     "Surface": "impenv.envs.surfaces",
     "IntentionEstimator": "impenv.estimators.gp",
     "ImpedancePerception": "impenv.estimators.perception",

@@ -38,7 +38,10 @@ def test_estimators_import_neither_gymnasium_nor_pymunk(module):
     assert "pymunk" not in _modules_after_import(module)
 
 
-@pytest.mark.parametrize("module", ["impenv.envs.admittance_handle", "impenv.envs.sliding_probe"])
+@pytest.mark.parametrize(
+    "module",
+    ["impenv.envs.admittance_handle", "impenv.envs.sliding_probe", "impenv.envs.surface_force"],
+)
 def test_envs_do_not_import_estimators(module):
     loaded = _modules_after_import(module)
     assert not any(m.startswith("impenv.estimators") for m in loaded)

@@ -1,22 +1,12 @@
-"""SlidingProbe-v0 and SurfaceForce-v0: a PD-driven ball probe slid over a flat surface.
+"""SlidingProbe-v0: a PD-driven ball probe slid over a flat surface (perception task).
 
 A 2-D reproduction (vertical plane) of the impedance-perception experiment: a 38 mm ball
 end-effector under Cartesian PD control follows a target that dips below a flat rigid or soft
-surface with Coulomb friction. Physics runs in pymunk; sensors sample at 2 ms through a 50 Hz
-4th-order Butterworth low-pass, the agent acts every 10 ms.
-
-Contact model (per physics step, linear-implicit so the stiff rigid contact is stable):
-
-- Gap ``g = n·(p - q) - r`` (m): ball-to-surface distance, ``n`` the unit outward normal,
-  ``q`` a point of the surface, ``r`` the ball radius; contact while ``g < 0``.
-- Normal force on the probe ``f_n = max(0, -k g' - c ġ')`` (N), evaluated at the end of the
-  step (backward Euler), with ``k``, ``c`` the material's stiffness and damping. Rigid surfaces
-  use ``rigid_contact_stiffness`` (default 5e4 N/m: 0.036 mm at 1.8 N) and a damping ratio
-  (default 0.3, restitution ≈ 0.37): at touchdown (≈ 3 cm/s normal speed) the ball bounces
-  twice within ≈ 40 ms before it settles into sliding, as a real ball on a board does.
-- Coulomb friction, solved like a velocity-level constraint: the tangential force that would
-  stop the tangential motion this step, clipped to ``±μ f_n``. While sliding it is exactly
-  ``-μ f_n`` along the sliding direction; sticking is handled without chatter.
+surface with Coulomb friction. Physics runs in pymunk with the contact model of
+:mod:`impenv.envs.contact`; the surface placement is :mod:`impenv.envs.placement`; sensors sample
+at 2 ms through a 50 Hz 4th-order Butterworth low-pass (:mod:`impenv.envs.sensors`), the agent
+acts every 10 ms. The polishing task :class:`impenv.envs.surface_force.SurfaceForceEnv`
+subclasses this env.
 """
 
 from __future__ import annotations
@@ -28,51 +18,81 @@ import gymnasium as gym
 import numpy as np
 import pymunk
 from gymnasium import spaces
-from gymnasium.utils import EzPickle
 
 from impenv.contracts import FeatureLayout, ProbeTruth, SensorBatch
 from impenv.envs.config import (
+    Flag,
+    Integer,
+    NonFiniteStateError,
+    Param,
+    Real,
+    bounded_ratio,
     check_action,
+    defaults,
     merge_config,
     require_choice,
-    require_nonnegative,
-    require_positive,
     require_range,
+    validate,
 )
+from impenv.envs.contact import PenaltyContact
+from impenv.envs.placement import contact_params, placement_depth, surface_frame, weight_force
+from impenv.envs.replay import EpisodeReplay
 from impenv.envs.sensors import ActuatorRipple, ProbeSensors
-from impenv.envs.surfaces import PRESET_NAMES, PRESETS, Surface, get_surface, series_stiffness
+from impenv.envs.surfaces import Surface, get_surface, series_stiffness
 
 _OBS_HIGH = np.array([1.0, 1.0, 10.0, 10.0, 100.0, 100.0, 1.0, 1.0], dtype=np.float32)
-
-
-def _rate_ratio(name: str, slow: float, fast: float) -> int:
-    """Integer ratio slow/fast, or ValueError naming ``name``."""
-    ratio = slow / fast
-    n = round(ratio)
-    if n < 1 or abs(ratio - n) > 1e-6 * ratio:
-        raise ValueError(f"{name} must be an integer multiple of the faster period, got {slow!r}")
-    return n
-
-
-def _surface_frame(angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
-    """Unit tangent t = (cos θ, sin θ) and outward normal n = (-sin θ, cos θ)."""
-    a = math.radians(angle_deg)
-    return np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
-
+_MAX_SUBSTEPS = 1000  # physics steps per agent step (bounds the per-step arrays)
+MIN_CUTOFF_HZ = 0.1  # lowest filter/ripple cutoff: bounds the ripple's burn-in and response
 
 #: named blocks of the observation vector (see the class docstring's table)
 OBSERVATION_LAYOUT = FeatureLayout((("position", 2), ("velocity", 2), ("force", 2), ("target", 2)))
 
+#: Config keys shared by SlidingProbe and SurfaceForce (SI units; bounds in the rules).
+SHARED_CONFIG: dict[str, Param] = {
+    "probe_mass": Param(0.1, Real(1e-3, 100.0), "kg, effective mass of the probe/robot"),
+    "probe_radius": Param(0.019, Real(1e-3, 0.5), "m (38 mm ball)"),
+    "p_gain": Param(200.0, Real(0.0, 1e6, low_open=True), "N/m, Cartesian PD stiffness"),
+    "d_gain": Param(2.0, Real(0.0, 1e4), "Ns/m, Cartesian PD damping"),
+    "gravity": Param(9.81, Real(0.0, 100.0), "m/s², along -y (vertical plane)"),
+    "gravity_compensation": Param(True, Flag(), "the controller cancels m g exactly"),
+    "physics_dt": Param(1e-3, Real(1e-5, 1e-3), "s"),
+    "sensor_dt": Param(2e-3, Real(1e-5, 0.1), "s (impedance-perception period)"),
+    "agent_dt": Param(1e-2, Real(1e-5, 1.0), "s (surface-estimation period)"),
+    "rigid_contact_stiffness": Param(
+        5e4, Real(0.0, 1e8, low_open=True), "N/m, penalty stiffness of rigid surfaces"
+    ),
+    "rigid_contact_damping_ratio": Param(0.3, Real(0.0, 10.0), "of the rigid penalty contact"),
+    "ripple_std": Param(0.02, Real(0.0, 10.0), "N per axis, actuator force ripple"),
+    "ripple_cutoff": Param(20.0, Real(MIN_CUTOFF_HZ, 1e5), "Hz, ripple bandwidth"),
+    "encoder_resolution": Param(1e-5, Real(0.0, 1e-2), "m, position quantum (0: none)"),
+    "force_noise_std": Param(0.015, Real(0.0, 10.0), "N per axis, force sensor noise"),
+    "filter_cutoff": Param(50.0, Real(MIN_CUTOFF_HZ, 1e5), "Hz, Butterworth low-pass"),
+    "filter_order": Param(4, Integer(1, 8), "of the Butterworth low-pass"),
+    "finger_stiffness": Param(
+        700.0, Real(0.0, 1e9, low_open=True), "N/m, virtual soft finger for info['stiffness']"
+    ),
+}
+#: SlidingProbe's own keys.
+PROBE_CONFIG: dict[str, Param] = {
+    "peak_force": Param(1.8, Real(0.0, 100.0, low_open=True), "N, peak |f| with zero action"),
+    "path_radius": Param(0.05, Real(0.0, 0.5, low_open=True), "m, semicircle radius"),
+    "stroke_duration": Param(5.5, Real(0.0, 1e3, low_open=True), "s, of the semicircle"),
+    "hold_duration": Param(0.5, Real(0.0, 1e3), "s, rest before and after the stroke"),
+    "action_scale": Param(0.01, Real(0.0, 0.1, low_open=True), "m, target offset per action"),
+    "tracking_weight": Param(100.0, Real(0.0, 1e6), "1/m"),
+}
 
-class SlidingProbeEnv(gym.Env, EzPickle):
+
+class SlidingProbeEnv(EpisodeReplay, gym.Env):
     """A ball probe slid along a semicircular target path over a flat surface (perception task).
 
     The target follows the lower half of a circle (radius ``path_radius``, centre at the world
     origin, in the surface frame) from ``-R t`` through ``-R n`` to ``+R t``, with a cosine
     speed profile over ``stroke_duration`` s between two holds of ``hold_duration`` s. The
     surface is placed (from the material, PD gain and gravity) so that the quasi-static peak
-    contact force magnitude ``|f|`` with zero action is ``peak_force`` (default 1.8 N, paper
-    section IV). The probe sees free space -> contact -> sliding -> separation -> free space.
+    contact force magnitude ``|f|`` with zero action is ``peak_force`` (default 1.8 N, the
+    perception paper's section IV). The probe sees free space -> contact -> sliding ->
+    separation -> free space.
 
     **Force convention.** ``f`` is the force applied BY the probe ON the environment, as a
     wrist force/torque sensor would measure it after removing the probe's own inertia and
@@ -102,18 +122,27 @@ class SlidingProbeEnv(gym.Env, EzPickle):
     | 6-7 | PD target x_T, y_T                       | m    | ±1    |
 
     ## Reward
-    ``-tracking_weight * |p - x_T|`` (``tracking_weight`` in 1/m; for completeness only).
+    ``-tracking_weight * |p - x_T|`` (``tracking_weight`` in 1/m; for completeness only): per
+    step, 1 mm of tracking error costs 0.1 with the default weight. The perception task has no
+    controller to score, so no ``reward_threshold`` is registered.
+
+    ## Copies and validity
+    ``pickle``/``copy.deepcopy`` mid-episode continue bit-identically (replay,
+    :mod:`impenv.envs.replay`). The explicit PD control must satisfy
+    ``sqrt(p_gain / probe_mass) · physics_dt < 1`` and ``d_gain · physics_dt / probe_mass < 1``
+    (ValueError otherwise); a non-finite state raises
+    :class:`impenv.envs.config.NonFiniteStateError`.
 
     ## Episode
-    Never terminates; truncated by the registration (``max_episode_steps=650``: 6.5 s). The default
-    5.5 s stroke slides the probe at ≈ 4.5 cm/s with ≈ 1.4 s (rigid) to 1.8 s (sponge) of
-    contact, the paper's Fig. 7 contact spans; touchdown and lift-off stay sharp events.
+    Never terminates; truncated by the registration (``max_episode_steps=650``: 6.5 s). The
+    default stroke gives contact spans like the paper's Fig. 7; touchdown and lift-off stay
+    sharp events.
 
     ## Info (ground truth)
     ``surface_normal`` (2,), ``surface_tangent`` (2,), ``surface_point`` (2,) m, ``gap`` m,
     ``in_contact``, ``stiffness`` (the simulated contact stiffness in series with the 700 N/m
-    virtual soft finger, N/m: what impedance perception should read; 690.3 for the 5e4 N/m
-    "rigid" contact, 189.6 for the sponge), ``surface_stiffness`` (N/m, inf for rigid),
+    virtual soft finger, N/m: what impedance perception should read),
+    ``surface_stiffness`` (N/m, inf for rigid),
     ``contact_stiffness`` (simulated penalty stiffness, N/m), ``friction`` μ, ``material``,
     ``angle`` (deg), ``contact_event``, ``separation_event`` and ``events`` (list of
     (time s, "contact"|"separation") with times interpolated from the gap crossing zero),
@@ -126,35 +155,13 @@ class SlidingProbeEnv(gym.Env, EzPickle):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
 
+    #: this env's parameter table (see :mod:`impenv.envs.config`)
+    config_table: ClassVar[dict[str, Param]] = {**SHARED_CONFIG, **PROBE_CONFIG}
+
     @classmethod
     def default_config(cls) -> dict[str, Any]:
-        """Defaults (SI units) shared by both tasks plus the perception task's own keys."""
-        return {
-            "probe_mass": 0.1,  # kg, effective mass of the probe/robot
-            "probe_radius": 0.019,  # m (38 mm ball)
-            "p_gain": 200.0,  # N/m, Cartesian PD stiffness
-            "d_gain": 2.0,  # Ns/m, Cartesian PD damping
-            "gravity": 9.81,  # m/s^2 along -y (vertical plane)
-            "gravity_compensation": True,  # controller cancels m g exactly
-            "physics_dt": 1e-3,  # s
-            "sensor_dt": 2e-3,  # s (impedance-perception period)
-            "agent_dt": 1e-2,  # s (surface-estimation period)
-            "rigid_contact_stiffness": 5e4,  # N/m, penalty stiffness of "rigid" surfaces
-            "rigid_contact_damping_ratio": 0.3,  # rigid penalty contact (restitution ≈ 0.37)
-            "ripple_std": 0.02,  # N per axis, actuator force ripple
-            "ripple_cutoff": 20.0,  # Hz, ripple bandwidth
-            "encoder_resolution": 1e-5,  # m, position quantum (0: none)
-            "force_noise_std": 0.015,  # N per axis, force sensor noise
-            "filter_cutoff": 50.0,  # Hz, Butterworth low-pass on position and force
-            "filter_order": 4,
-            "finger_stiffness": 700.0,  # N/m, virtual soft finger for info["stiffness"]
-            "peak_force": 1.8,  # N, placement: peak |f| with zero action
-            "path_radius": 0.05,  # m, semicircle radius
-            "stroke_duration": 5.5,  # s, duration of the semicircle (≈ 4.5 cm/s while sliding)
-            "hold_duration": 0.5,  # s, rest before and after the stroke
-            "action_scale": 0.01,  # m, target offset per unit action
-            "tracking_weight": 100.0,  # 1/m
-        }
+        """Defaults (SI units) of :attr:`config_table`."""
+        return defaults(cls.config_table)
 
     def __init__(
         self,
@@ -163,19 +170,22 @@ class SlidingProbeEnv(gym.Env, EzPickle):
         angle: float = 0.0,
         config: dict[str, Any] | None = None,
     ) -> None:
-        EzPickle.__init__(self, render_mode, surface, angle, config)
+        EpisodeReplay.__init__(self, render_mode, surface, angle, config)
         if render_mode is not None:
             require_choice("render_mode", render_mode, self.metadata["render_modes"])
         self.render_mode = render_mode
         self.config = merge_config(self.default_config(), config)
+        validate(self.config_table, self.config)
         self._validate_config(self.config)
         self._surface_arg = surface
         self._angle_arg = angle
         self._check_task_args(surface, angle)
         c = self.config
-        self._n_sub = _rate_ratio("agent_dt", c["agent_dt"], c["physics_dt"])
-        self._n_per_sample = _rate_ratio("sensor_dt", c["sensor_dt"], c["physics_dt"])
-        _rate_ratio("agent_dt", c["agent_dt"], c["sensor_dt"])
+        self._n_sub = bounded_ratio("agent_dt", c["agent_dt"], c["physics_dt"], _MAX_SUBSTEPS)
+        self._n_per_sample = bounded_ratio(
+            "sensor_dt", c["sensor_dt"], c["physics_dt"], _MAX_SUBSTEPS
+        )
+        bounded_ratio("agent_dt", c["agent_dt"], c["sensor_dt"], _MAX_SUBSTEPS)
         self._n_samples = self._n_sub // self._n_per_sample
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = spaces.Box(-_OBS_HIGH, _OBS_HIGH, dtype=np.float32)
@@ -187,37 +197,8 @@ class SlidingProbeEnv(gym.Env, EzPickle):
     # ----------------------------------------------------------------- configuration
     @staticmethod
     def _validate_config(c: dict[str, Any]) -> None:
-        for key in (
-            "probe_mass",
-            "probe_radius",
-            "p_gain",
-            "physics_dt",
-            "sensor_dt",
-            "agent_dt",
-            "rigid_contact_stiffness",
-            "ripple_cutoff",
-            "filter_cutoff",
-            "finger_stiffness",
-        ):
-            require_positive(key, c[key])
-        for key in (
-            "d_gain",
-            "gravity",
-            "rigid_contact_damping_ratio",
-            "ripple_std",
-            "encoder_resolution",
-            "force_noise_std",
-        ):
-            require_nonnegative(key, c[key])
-        order = c["filter_order"]
-        if isinstance(order, bool) or not isinstance(order, int | np.integer) or order < 1:
-            raise ValueError(f"filter_order must be an integer >= 1, got {order!r}")
-        if not isinstance(c["gravity_compensation"], bool):
-            raise ValueError(
-                f"gravity_compensation must be True or False, got {c['gravity_compensation']!r}"
-            )
-        if c["physics_dt"] > 1e-3 + 1e-12:
-            raise ValueError(f"physics_dt must be <= 1e-3 s (1 kHz), got {c['physics_dt']!r}")
+        """Cross-key checks on top of the table's rules: Nyquist limits and the explicit PD
+        integrator's stability (ValueError naming the key and the limit)."""
         if c["filter_cutoff"] >= 0.5 / c["sensor_dt"]:
             raise ValueError(
                 f"filter_cutoff must be below the sensor Nyquist frequency "
@@ -228,64 +209,58 @@ class SlidingProbeEnv(gym.Env, EzPickle):
                 f"ripple_cutoff must be below the physics Nyquist frequency "
                 f"{0.5 / c['physics_dt']} Hz, got {c['ripple_cutoff']!r}"
             )
+        m, dt = c["probe_mass"], c["physics_dt"]
+        omega_dt = math.sqrt(c["p_gain"] / m) * dt
+        if omega_dt >= 1.0:
+            raise ValueError(
+                f"unstable physics: sqrt(p_gain / probe_mass) * physics_dt = {omega_dt:.3g} must "
+                f"be < 1 (p_gain < {m / dt**2:.4g} N/m for probe_mass={m}, physics_dt={dt}); got "
+                f"p_gain={c['p_gain']!r}"
+            )
+        rate_dt = c["d_gain"] * dt / m
+        if rate_dt >= 1.0:
+            raise ValueError(
+                f"unstable physics: d_gain * physics_dt / probe_mass = {rate_dt:.3g} must be < 1 "
+                f"(d_gain < {m / dt:.4g} Ns/m for probe_mass={m}, physics_dt={dt}); got d_gain="
+                f"{c['d_gain']!r}"
+            )
 
     def _check_task_args(self, surface: Any, angle: Any) -> None:
         c = self.config
         get_surface(surface)
         require_range("angle", angle, -90.0, 90.0)
-        for key in ("peak_force", "path_radius", "stroke_duration", "action_scale"):
-            require_positive(key, c[key])
-        for key in ("hold_duration", "tracking_weight"):
-            require_nonnegative(key, c[key])
-        k_s = self._contact_params(get_surface(surface))[0]
+        k_s = contact_params(get_surface(surface), c)[0]
         mu = get_surface(surface).friction
-        z_t = self._placement_depth(k_s, mu, float(angle))
+        z_t = placement_depth(c, k_s, mu, float(angle))
         if -z_t >= c["path_radius"]:
             raise ValueError(
                 f"path_radius must exceed the required target depth {-z_t:.4f} m "
                 f"(peak_force {c['peak_force']} N on this surface), got {c['path_radius']!r}"
             )
 
-    def _contact_params(self, surface: Surface) -> tuple[float, float]:
-        """Simulated normal stiffness (N/m) and damping (Ns/m) of the contact."""
-        c = self.config
-        if surface.rigid:
-            k = float(c["rigid_contact_stiffness"])
-            damp = 2.0 * c["rigid_contact_damping_ratio"] * math.sqrt(k * c["probe_mass"])
-            return k, damp
-        return float(surface.stiffness), float(surface.damping)  # type: ignore[arg-type]
-
-    def _weight_force(self) -> np.ndarray:
-        """Net uncompensated weight on the probe (N, world frame)."""
-        c = self.config
-        if c["gravity_compensation"]:
-            return np.zeros(2)
-        return np.array([0.0, -c["probe_mass"] * c["gravity"]])
-
-    def _placement_depth(self, k_s: float, mu: float, angle: float) -> float:
-        """Target gap z_T (m, < 0) at which the static contact force magnitude is peak_force.
-
-        Static normal balance: P (z_T - z) + W_n - k_s z = 0 with f_n = -k_s z and
-        |f| = f_n sqrt(1 + μ²) while sliding.
-        """
-        c = self.config
-        _, n = _surface_frame(angle)
-        w_n = float(self._weight_force() @ n)
-        f_n = c["peak_force"] / math.sqrt(1.0 + mu * mu)
-        p = c["p_gain"]
-        return -(f_n * (p + k_s) / k_s + w_n) / p
-
     def _set_surface(self, surface: str | Surface, angle: float) -> None:
         """Fix material, orientation and placement (surface point q) for the episode."""
         self.surface = get_surface(surface)
         self.angle = float(angle)
-        self._t_vec, self._n_vec = _surface_frame(self.angle)
-        self._k, self._c = self._contact_params(self.surface)
+        self._t_vec, self._n_vec = surface_frame(self.angle)
+        self._k, self._c = contact_params(self.surface, self.config)
         self._q = self._surface_point()
+        c = self.config
+        self._contact = PenaltyContact(
+            self._k,
+            self._c,
+            self.surface.friction,
+            c["probe_mass"],
+            c["probe_radius"],
+            c["physics_dt"],
+            self._t_vec,
+            self._n_vec,
+            self._q,
+        )
 
     def _surface_point(self) -> np.ndarray:
         """Point q of the surface (m): the peak-force placement below the path centre."""
-        z_t = self._placement_depth(self._k, self.surface.friction, self.angle)
+        z_t = placement_depth(self.config, self._k, self.surface.friction, self.angle)
         r = self.config["path_radius"] + self.config["probe_radius"] + z_t
         return -r * self._n_vec
 
@@ -314,7 +289,7 @@ class SlidingProbeEnv(gym.Env, EzPickle):
         """Probe position (m) and target (m) at t = 0: at rest at the PD equilibrium."""
         x, y, _, _ = self._path(0.0)
         target = np.array([x, y])
-        return target + self._weight_force() / self.config["p_gain"], target
+        return target + weight_force(self.config) / self.config["p_gain"], target
 
     def _targets(self, action: np.ndarray) -> list[tuple[float, float, float, float]]:
         """Target position/velocity at the sub-step boundaries of this step (n_sub + 1)."""
@@ -339,6 +314,13 @@ class SlidingProbeEnv(gym.Env, EzPickle):
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; allowed: [] (none)")
         super().reset(seed=seed)
+        self._record_reset({})
+        obs, info = self._start_episode({})
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def _start_episode(self, options: dict[str, Any]) -> tuple[np.ndarray, dict[str, Any]]:
         self._reset_task()
         c = self.config
         self._time = 0.0
@@ -380,8 +362,6 @@ class SlidingProbeEnv(gym.Env, EzPickle):
         }
         info = self._info(sensor, truth, [], {})
         self._last_sensor = sensor
-        if self.render_mode == "human":
-            self.render()
         return self._obs(sensor), info
 
     def _reset_task(self) -> None:
@@ -391,15 +371,21 @@ class SlidingProbeEnv(gym.Env, EzPickle):
         if self._space is None:
             raise RuntimeError("call reset() before step()")
         a = check_action(action, (2,))
+        self._record_action(a)
+        obs, reward, info = self._advance(a)
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward, False, False, info
+
+    def _advance(self, a: np.ndarray) -> tuple[np.ndarray, float, dict[str, Any]]:
+        """Simulate one agent step with the validated action ``a``."""
         targets = self._targets(a)
         sensor, truth, events = self._simulate(targets)
         self._step_count += 1
         reward, terms = self._reward(a, truth)
         info = self._info(sensor, truth, events, terms)
         self._last_sensor = sensor
-        if self.render_mode == "human":
-            self.render()
-        return self._obs(sensor), reward, False, False, info
+        return self._obs(sensor), reward, info
 
     def _simulate(
         self, targets: list[tuple[float, float, float, float]]
@@ -409,15 +395,10 @@ class SlidingProbeEnv(gym.Env, EzPickle):
         dt = c["physics_dt"]
         m = c["probe_mass"]
         kp, kd = c["p_gain"], c["d_gain"]
-        r = c["probe_radius"]
-        k, damp = self._k, self._c
-        mu = self.surface.friction
-        (tx, ty), (nx, ny) = self._t_vec.tolist(), self._n_vec.tolist()
-        qx, qy = self._q.tolist()
         gy = -c["gravity"]
         comp = self._comp
-        lin = 1.0 + (k * dt + damp) * dt / m
-        kdt_c = k * dt + damp
+        contact = self._contact.force
+        gap_of = self._contact.gap
         ripple = self._ripple.sample(self._n_sub, self.np_random).tolist()
         body, space = self._body, self._space
         x, y = body.position
@@ -434,26 +415,12 @@ class SlidingProbeEnv(gym.Env, EzPickle):
             # free (contact-less) velocity at the end of the step, symplectic Euler as pymunk
             vfx = vx + dt * fx / m
             vfy = vy + dt * (fy / m + gy)
-            vfz = nx * vfx + ny * vfy
-            z = nx * (x - qx) + ny * (y - qy) - r
-            fn = ft = 0.0
-            if z + dt * vfz < 0.0:
-                fn = (-k * z - kdt_c * vfz) / lin
-                if fn > 0.0:
-                    # Coulomb: the force that stops tangential motion, clipped to ±μ f_n
-                    vft = tx * vfx + ty * vfy
-                    ft = -m * vft / dt
-                    fmax = mu * fn
-                    ft = fmax if ft > fmax else (-fmax if ft < -fmax else ft)
-                else:
-                    fn = 0.0
-            cfx = fn * nx + ft * tx
-            cfy = fn * ny + ft * ty
+            cfx, cfy = contact(x, y, vfx, vfy)
             body.force = (fx + cfx, fy + cfy)
             space.step(dt)
             x, y = body.position
             vx, vy = body.velocity
-            new_gap = nx * (x - qx) + ny * (y - qy) - r
+            new_gap = gap_of(x, y)
             t_end = t0 + (j + 1) * dt
             if (gap >= 0.0) != (new_gap >= 0.0):
                 t_ev = t_end - dt + dt * gap / (gap - new_gap)
@@ -466,6 +433,12 @@ class SlidingProbeEnv(gym.Env, EzPickle):
         self._force_true = np.array([-cfx, -cfy])
         self._target = np.array(targets[-1][:2])
         arr = np.array(samples)
+        if not np.isfinite(arr).all():
+            self._space = None
+            raise NonFiniteStateError(
+                f"the physics diverged (non-finite probe state at t = {self._time:.3f} s); the "
+                "config lies outside the validated ranges"
+            )
         truth = {
             "position": arr[:, 1:3],
             "velocity": arr[:, 3:5],
@@ -583,181 +556,11 @@ class SlidingProbeEnv(gym.Env, EzPickle):
             self._canvas = None
 
 
-class SurfaceForceEnv(SlidingProbeEnv):
-    """Polishing-style task: hold a normal force while sliding at a set speed on a hidden surface.
+def __getattr__(name: str) -> Any:
+    """``SurfaceForceEnv`` moved to :mod:`impenv.envs.surface_force`; resolved lazily here for
+    old imports (no import cycle)."""
+    if name == "SurfaceForceEnv":
+        from impenv.envs.surface_force import SurfaceForceEnv
 
-    Each episode draws the material from ``materials`` and the orientation uniformly from
-    ``angle_range`` (deg) with ``self.np_random``, unless ``surface`` / ``angle`` are given;
-    neither is in the observation (``info`` has them as ground truth). The probe starts at rest
-    ``initial_gap`` m above the surface, ``start_offset`` m before the view centre along the
-    surface, with the PD target on it: the agent's job is the force regulation in contact.
-
-    ## Action space
-    ``Box(-1, 1, (2,), float32)``: PD-target velocity command in the world frame,
-    ``xdot_T = action * target_speed`` (m/s, default 0.1 m/s), integrated over the step. The
-    target is kept within ``max_target_offset`` m (default 0.03 m) of the probe, so the PD
-    force cannot wind up beyond ``p_gain * max_target_offset`` (6 N). Out-of-range actions are
-    clipped; NaN/inf raise ``ValueError``.
-
-    ## Observation space
-    As :class:`SlidingProbeEnv` (filtered position, velocity, filtered force, PD target).
-
-    ## Reward
-    ``r = -w_f |f_n - f_ref| / f_ref - w_v |v_t - v_ref| / v_ref - w_a |a|²`` with the true
-    normal force ``f_n = -n·f`` (N, 0 in free space), the tangential velocity ``v_t = t·v``
-    (m/s, ``t`` = ``info["surface_tangent"]``), set points ``force_setpoint`` (1.0 N) and
-    ``speed_setpoint`` (0.02 m/s). Terms in ``info["reward_terms"]``.
-
-    ## Episode
-    Never terminates; truncated by the registration (``max_episode_steps=500``: 5 s).
-    """
-
-    @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        cfg = super().default_config()
-        for key in ("peak_force", "path_radius", "stroke_duration", "hold_duration"):
-            cfg.pop(key)
-        for key in ("action_scale", "tracking_weight"):
-            cfg.pop(key)
-        cfg.update(
-            {
-                "force_setpoint": 1.0,  # N, normal force set point
-                "speed_setpoint": 0.02,  # m/s, tangential sliding speed set point (along +t)
-                "target_speed": 0.1,  # m/s, target velocity per unit action
-                "max_target_offset": 0.03,  # m, target leash around the probe
-                "initial_gap": 0.003,  # m, ball-surface distance at reset
-                "start_offset": 0.05,  # m, start position before the view centre along t
-                "materials": PRESET_NAMES,  # drawn uniformly per episode
-                "angle_range": (-30.0, 30.0),  # deg, orientation drawn uniformly per episode
-                "force_weight": 1.0,
-                "speed_weight": 0.5,
-                "action_weight": 0.05,
-            }
-        )
-        return cfg
-
-    def __init__(
-        self,
-        render_mode: str | None = None,
-        surface: str | Surface | None = None,
-        angle: float | None = None,
-        config: dict[str, Any] | None = None,
-    ) -> None:
-        super().__init__(render_mode=render_mode, surface=surface, angle=angle, config=config)
-
-    def _check_task_args(self, surface: Any, angle: Any) -> None:
-        c = self.config
-        if surface is not None:
-            get_surface(surface)
-        if angle is not None:
-            require_range("angle", angle, -90.0, 90.0)
-        for key in ("force_setpoint", "speed_setpoint", "target_speed", "max_target_offset"):
-            require_positive(key, c[key])
-        for key in ("initial_gap", "force_weight", "speed_weight", "action_weight"):
-            require_nonnegative(key, c[key])
-        if not np.isfinite(c["start_offset"]):
-            raise ValueError(f"start_offset must be finite, got {c['start_offset']!r}")
-        materials = tuple(c["materials"])
-        if not materials:
-            raise ValueError("materials must be a non-empty sequence of preset names")
-        for name in materials:
-            require_choice("materials", name, PRESETS)
-        lo, hi = (float(v) for v in c["angle_range"])
-        require_range("angle_range", [lo, hi], -90.0, 90.0)
-        if lo > hi:
-            raise ValueError(f"angle_range must be (low, high) with low <= high, got {(lo, hi)}")
-
-    def _surface_point(self) -> np.ndarray:
-        return np.zeros(2)  # the surface passes through the world origin
-
-    def _reset_task(self) -> None:
-        c = self.config
-        if self._surface_arg is None:
-            names = tuple(c["materials"])
-            surface = names[int(self.np_random.integers(len(names)))]
-        else:
-            surface = self._surface_arg
-        if self._angle_arg is None:
-            lo, hi = (float(v) for v in c["angle_range"])
-            angle = float(self.np_random.uniform(lo, hi))
-        else:
-            angle = float(self._angle_arg)
-        self._set_surface(surface, angle)
-
-    def _initial_state(self) -> tuple[np.ndarray, np.ndarray]:
-        c = self.config
-        p0 = (
-            self._q
-            + (c["probe_radius"] + c["initial_gap"]) * self._n_vec
-            - c["start_offset"] * self._t_vec
-        )
-        return p0, p0 - self._weight_force() / c["p_gain"]
-
-    def _targets(self, action: np.ndarray) -> list[tuple[float, float, float, float]]:
-        c = self.config
-        agent_dt, dt = c["agent_dt"], c["physics_dt"]
-        start = self._target
-        end = start + action * c["target_speed"] * agent_dt
-        probe = np.array(self._body.position)
-        off = end - probe
-        dist = float(np.linalg.norm(off))
-        if dist > c["max_target_offset"]:
-            end = probe + off * (c["max_target_offset"] / dist)
-        end = np.clip(end, -0.9, 0.9)
-        vx, vy = ((end - start) / agent_dt).tolist()
-        sx, sy = start.tolist()
-        return [(sx + vx * j * dt, sy + vy * j * dt, vx, vy) for j in range(self._n_sub + 1)]
-
-    def _reward(
-        self, action: np.ndarray, truth: dict[str, np.ndarray]
-    ) -> tuple[float, dict[str, float]]:
-        c = self.config
-        f_n = float(-truth["force"][-1] @ self._n_vec)
-        v_t = float(truth["velocity"][-1] @ self._t_vec)
-        terms = {
-            "force": -c["force_weight"] * abs(f_n - c["force_setpoint"]) / c["force_setpoint"],
-            "speed": -c["speed_weight"] * abs(v_t - c["speed_setpoint"]) / c["speed_setpoint"],
-            "action": -c["action_weight"] * float(action @ action),
-        }
-        return float(sum(terms.values())), terms
-
-    def _view_center(self) -> tuple[float, float]:
-        return 0.0, 0.0
-
-    def _render_path(self, cv: Any) -> None:
-        return None
-
-
-def press_test(
-    surface: str | Surface,
-    angle: float,
-    depth: float,
-    config: dict[str, Any] | None = None,
-    seed: int = 0,
-) -> tuple[float, float]:
-    """Static press: drive the PD target ``depth`` m below the surface along −n and hold it.
-
-    The target approaches at ``target_speed`` (SurfaceForce's velocity action along −n), then
-    rests for 1.5 s; the last 0.8 s are averaged. Returns the normal force (N, from the filtered
-    force sensor, the force by the probe on the surface: positive when pressing) and the
-    penetration (m, from the filtered encoder position and the surface geometry), so
-    force / penetration is the surface's static stiffness as the sensors measure it.
-    """
-    env = SurfaceForceEnv(surface=surface, angle=angle, config=config)
-    _, info = env.reset(seed=seed)
-    n, q, radius = info["surface_normal"], info["surface_point"], env.config["probe_radius"]
-    travel = (info["target"] - q) @ n - radius + depth
-    per_step = env.config["target_speed"] * env.config["agent_dt"]  # m per step at |action| = 1
-    while travel > 1e-12:
-        frac = min(1.0, travel / per_step)
-        env.step(-frac * n)
-        travel -= frac * per_step
-    f, p = [], []
-    for k in range(150):
-        *_, info = env.step(np.zeros(2))
-        if k >= 70:
-            f.append(SensorBatch.of(info).force)
-            p.append(SensorBatch.of(info).position)
-    f_n = float(-np.concatenate(f).mean(axis=0) @ n)
-    penetration = float(-((np.concatenate(p).mean(axis=0) - q) @ n - radius))
-    return f_n, penetration
+        return SurfaceForceEnv
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

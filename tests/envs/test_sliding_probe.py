@@ -16,7 +16,9 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import impenv  # noqa: F401  (registers the ids)
 from impenv.contracts import ProbeTruth, SensorBatch
-from impenv.envs.sliding_probe import SlidingProbeEnv, SurfaceForceEnv, press_test
+from impenv.envs.press_test import press_test
+from impenv.envs.sliding_probe import SlidingProbeEnv
+from impenv.envs.surface_force import SurfaceForceEnv
 from impenv.envs.surfaces import Surface
 
 IDS = ("impenv/SlidingProbe-v0", "impenv/SurfaceForce-v0")
