@@ -656,7 +656,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``impenv-train``; bad input exits 2 with a one-line message before any
     training starts."""
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help (0) or an argument error (2, one line already printed)
+        return exc.code if isinstance(exc.code, int) else 2
     try:
         wrappers = _parse_wrappers(
             args.wrappers, json_object_arg(args.wrapper_kwargs, "--wrapper-kwargs")
