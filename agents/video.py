@@ -29,7 +29,7 @@ __all__ = [
 ]
 
 PANEL_WIDTH = 260  # px, the legend panel right of the scene
-ARROW_TARGET = 0.04  # m, drawn length of a typical (95th percentile) force arrow
+ARROW_TARGET = 0.04  # m, drawn length of a large (99th percentile) force arrow
 _NICE = (1.0, 2.0, 2.5, 5.0)
 COLORS = {
     "handle": (40, 90, 220),
@@ -70,15 +70,14 @@ def _nice(value: float) -> float:
 
 
 def arrow_scale(forces: np.ndarray, target: float = ARROW_TARGET) -> float:
-    """Arrow scale (m per N): the 95th percentile force magnitude in ``forces`` (n, d) N is
+    """Arrow scale (m per N): the 99th percentile force magnitude in ``forces`` (n, d) N is
     drawn about ``target`` m long, rounded so that 1 cm stands for a round number of N."""
     mags = np.linalg.norm(np.asarray(forces, dtype=float).reshape(-1, 2), axis=1)
     mags = mags[np.isfinite(mags)]
-    typical = float(np.percentile(mags, 95)) if mags.size else 0.0
+    typical = float(np.percentile(mags, 99)) if mags.size else 0.0
     if typical <= 1e-9:
         return target  # no force: 1 N per target length
-    newton_per_cm = _nice(typical * 0.01 / target) if typical * 0.01 / target > 0 else 1.0
-    return 0.01 / newton_per_cm
+    return 0.01 / _nice(typical * 0.01 / target)  # 1 cm stands for a round force
 
 
 class _Painter:

@@ -166,8 +166,8 @@ def test_arrow_scale_makes_typical_forces_visible():
     for typical in (0.03, 0.4, 7.0, 120.0):
         f = rng.normal(size=(500, 2)) * typical
         scale = video.arrow_scale(f)
-        p95 = np.percentile(np.linalg.norm(f, axis=1), 95)
-        assert video.ARROW_TARGET <= p95 * scale <= 2.0 * video.ARROW_TARGET + 1e-12
+        p99 = np.percentile(np.linalg.norm(f, axis=1), 99)
+        assert video.ARROW_TARGET <= p99 * scale <= 2.0 * video.ARROW_TARGET + 1e-12
         n_per_cm = 0.01 / scale  # a round number of newtons per centimetre
         mant = n_per_cm / 10 ** np.floor(np.log10(n_per_cm))
         assert any(np.isclose(mant, m) for m in (1, 2, 2.5, 5))
