@@ -52,7 +52,7 @@ from gymnasium.vector.utils import batch_space
 
 from impenv.contracts import HandleTruth, SensorBatch
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
-from impenv.envs.config import check_action, require_choice
+from impenv.envs.config import NonFiniteStateError, check_action, require_choice
 from impenv.envs.humans import ARM_COM, ARM_LENGTHS
 
 __all__ = ["BatchedAdmittanceHandleEnv", "RecordBatch"]
@@ -215,7 +215,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
                 cfg["excitation"], self._dt, float(cfg["max_assist_force"])
             )
             self._excitations = [Excitation(ex_cfg, self._dt) for _ in range(N)]
-        tau = float(cfg["neural_noise_tau"])
+        tau = float(cfg.get("neural_noise_tau", 0.0))  # "none" has no noise keys
         self._za = math.exp(-self._dt / tau) if tau > 0 else 0.0
         self._zb = math.sqrt(1.0 - self._za * self._za)
         self._rngs: list[np.random.Generator | None] = [None] * N
@@ -375,6 +375,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         for i, s in zip(idx, seeds, strict=True):
             rng = self._rng(int(i), s)
             params = self.human.sample_params(rng, overrides)
+            self.single._check_stability(self.human.hand_bounds(params), "human_params")
             self.human_params[i] = params
             self._set_human(int(i), params)
             noises.append(rng.normal(0.0, std, size=(1, 2))[0])
@@ -666,9 +667,9 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         )
         if not np.isfinite(samples[active]).all():
             bad = active[~np.isfinite(samples[active]).all(axis=(1, 2))]
-            raise RuntimeError(
-                f"non-finite handle state in sub-env(s) {bad.tolist()}: the configuration or "
-                "human parameters are outside the integrator's stability limits"
+            raise NonFiniteStateError(
+                f"the physics diverged in sub-env(s) {bad.tolist()} (non-finite handle state or "
+                "grasp force); the config or human_params lie outside the validated ranges"
             )
         self._R, self._RV, self._FC, self._Z = R, RV, FC, Z
         if human == "impedance":
