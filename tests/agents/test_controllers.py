@@ -1,4 +1,4 @@
-"""Scripted controllers: closed-form actions, state handling, and the effort ordering."""
+"""Scripted controllers: closed-form actions, state handling, effort ordering, and layouts."""
 
 import gymnasium as gym
 import numpy as np
@@ -15,7 +15,11 @@ from agents.controllers import (
     SurfaceForceController,
 )
 from agents.evaluate import episode_metrics, run_episode
-from agents.policies import build_policy
+from agents.policies import PolicyError, build_policy
+from impenv.contracts import FeatureLayout, observation_layout
+from impenv.envs.admittance_handle import AdmittanceHandleEnv
+from impenv.envs.sliding_probe import SurfaceForceEnv
+from impenv.wrappers.human_intention import HumanIntention
 
 HANDLE = HandleModel(np.array([2.0, 3.0]), np.array([6.0, 4.0]), 20.0, 0.01)
 
@@ -114,3 +118,107 @@ def test_surface_force_regulates_the_normal_force(surface, angle):
     assert m["contact_fraction"] > 0.8
     assert m["normal_force_rms_error"] <= 0.1
     assert abs(m["mean_normal_force"] - 1.0) < 0.05
+
+
+class PrependBlock(gym.ObservationWrapper):
+    """Inserts a constant block ``extra`` in front of the observation and says so in its layout."""
+
+    def __init__(self, env, size=3):
+        super().__init__(env)
+        base = env.observation_space
+        self.size = size
+        self.observation_space = gym.spaces.Box(
+            np.concatenate([np.full(size, -10.0), base.low]).astype(np.float32),
+            np.concatenate([np.full(size, 10.0), base.high]).astype(np.float32),
+            dtype=np.float32,
+        )
+        self.observation_layout = FeatureLayout((("extra", size), *observation_layout(env).blocks))
+
+    def observation(self, obs):
+        return np.concatenate([np.full(self.size, 7.0, np.float32), obs]).astype(np.float32)
+
+
+def _actions(spec, env, steps):
+    policy, env = build_policy(spec, env)
+    ep = run_episode(env, policy, seed=3, max_steps=steps)
+    return np.array(ep.actions), np.array(ep.obs), env
+
+
+@pytest.mark.parametrize(
+    ("env_id", "spec", "kwargs", "block"),
+    [
+        ("impenv/AdmittanceHandle-v0", "intention", {"human": "impedance"}, "intention_error"),
+        ("impenv/AdmittanceHandle-v0", "oracle", {"human": "two_link"}, "velocity"),
+        ("impenv/SurfaceForce-v0", "surface_force", {"surface": "sponge"}, "surface_normal"),
+    ],
+)
+def test_controllers_follow_a_changed_layout(env_id, spec, kwargs, block):
+    plain, obs_plain, env_plain = _actions(spec, gym.make(env_id, **kwargs), 120)
+    moved, obs_moved, env_moved = _actions(spec, PrependBlock(gym.make(env_id, **kwargs)), 120)
+    np.testing.assert_array_equal(moved, plain)  # same actions: the blocks were found by name
+    assert np.any(plain != 0)
+    # the naive reading at the old fixed position gets another block on the moved layout
+    old = observation_layout(env_plain).slice(block)
+    new = observation_layout(env_moved).slice(block)
+    assert new.start == old.start + 3
+    np.testing.assert_array_equal(obs_moved[:, new], obs_plain[:, old])
+    assert not np.array_equal(obs_moved[:, old], obs_plain[:, old])
+
+
+def test_a_controller_rejects_observations_of_another_layout():
+    env = PrependBlock(gym.make("impenv/AdmittanceHandle-v0"))
+    ctrl = IntentionController(HANDLE)  # the standard layout (14 values)
+    with pytest.raises(ValueError, match="expects observations of 14 values"):
+        ctrl.predict(np.zeros(17))
+    with pytest.raises(ValueError, match=r"blocks \['intention_error'\]"):
+        IntentionController.from_env(env)  # no HumanIntention features in this layout
+    with pytest.raises(ValueError, match="size 2"):
+        OracleController(HANDLE, layout=FeatureLayout((("position", 3), ("velocity", 2))))
+
+
+def test_intention_reuses_an_existing_human_intention_wrapper():
+    env = HumanIntention(gym.make("impenv/AdmittanceHandle-v0"))
+    _policy, wrapped = build_policy("intention", env)
+    assert wrapped is env
+    with pytest.raises(PolicyError, match="already carries"):
+        build_policy("intention", env, wrapper_kwargs={"stride": 2})
+
+
+def test_scripted_policies_check_the_layout_not_the_shape():
+    with pytest.raises(PolicyError, match="AdmittanceHandle"):
+        build_policy("intention", gym.make("impenv/SurfaceForce-v0"))
+    with pytest.raises(PolicyError, match="SurfaceForce"):
+        build_policy("surface_force", gym.make("impenv/AdmittanceHandle-v0"))
+    with pytest.raises(PolicyError, match="AdmittanceHandle"):
+        build_policy("oracle", gym.make("Pendulum-v1"))
+    # a moved layout (other shape) is accepted: shapes (6,)/(8,) are no longer the test
+    build_policy("oracle", PrependBlock(gym.make("impenv/AdmittanceHandle-v0")))
+
+
+def test_controller_constants_come_from_the_env(monkeypatch):
+    env = gym.make(
+        "impenv/AdmittanceHandle-v0",
+        config={"max_assist_force": 10.0, "robot_mass": (3.0, 4.0), "robot_damping": 5.0},
+    )
+    h = HandleModel.from_env(env)
+    assert h.max_assist_force == 10.0 and h.robot_damping.tolist() == [5.0, 5.0]
+    np.testing.assert_array_equal(h.robot_mass, [3.0, 4.0])
+    pr = ProbeModel.from_env(gym.make("impenv/SurfaceForce-v0", config={"p_gain": 150.0}))
+    assert pr.p_gain == 150.0
+    # the dataclass defaults are the env defaults, not copies: change the env's, they follow
+    handle_default = AdmittanceHandleEnv.default_config()
+    probe_default = SurfaceForceEnv.default_config()
+    monkeypatch.setattr(
+        AdmittanceHandleEnv,
+        "default_config",
+        classmethod(lambda cls: {**handle_default, "max_assist_force": 12.5}),
+    )
+    monkeypatch.setattr(
+        SurfaceForceEnv,
+        "default_config",
+        classmethod(lambda cls: {**probe_default, "force_setpoint": 2.0}),
+    )
+    assert HandleModel().max_assist_force == 12.5
+    assert ProbeModel().force_setpoint == 2.0
+    with pytest.raises(ValueError, match="lacks"):
+        HandleModel.from_env(gym.make("Pendulum-v1"))
