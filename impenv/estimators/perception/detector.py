@@ -145,6 +145,7 @@ class DiscontinuityDetector:
         self.cusum = 0.0
         self.statistic = 0.0
         self.samples = 0
+        self.skipped = 0
         self._capped = False
 
     @property
@@ -158,23 +159,36 @@ class DiscontinuityDetector:
         return self._block[:, self.m :]
 
     def change_basis(self, c: np.ndarray, c_inv: np.ndarray) -> None:
-        """Re-express the model for regressors x' = C x: Θ ← C⁻ᵀ Θ, P ← C⁻ᵀ P C⁻¹."""
+        """Re-express the model for regressors x' = C x: Θ ← C⁻ᵀ Θ, P ← C⁻ᵀ P C⁻¹ (m × m)."""
         m = self.m
+        if np.shape(c) != (m, m) or np.shape(c_inv) != (m, m):
+            raise ValueError(f"c and c_inv must have shape ({m}, {m})")
         p = c_inv.T @ self._block[:, :m] @ c_inv
         th = c_inv.T @ self._block[:, m:]
         self._block[:, :m] = 0.5 * (p + p.T)
         self._block[:, m:] = th
 
     def step(self, x: np.ndarray, y: np.ndarray, lam: float) -> int:
-        """Test sample (x, y) against the model, then absorb it; return CONTACT/SEPARATION/0."""
+        """Test sample (x (m,), y (d,)) against the model, then absorb it with forgetting
+        ``lam`` (clipped to [2^-1, 1]); return CONTACT/SEPARATION/0.
+
+        Wrong shapes raise ValueError; a sample whose residual is not finite is skipped and
+        counted in ``skipped`` (the model is unchanged)."""
         cfg = self.config
         m = self.m
+        if x.shape != (m,) or y.shape != (self.d,):
+            raise ValueError(
+                f"x must have shape ({m},) and y ({self.d},), got {x.shape}, {y.shape}"
+            )
         block = self._block
         out = x @ block  # [xᵀP, ŷᵀ]
         px = out[:m]
         yhat = out[m:]
         e = y - yhat
         r = float(x @ px)
+        if not math.isfinite(r + float(e @ e)):
+            self.skipped += 1
+            return NO_EVENT
         if not r >= 0.0:  # P lost positive definiteness to round-off: re-initialise P only
             block[:, :m] = np.eye(m) * cfg.p_initial
             px = cfg.p_initial * x
@@ -213,7 +227,7 @@ class DiscontinuityDetector:
             pm += pm.T
             pm *= 0.5
             self._capped = bool(pm.trace() > cfg.p_cap)
-        if self._capped:
+        if self._capped or not lam <= 1.0:  # (also NaN)
             lam = 1.0
         elif lam < 0.5**_MAX_DETECTOR_DECAY:
             lam = 0.5**_MAX_DETECTOR_DECAY

@@ -7,8 +7,8 @@ through the same low-pass filter (filtering only the force biases κ).
 
 Per sample (:meth:`ImpedancePerception.update`, no np.linalg call):
 
-1. input check: a sample that is not finite, whose |p_r| exceeds ``max_position`` or |f|
-   ``max_force``, or that lies farther than ``max_speed`` · dt from the previous sample is
+1. input check: a sample that is not finite, exceeds ``max_position`` (m) or ``max_force``
+   (N) on any axis, or lies farther than ``max_speed`` · dt from the previous sample is
    skipped and counted in ``n_skipped`` (the regression history restarts after it);
 2. virtual soft finger p = p_r + Δp_v (:mod:`.soft_finger`, bilinear transform);
 3. regressor z = [x; y] of the bilinear-transformed model in the conditioned basis of
@@ -137,8 +137,8 @@ class ImpedancePerception:
         detector: :class:`DetectorConfig`.
         grid: grid points of each 1-D search (8 to 10,000); iterations: cap of the search's
             polish (0 to 10,000).
-        max_position: a sample with |p_r| (Euclidean) above this (m) is absurd (skipped).
-        max_force: a sample with |f| above this (N) is absurd (skipped).
+        max_position: a sample with |p_r| above this (m) on any axis is absurd (skipped).
+        max_force: a sample with |f| above this (N) on any axis is absurd (skipped).
         max_speed: a sample farther than ``max_speed`` · dt (m/s) from the previous one is
             absurd (skipped; the history restarts after it, so a true jump costs 1 sample).
     """
@@ -187,9 +187,9 @@ class ImpedancePerception:
         self.force_significance = check_nonnegative("force_significance", force_significance)
         self.grid = check_int("grid", grid, *_GRID_RANGE)
         self.iterations = check_int("iterations", iterations, 0, _MAX_ITERATIONS)
-        self.max_position = check_positive("max_position", max_position)
-        self.max_force = check_positive("max_force", max_force)
-        self.max_speed = check_positive("max_speed", max_speed)
+        self.max_position = check_range("max_position", max_position, 0.0, 1e100, unit="m")
+        self.max_force = check_range("max_force", max_force, 0.0, 1e100, unit="N")
+        self.max_speed = check_range("max_speed", max_speed, 0.0, 1e100, unit="m/s")
         self.detect = bool(detect)
         self.dof_correction = bool(dof_correction)
         if detector is not None and not isinstance(detector, DetectorConfig):
@@ -198,10 +198,10 @@ class ImpedancePerception:
         self.correlation = 1.0
         self._lag = 0.0  # s, group delay of the sensor filter
         ring = 0.0  # ring ratio of the sensor filter's impulse response
-        self.filter_cutoff = None if filter_cutoff is None else float(filter_cutoff)
+        self.filter_cutoff = None
         if filter_cutoff is not None:
             nyquist = 0.5 / self.dt
-            fc = check_positive("filter_cutoff", filter_cutoff)
+            fc = self.filter_cutoff = check_positive("filter_cutoff", filter_cutoff)
             if not _MIN_CUTOFF_DT / self.dt <= fc < nyquist:
                 raise ValueError(
                     f"filter_cutoff must be in [{_MIN_CUTOFF_DT / self.dt:g}, {nyquist:g}) Hz "
@@ -237,8 +237,6 @@ class ImpedancePerception:
         self._det_time_decay = self.dt / self.detector_config.halving_time
         self._det_halving_distance = self.detector_config.halving_distance
         self._max_step2 = (self.max_speed * self.dt) ** 2
-        self._max_p2 = self.max_position**2
-        self._max_f2 = self.max_force**2
         self._detector = DiscontinuityDetector(self.m, d, self.noise_floor, self.detector_config)
         self._contacts = ContactStateMachine(
             self.detector_config,
@@ -327,8 +325,8 @@ class ImpedancePerception:
         h[1:] = h[:-1]
         h[0, :d] = pos
         h[0, d : 2 * d] = frc
-        # (comparisons are False for NaN and inf; squares of huge values overflow to inf)
-        ok = float(pos @ pos) <= self._max_p2 and float(frc @ frc) <= self._max_f2
+        mp, mf = self.max_position, self.max_force  # (comparisons with NaN are False)
+        ok = all(-mp <= v <= mp for v in pos.tolist()) and all(-mf <= v <= mf for v in frc.tolist())
         if ok and self._nhist > 0:
             step = h[0, :d] - h[1, :d]
             ok = float(step @ step) <= self._max_step2

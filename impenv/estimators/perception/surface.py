@@ -389,7 +389,8 @@ def _polish(
 def search_surface(
     k: np.ndarray, p: np.ndarray, s: np.ndarray, grid: int = 180, iterations: int = 60
 ) -> SearchResult | None:
-    """Run the section III.D search on K̂ (d × d), P, S (SPD d × d). None if Φ = 0 everywhere.
+    """Run the section III.D search on K̂ (d × d), P, S (SPD d × d, d = 2 or 3). None if Φ = 0
+    everywhere or P, S are not finite and positive definite; wrong shapes raise ValueError.
 
     Start: the rank-1 fit K̂ ≈ a nᵀ closest in the metric of Π (:meth:`SurfaceCriterion.rank_one`,
     the minimiser of D̂_L over every frame) gives n'; t' is the best direction on the circle of
@@ -397,9 +398,20 @@ def search_surface(
     of a included. Step 2: {n, t} rotated within the plane of n', t' (one angle). Step 3:
     :func:`_polish` to a maximum of Φ over all frames. ``grid`` points per 1-D search,
     ``iterations`` caps step 3."""
-    crit = SurfaceCriterion(k, p, s)
-    d = crit.k.shape[0]
-    n0, a, null = crit.rank_one()
+    k, p, s = (np.asarray(x, dtype=np.float64) for x in (k, p, s))
+    d = k.shape[0] if k.ndim == 2 else 0
+    if d not in (2, 3) or not k.shape == p.shape == s.shape == (d, d):
+        raise ValueError(
+            f"k, p and s must be square matrices of one shape (2, 2) or (3, 3), got "
+            f"{k.shape}, {p.shape} and {s.shape}"
+        )
+    if not np.all(np.isfinite(np.stack((k, p, s)))):
+        return None
+    try:
+        crit = SurfaceCriterion(k, p, s)
+        n0, a, null = crit.rank_one()
+    except np.linalg.LinAlgError:  # P or S singular or not positive definite
+        return None
     ta = a - (a @ n0) * n0
     if float(np.linalg.norm(ta)) > 1e-12 * float(np.linalg.norm(a)):
         u = ta  # the fit's own tangential direction (β = 0 of the circle below)

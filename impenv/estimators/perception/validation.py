@@ -53,11 +53,14 @@ def check_range(name: str, value: float, low: float, high: float, unit: str = ""
 
 
 def as_vector(name: str, value: object, dim: int) -> np.ndarray:
-    """``value`` as a float64 array of shape (dim,); ValueError/TypeError otherwise."""
+    """``value`` as a float64 array of shape (dim,): TypeError unless real numbers (bool and
+    strings are refused), ValueError for another shape."""
     try:
-        arr = np.asarray(value, dtype=np.float64)
+        arr = np.asarray(value)
     except (TypeError, ValueError):
         raise TypeError(f"{name} must be a real array of shape ({dim},), got {value!r}") from None
+    if arr.dtype.kind not in "iuf":
+        raise TypeError(f"{name} must be a real array of shape ({dim},), got dtype {arr.dtype}")
     if arr.shape != (dim,):
         raise ValueError(f"{name} must have shape ({dim},), got {arr.shape}")
-    return arr
+    return arr.astype(np.float64, copy=False)
