@@ -47,7 +47,7 @@ from impenv.envs.paths import PATH_NAMES, PeriodicPath, make_path
 from impenv.envs.replay import EpisodeReplay
 
 _PATH_CHUNK = 20000  # physics samples of the desired path computed at once and cached
-_MAX_SUBSTEPS = 10000  # physics steps per agent step (bounds the per-step arrays)
+_MAX_SUBSTEPS = 1000  # physics steps per agent step (bounds the per-step arrays)
 _SET_FORCE = pymunk.Body.force.fset  # direct property setter, skips pymunk's __setattr__ hook
 _OBS_MAX_VELOCITY = 5.0  # m/s, observation bound (observations are clipped to it)
 _OBS_MAX_FORCE = 500.0  # N, observation bound (observations are clipped to it)

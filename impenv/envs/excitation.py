@@ -31,6 +31,7 @@ import numpy as np
 from scipy import signal
 
 from impenv.envs.config import require_choice, require_nonnegative
+from impenv.envs.sensors import CHUNK, impulse_energy
 
 #: Defaults of the ``excitation`` keys (N, Hz, s).
 EXCITATION_DEFAULTS: dict[str, Any] = {
@@ -136,10 +137,8 @@ class Excitation:
         if cfg.kind == "noise":
             fs = 1.0 / self.dt
             self._sos = signal.butter(2, cfg.band, btype="bandpass", fs=fs, output="sos")
-            impulse = np.zeros(int(20 * fs / cfg.band[0]) + 64)
-            impulse[0] = 1.0
-            h = signal.sosfilt(self._sos, impulse)
-            self._gain = cfg.rms / float(np.sqrt(np.sum(h * h)))
+            energy = impulse_energy(self._sos, int(20 * fs / cfg.band[0]) + 64)
+            self._gain = cfg.rms / float(np.sqrt(energy))
             self._burn_in = int(5 * fs / cfg.band[0])
 
     def reset(self, rng: np.random.Generator) -> np.ndarray:
@@ -157,8 +156,10 @@ class Excitation:
             return self._window(self._multisine(np.zeros(1)), np.zeros(1))
         self.frequencies = np.empty((2, 0))
         self._zi = np.zeros((self._sos.shape[0], 2, 2))
-        if cfg.rms > 0.0:
-            self._filter(self._burn_in, rng)
+        left = self._burn_in if cfg.rms > 0.0 else 0
+        while left > 0:  # in chunks: bounded memory for a low band edge
+            self._filter(min(left, CHUNK), rng)
+            left -= CHUNK
         self._last = self._filter(1, rng)
         return self._window(self._last.copy(), np.zeros(1))
 

@@ -61,6 +61,24 @@ class ButterworthLowPass:
         return y
 
 
+CHUNK = 1 << 16  # samples processed at once by the long filter loops (bounds their memory)
+
+
+def impulse_energy(sos: np.ndarray, length: int) -> float:
+    """Sum of the squared first ``length`` samples of the impulse response of ``sos``,
+    computed in chunks of :data:`CHUNK` samples (bounded memory for slow filters)."""
+    impulse = np.zeros((min(length, CHUNK), 1))
+    impulse[0] = 1.0
+    h, zi = signal.sosfilt(sos, impulse, axis=0, zi=np.zeros((sos.shape[0], 2, 1)))
+    total = float(np.sum(h**2))
+    left = length - CHUNK
+    while left > 0:
+        h, zi = signal.sosfilt(sos, np.zeros((min(left, CHUNK), 1)), axis=0, zi=zi)
+        total += float(np.sum(h**2))
+        left -= CHUNK
+    return total
+
+
 class ActuatorRipple:
     """Band-limited actuator force ripple: white noise through a 2nd-order Butterworth.
 
@@ -74,17 +92,18 @@ class ActuatorRipple:
         self.axes = int(axes)
         self._filter = ButterworthLowPass(2, cutoff_hz, sample_rate_hz, channels=axes)
         # stationary output std for unit white input = sqrt(sum of squared impulse response)
-        impulse = np.zeros((int(20 * sample_rate_hz / cutoff_hz) + 64, 1))
-        impulse[0] = 1.0
-        h = signal.sosfilt(self._filter.sos, impulse, axis=0)
-        self._gain = self.std / float(np.sqrt(np.sum(h**2)))
+        energy = impulse_energy(self._filter.sos, int(20 * sample_rate_hz / cutoff_hz) + 64)
+        self._gain = self.std / float(np.sqrt(energy))
         self._burn_in = int(5 * sample_rate_hz / cutoff_hz)
 
     def reset(self, rng: np.random.Generator) -> None:
-        """Restart in the stationary regime (burn-in of five cutoff periods)."""
+        """Restart in the stationary regime (burn-in of five cutoff periods, in chunks)."""
         self._filter.reset(0.0)
         if self.std > 0.0:
-            self.sample(self._burn_in, rng)
+            left = self._burn_in
+            while left > 0:
+                self.sample(min(left, CHUNK), rng)
+                left -= CHUNK
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """Next ``n`` ripple samples (n, axes) in N."""
