@@ -51,7 +51,7 @@ class BatchedLocalSparseGP:
     """
 
     def __init__(self, template: Any, n: int, weight_lengthscale: float) -> None:
-        ev = template.models[0].row_evaluator()
+        ev = _row_evaluator(template)
         if ev is None or ev.k_hat is not None:
             raise ValueError("BatchedLocalSparseGP needs closed-form rows without k_hat")
         self.n = int(n)
@@ -256,17 +256,25 @@ def _fast_groups(est: IntentionEstimator) -> list | None:
     ):
         return None
     modelset = getattr(est, "_set", None)
-    groups = getattr(modelset, "groups", None)
+    groups = getattr(modelset, "groups", None) or getattr(est, "_groups", None)
     if not groups:
         return None
     for g in groups:
         sp = g.sparse
         if sp is None:
             return None
-        ev = sp.models[0].row_evaluator()
+        ev = _row_evaluator(sp)
         if ev is None or ev.k_hat is not None:
             return None
     return list(groups)
+
+
+def _row_evaluator(sp: Any) -> Any:
+    """The closed-form row evaluator of a LocalSparseGP's covariance model, or None."""
+    model = sp.models[0]
+    if hasattr(model, "row_evaluator"):
+        return model.row_evaluator()
+    return getattr(sp, "_fast", None)  # the sparse GP's own evaluator (earlier API)
 
 
 class BatchedHumanIntention(VectorWrapper):

@@ -1,0 +1,160 @@
+"""BatchedHumanIntention: every sub-env's features equal the single HumanIntention's."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import impenv  # noqa: F401
+from impenv.contracts import observation_layout
+from impenv.estimators.gp.estimator import IntentionEstimator
+from impenv.wrappers.batched import BatchedHumanIntention, BatchedLocalSparseGP, _fast_groups
+from impenv.wrappers.human_intention import HumanIntention
+
+ID = "impenv/AdmittanceHandle-v0"
+
+
+def _vec(n, max_steps, autoreset_mode="NextStep", **kw):
+    return gym.make_vec(
+        ID,
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        max_episode_steps=max_steps,
+        autoreset_mode=autoreset_mode,
+        **kw,
+    )
+
+
+def _compare(n, steps, max_steps, env_kw, wrap_kw, engine):
+    actions = np.random.default_rng(4).uniform(-1, 1, (steps, n, 2)).astype(np.float32)
+    venv = BatchedHumanIntention(_vec(n, max_steps, **env_kw), engine=engine, **wrap_kw)
+    obs, _ = venv.reset(seed=9)
+    vec = [obs]
+    for a in actions:
+        vec.append(venv.step(a)[0])
+    vec = np.array(vec)
+    for i in range(n):
+        env = HumanIntention(gym.make(ID, max_episode_steps=max_steps, **env_kw), **wrap_kw)
+        o, _ = env.reset(seed=9 + i)
+        single, pending = [o], False
+        for a in actions[:, i]:
+            if pending:
+                o, _ = env.reset()
+                pending = False
+            else:
+                o, _, _, tr, _ = env.step(a)
+                pending = tr
+            single.append(o)
+        single = np.array(single)
+        assert single.shape == vec[:, i].shape
+        np.testing.assert_allclose(vec[:, i], single, rtol=1e-5, atol=1e-7, err_msg=f"sub-env {i}")
+    return venv, vec
+
+
+@pytest.mark.parametrize(
+    ("human", "wrap_kw"),
+    [
+        ("impedance", {}),
+        ("two_link", {"mu_k": [[300.0, -120.0], [-120.0, 400.0]], "forgetting": 0.999}),
+        ("impedance", {"update": "first_repetition", "until_time": 0.15, "stride": 3}),
+    ],
+)
+def test_batched_engine_equals_single_wrapper(human, wrap_kw):
+    venv, vec = _compare(3, 50, 20, {"human": human}, wrap_kw, "batched")
+    assert venv.engine == "batched"
+    feats = vec[:, :, 6:]
+    assert np.abs(feats).max() > 0  # the estimates are not trivially zero
+    assert venv.observation_layout.names[-4:] == (
+        "intention_error",
+        "intention_std",
+        "force_prediction",
+        "force_prediction_std",
+    )
+    assert observation_layout(venv).size == venv.single_observation_space.shape[0] == 14
+
+
+def test_loop_engine_for_other_models_equals_single_wrapper():
+    venv, _ = _compare(2, 25, 12, {}, {"model": "naive"}, "auto")
+    assert venv.engine == "loop"
+    venv, _ = _compare(2, 25, 12, {}, {}, "loop")
+    assert venv.engine == "loop"
+
+
+def test_frozen_prefitted_estimator_is_copied_to_every_sub_env():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-0.05, 0.05, (200, 2))
+    v = rng.uniform(-0.1, 0.1, (200, 2))
+    u = -300.0 * x + rng.normal(0, 0.1, (200, 2))
+    est = IntentionEstimator().fit(x, v, None, u)
+    _compare(2, 15, 30, {}, {"update": "frozen", "estimator": est}, "batched")
+
+
+def test_same_step_final_obs_carry_the_final_features():
+    n, max_steps = 2, 6
+    venv = BatchedHumanIntention(_vec(n, max_steps, "SameStep"))
+    env = HumanIntention(gym.make(ID, max_episode_steps=max_steps))
+    venv.reset(seed=0)
+    env.reset(seed=1)
+    a = np.full((n, 2), -0.4, dtype=np.float32)
+    for _ in range(max_steps):
+        obs, _, _, tr, info = venv.step(a)
+        o1, *_ = env.step(a[1])
+    assert tr.all()
+    np.testing.assert_allclose(info["final_obs"][1], o1, rtol=1e-5, atol=1e-7)
+    o_reset, _ = env.reset()
+    np.testing.assert_allclose(obs[1], o_reset, rtol=1e-5, atol=1e-7)
+
+
+def test_batched_rows_equal_the_models_kernel():
+    """The batched closed form against the model's own covariance (generic kernel code)."""
+    est = IntentionEstimator()
+    group = _fast_groups(est)[0]
+    sp = group.sparse
+    bgp = BatchedLocalSparseGP(sp, 4, est.weight_lengthscale)
+    rng = np.random.default_rng(3)
+    Z = np.concatenate([rng.uniform(-0.1, 0.1, (6, 2)), rng.uniform(-0.2, 0.2, (6, 2))], 1)
+    models = rng.integers(0, sp.centres.shape[0], 6)
+    k, kzz, c = bgp._rows(models, Z)
+    model = sp.models[0]
+    for m in range(6):
+        U = sp.to_inputs(sp.inducing[models[m]])
+        z = sp.to_inputs(Z[m : m + 1])
+        np.testing.assert_allclose(k[m], model.cov(U, z)[:, 0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(kzz[m], model.diag(z)[0], rtol=1e-9)
+        np.testing.assert_allclose(c[m], model.cross_xd(U, z)[:, 0], rtol=1e-9, atol=1e-15)
+
+
+def test_batched_gp_update_equals_one_gp_per_copy():
+    """Copies updated together equal independent LocalSparseGPs updated one by one."""
+    est = IntentionEstimator()
+    sp = _fast_groups(est)[0].sparse
+    n = 3
+    bgp = BatchedLocalSparseGP(sp, n, est.weight_lengthscale)
+    singles = [IntentionEstimator() for _ in range(n)]
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        envs = np.flatnonzero(rng.random(n) < 0.7)
+        x = rng.uniform(-0.08, 0.08, (envs.size, 2))
+        v = rng.uniform(-0.1, 0.1, (envs.size, 2))
+        u = rng.normal(0, 2, (envs.size, 2))
+        bgp.update(envs, np.concatenate([x, v], 1), u)
+        for j, e in enumerate(envs):
+            singles[e].update(x[j], v[j], None, u[j])
+    xq = rng.uniform(-0.08, 0.08, (n, 2))
+    vq = rng.uniform(-0.1, 0.1, (n, 2))
+    fm, fv, dm, dv = bgp.predict(np.arange(n), np.concatenate([xq, vq], 1))
+    for e in range(n):
+        m1, v1 = singles[e].predict_force(xq[e : e + 1], vq[e : e + 1])
+        m2, v2 = singles[e].predict_desired(xq[e : e + 1], vq[e : e + 1])
+        np.testing.assert_allclose(fm[e], m1[0], rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(fv[e], v1[0], rtol=1e-8)
+        np.testing.assert_allclose(dm[e], m2[0], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(dv[e], v2[0], rtol=1e-8)
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="engine"):
+        BatchedHumanIntention(_vec(2, 10), engine="gpu")
+    with pytest.raises(ValueError, match="engine='batched'"):
+        BatchedHumanIntention(_vec(2, 10), engine="batched", model="naive")
+    with pytest.raises(ValueError, match="update"):
+        BatchedHumanIntention(_vec(2, 10), update="sometimes")
