@@ -1,8 +1,10 @@
 """Sweeps on Ray Tune with rliable statistics: the ``impenv-sweep`` command.
 
-``impenv-sweep CONFIG.yaml [--address ADDR] [--out DIR] [--max-concurrent N] [--dry-run]`` runs
-the grid (policy × env variant × seed) of a YAML sweep file as Ray Tune trials (one CPU each;
-``train.n_envs`` CPUs for a trained policy), then aggregates the evaluation metrics over seeds.
+``impenv-sweep CONFIG.yaml [--address ADDR] [--out DIR] [--max-concurrent N] [--policies NAME...]
+[--envs NAME...] [--timesteps N] [--dry-run]`` runs the grid (policy × env variant × seed) of a
+YAML sweep file as Ray Tune trials (one CPU each; ``train.n_envs`` CPUs for a policy trained on
+subprocess envs), then aggregates the evaluation metrics over seeds. ``--policies``, ``--envs``
+and ``--timesteps`` run a reduced version of the file (a subset of its grid, a smaller budget).
 The policies are the scripted controllers (zero-training trials) and every (algorithm ×
 training-wrapper) pair. Without ``--address`` a local Ray is started in-process (``num_cpus`` =
 ``--max-concurrent`` or the machine's cores) and shut down at the end; with it the sweep runs on
@@ -46,6 +48,7 @@ The YAML file (unknown keys and bad values exit 2 before Ray starts)::
       eval_episodes: 2
       checkpoint_freq: 50000
       max_episode_steps: null
+      vector: subproc                    # or batched (agents.vector; one CPU per trial)
     evaluation: {episodes: 3, seed: 100000, max_steps: null}
     statistics: {metrics: [human_effort, deviation], reps: 5000, confidence: 0.95, seed: 0}
 """
@@ -54,7 +57,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import inspect
 import json
 import math
 import os
@@ -62,7 +64,7 @@ import re
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -129,6 +131,7 @@ class TrainSpec:
     eval_episodes: int = 2
     checkpoint_freq: int = 50_000
     max_episode_steps: int | None = None
+    vector: str = "subproc"  # agents.train vector mode: "subproc" or "batched"
 
 
 @dataclass(frozen=True)
@@ -173,8 +176,9 @@ class SweepConfig:
         ]
 
     def cpus(self, policy: PolicySpec) -> int:
-        """CPUs one trial of ``policy`` reserves."""
-        return self.train.n_envs if policy.kind == "train" else 1
+        """CPUs one trial of ``policy`` reserves (subprocess training envs: one each)."""
+        subproc = policy.kind == "train" and self.train.vector == "subproc"
+        return self.train.n_envs if subproc else 1
 
     def to_json(self) -> dict:
         """Plain-JSON form (also the ``sweep`` part of every trial's Tune config)."""
@@ -318,6 +322,9 @@ def _train(value: Any) -> tuple[list[PolicySpec], TrainSpec]:
     normalize = d.get("normalize", True)
     if not isinstance(normalize, bool):
         raise SweepError(f"train.normalize must be true or false, got {normalize!r}")
+    vector = d.get("vector", TrainSpec.vector)
+    if vector not in ("subproc", "batched"):
+        raise SweepError(f"train.vector must be 'subproc' or 'batched', got {vector!r}")
     spec = TrainSpec(
         timesteps=_int(d.get("timesteps", TrainSpec.timesteps), "train.timesteps", 1),
         n_envs=_int(d.get("n_envs", TrainSpec.n_envs), "train.n_envs", 1),
@@ -333,6 +340,7 @@ def _train(value: Any) -> tuple[list[PolicySpec], TrainSpec]:
         max_episode_steps=_int(
             d.get("max_episode_steps"), "train.max_episode_steps", 1, optional=True
         ),
+        vector=vector,
     )
     policies = [
         PolicySpec(
@@ -428,11 +436,41 @@ def load_config(path: Path) -> SweepConfig:
     return parse_config(data, default_name=Path(path).stem)
 
 
-def check_buildable(cfg: SweepConfig) -> None:
-    """Build every (env variant × policy/wrapper) once, check metric names and SB3
-    hyperparameter names: what would make a trial fail is reported before Ray starts."""
+def restrict(
+    cfg: SweepConfig,
+    policies: Sequence[str] | None = None,
+    envs: Sequence[str] | None = None,
+    timesteps: int | None = None,
+) -> SweepConfig:
+    """``cfg`` reduced to the named policies (folder names, e.g. ``ppo-none``) and env
+    variants, with ``train.timesteps`` replaced; ``None`` keeps an axis whole."""
+    kept = cfg.policies
+    if policies is not None:
+        known = [p.key for p in cfg.policies]
+        unknown = sorted(set(policies) - set(known))
+        if unknown:
+            raise SweepError(f"--policies {unknown} not in the sweep; choose from {known}")
+        kept = tuple(p for p in cfg.policies if p.key in policies)
+    variants = cfg.env_variants
+    if envs is not None:
+        unknown = sorted(set(envs) - set(variants))
+        if unknown:
+            raise SweepError(f"--envs {unknown} not in the sweep; choose from {list(variants)}")
+        variants = {k: v for k, v in variants.items() if k in envs}
+    train = cfg.train
+    if timesteps is not None:
+        if timesteps < 1:
+            raise SweepError(f"--timesteps must be >= 1, got {timesteps}")
+        train = replace(train, timesteps=timesteps)
+    return replace(cfg, policies=kept, env_variants=variants, train=train)
+
+
+def check_buildable(cfg: SweepConfig, out: Path) -> None:
+    """Build every (env variant × policy) once, check metric names, and run
+    :func:`agents.train.validate` for every trained policy (which constructs its model): what
+    would make a trial fail is reported before Ray starts. Nothing is written."""
     from agents.evaluate import Episode
-    from agents.policies import apply_wrappers, build_policy
+    from agents.policies import build_policy
 
     try:
         gym.spec(cfg.env_id)
@@ -456,24 +494,23 @@ def check_buildable(cfg: SweepConfig) -> None:
         for p in cfg.policies:
             what = f"policy {p.key} on {where}"
             try:
-                env = gym.make(cfg.env_id, **kwargs)
                 if p.kind == "scripted":
+                    env = gym.make(cfg.env_id, **kwargs)
                     _, env = build_policy(p.policy, env, p.policy_kwargs, p.wrapper_kwargs)
+                    env.close()
                 else:
-                    env = apply_wrappers(env, _wrapper_list(p))
-                env.close()
+                    from agents.train import validate
+
+                    tr = cfg.train
+                    trial = Trial(p, variant, kwargs, cfg.seeds[0])
+                    validate(
+                        cfg.env_id, p.policy, tr.timesteps, out / trial.relpath, cfg.seeds[0],
+                        tr.n_envs, kwargs, _wrapper_list(p), tr.hyperparams.get(p.policy),
+                        tr.normalize, tr.eval_freq, tr.eval_episodes, tr.checkpoint_freq,
+                        tr.max_episode_steps, False, tr.vector,
+                    )  # fmt: skip
             except (ValueError, TypeError, KeyError, gym.error.Error) as exc:
                 raise SweepError(f"{what}: {_one_line(exc)}") from None
-    for algo, params in cfg.train.hyperparams.items():
-        import stable_baselines3 as sb3
-
-        cls = getattr(sb3, algo.upper())
-        allowed = set(inspect.signature(cls.__init__).parameters) - {"self", "policy", "env"}
-        unknown = sorted(set(params) - allowed)
-        if unknown:
-            raise SweepError(
-                f"train.hyperparams.{algo}: unknown SB3 {cls.__name__} key(s) {unknown}"
-            )
 
 
 def _one_line(exc: BaseException) -> str:
@@ -509,7 +546,7 @@ def execute_trial(payload: Mapping[str, Any]) -> dict[str, Any]:
         from agents.train import train
 
         tr = TrainSpec(**sweep["train"])
-        train(
+        model_dir = train(
             sweep["env_id"],
             policy.policy,
             tr.timesteps,
@@ -525,8 +562,9 @@ def execute_trial(payload: Mapping[str, Any]) -> dict[str, Any]:
             checkpoint_freq=tr.checkpoint_freq,
             max_episode_steps=tr.max_episode_steps,
             progress_bar=False,
+            vector=tr.vector,
         )
-        policy_spec, policy_kwargs, wrapper_kwargs = f"sb3:{out}", None, None
+        policy_spec, policy_kwargs, wrapper_kwargs = f"sb3:{model_dir}", None, None
     else:
         policy_spec = policy.policy
         policy_kwargs, wrapper_kwargs = policy.policy_kwargs, policy.wrapper_kwargs
@@ -797,13 +835,13 @@ def _fmt_ci(ci: Sequence[float | None], scale: float) -> str:
 
 
 def markdown_table(summary: Sequence[Mapping[str, Any]], cfg: SweepConfig) -> str:
-    """The summary as a Markdown table: IQM and mean with their bootstrap intervals per metric
-    (t intervals of the mean are in the CSV and JSON)."""
+    """The summary as a Markdown table: per metric the IQM and the mean with their stratified
+    bootstrap intervals ``[low, high]``, and the mean's Student-t interval ``t[low, high]``."""
     pct = f"{cfg.statistics.confidence * 100:g} %"
     head = ["policy", "wrapper", "env", "seeds"]
     for m in cfg.statistics.metrics:
         label, unit, _ = _label_unit(m)
-        head += [f"{label} IQM ({unit}) [{pct} CI]", f"{label} mean ({unit}) [{pct} CI]"]
+        head += [f"{label} IQM ({unit}) [{pct} CI]", f"{label} mean ({unit}) [{pct} CI] t[CI]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for g in summary:
         cells = [g["policy"], g["wrapper"], g["env"], str(len(g["seeds"]))]
@@ -814,7 +852,8 @@ def markdown_table(summary: Sequence[Mapping[str, Any]], cfg: SweepConfig) -> st
                 continue
             cells += [
                 f"{_fmt(s['iqm'], scale)} {_fmt_ci(s['iqm_ci'], scale)}",
-                f"{_fmt(s['mean'], scale)} {_fmt_ci(s['mean_ci'], scale)}",
+                f"{_fmt(s['mean'], scale)} {_fmt_ci(s['mean_ci'], scale)} "
+                f"t{_fmt_ci(s['mean_t_ci'], scale)}",
             ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -904,6 +943,20 @@ def build_parser() -> argparse.ArgumentParser:
         "many CPUs)",
     )
     p.add_argument(
+        "--policies",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="run only these policies (folder names: passive, intention, ppo-none, "
+        "ppo-intention, ...); default: all",
+    )
+    p.add_argument(
+        "--envs", nargs="+", default=None, metavar="NAME", help="run only these env variants"
+    )
+    p.add_argument(
+        "--timesteps", type=int, default=None, help="override train.timesteps (reduced budgets)"
+    )
+    p.add_argument(
         "--dry-run", action="store_true", help="validate and list the trials; start nothing"
     )
     return p
@@ -924,8 +977,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.max_concurrent is not None and args.max_concurrent < 1:
             raise SweepError(f"--max-concurrent must be >= 1, got {args.max_concurrent}")
-        cfg = load_config(args.config)
-        check_buildable(cfg)
+        cfg = restrict(load_config(args.config), args.policies, args.envs, args.timesteps)
+        out = args.out if args.out is not None else Path("runs/sweep") / cfg.name
+        check_buildable(cfg, out)
         trials = cfg.trials()
         cpus_needed = max(cfg.cpus(p) for p in cfg.policies)
         if args.address is None and args.max_concurrent is not None:
@@ -934,7 +988,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f"a trial needs {cpus_needed} CPUs (train.n_envs) but local Ray gets "
                     f"--max-concurrent {args.max_concurrent}"
                 )
-        out = args.out if args.out is not None else Path("runs/sweep") / cfg.name
         if not args.dry_run:
             _check_out(out)
     except SweepError as exc:
