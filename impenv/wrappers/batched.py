@@ -312,20 +312,24 @@ class BatchedHumanIntention(VectorWrapper):
         if not isinstance(env.single_observation_space, spaces.Box):
             raise ValueError("BatchedHumanIntention needs a Box single observation space")
         N = env.num_envs
+
         # the single wrapper validates every argument and defines the features
-        proto = HumanIntention(
-            _SingleSpaces(env),
-            model=model,
-            update=update,
-            stride=stride,
-            estimator=estimator,
-            reset_estimator=reset_estimator,
-            until_phase=until_phase,
-            until_time=until_time,
-            max_offset=max_offset,
-            max_force=max_force,
-            **estimator_kwargs,
-        )
+        def single(est: IntentionEstimator | None) -> HumanIntention:
+            return HumanIntention(
+                _SingleSpaces(env),
+                model=model,
+                update=update,
+                stride=stride,
+                estimator=est,
+                reset_estimator=reset_estimator,
+                until_phase=until_phase,
+                until_time=until_time,
+                max_offset=max_offset,
+                max_force=max_force,
+                **estimator_kwargs,
+            )
+
+        proto = single(estimator)
         self.single_observation_space = proto.observation_space
         self.observation_space = batch_space(self.single_observation_space, N)
         self.observation_layout = proto.observation_layout
@@ -354,7 +358,11 @@ class BatchedHumanIntention(VectorWrapper):
                 for (_, bgp), g in zip(self._gps, groups, strict=True):
                     bgp.load(g.sparse)
         else:
-            self._single = [proto] + [copy.deepcopy(proto) for _ in range(N - 1)]
+            # fresh estimators (a given, pre-fitted one is copied)
+            self._single = [proto] + [
+                single(None if estimator is None else copy.deepcopy(estimator))
+                for _ in range(N - 1)
+            ]
         self._count = np.zeros(N, dtype=np.int64)
         self._features = np.zeros((N, 4 * self.dim), dtype=np.float32)
         self._autoreset = np.zeros(N, dtype=bool)
