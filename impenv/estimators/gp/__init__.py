@@ -16,11 +16,12 @@ Physical Interaction" (sections III–V), with the errata of ``shared/papers/NOT
 
 from impenv.estimators.gp.estimator import AxisParameters, IntentionEstimator
 from impenv.estimators.gp.impedance import ImpedanceModel
-from impenv.estimators.gp.kernels import GPInputs, SquaredExponential
+from impenv.estimators.gp.inputs import GPInputs, ThetaPath, theta_path
+from impenv.estimators.gp.kernels import SquaredExponential
 from impenv.estimators.gp.learning import fit_impedance_hyperparameters
 from impenv.estimators.gp.metrics import msll, smse
 from impenv.estimators.gp.naive import NaiveModel
-from impenv.estimators.gp.regression import ExactGP, cholesky_jitter
+from impenv.estimators.gp.regression import ExactGP
 from impenv.estimators.gp.sparse import LocalSparseGP, make_local_grid
 
 __all__ = [
@@ -32,9 +33,10 @@ __all__ = [
     "LocalSparseGP",
     "NaiveModel",
     "SquaredExponential",
-    "cholesky_jitter",
+    "ThetaPath",
     "fit_impedance_hyperparameters",
     "make_local_grid",
     "msll",
     "smse",
+    "theta_path",
 ]

@@ -24,15 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from impenv.estimators.gp.kernels import (
-    THETA_MODES,
-    GPInputs,
-    Kernel,
-    SquaredExponential,
-    ThetaPath,
-    theta_dim,
-    theta_path,
-)
+from impenv.estimators.gp.inputs import THETA_MODES, GPInputs, ThetaPath, theta_dim, theta_path
+from impenv.estimators.gp.kernels import Kernel, SquaredExponential
 
 
 def default_xd_kernel(theta: str, dim: int) -> SquaredExponential:
@@ -287,7 +280,91 @@ class ImpedanceModel:
             return S.xdot[:, self.axis].copy()
         return np.zeros(S.n)
 
+    def row_evaluator(self) -> StateImpedanceRows | None:
+        """Closed-form rows for the sparse GP's hot path, or None where they do not apply.
+
+        They apply to the paper's local sparse configuration: θ = [x, ẋ] with acceleration and
+        jerk zeroed, deterministic impedance (no σ_m², k_d, k_k), the equilibrium prior and an
+        SE ``k_xd`` of exactly this class (a subclass may change the formula)."""
+        ok = (
+            self.theta == "state"
+            and self.zero_higher
+            and self.sigma_m2 == 0.0
+            and self.k_d is None
+            and self.k_k is None
+            and self.xd_prior == "equilibrium"
+            and type(self.k_xd) is SquaredExponential
+        )
+        return StateImpedanceRows(self) if ok else None
+
     def prior_var_xd_dot(self, S: GPInputs) -> np.ndarray:
         """Prior variance of d/dt x_d(theta(S)) (m,) in (m/s)^2: d^2k/dt dt' at theta = theta'."""
         P = self.path(S, ddtheta=False)
         return self.k_xd.time_derivatives(P, P, [(1, 1)], diagonal=True)[(1, 1)]
+
+
+class StateImpedanceRows:
+    """Closed-form rows of the state-θ impedance kernel for one sample against many inputs.
+
+    For θ = [x, ẋ] with θ̇ = [ẋ, 0], θ̈ = 0 (``zero_higher``), deterministic impedance and the SE
+    ``k_xd = σ² exp(−Σ w (θ − θ')²)``: with r = θ − θ', a = θ̇, b = θ̇',
+    α = −2 Σ a w r, α' = 2 Σ b w r, β = −2 Σ a w a, β' = −2 Σ b w b, γ = 2 Σ a w b, every
+    ``∂^{i+j} k_xd / ∂t^i ∂t'^j`` is ``k_xd · P_ij`` (P_10 = α, P_20 = α² + β, P_11 = αα' + γ,
+    P_21 = α²α' + 2αγ + βα', P_22 = α²α'² + α²β' + βα'² + 4αα'γ + 2γ² + ββ', and the mirrored
+    terms), and ``k_imp = Σ μ_i μ_j k_xd P_ij``, ``Cov[u, x_d'] = Σ μ_i k_xd P_i0`` (μ_0 = μ_k,
+    μ_1 = μ_d, μ_2 = μ_m). ``k_hat`` (if any) is added through the model's own kernel.
+    Obtained from :meth:`ImpedanceModel.row_evaluator`, which offers it only where it holds.
+    """
+
+    def __init__(self, model: ImpedanceModel) -> None:
+        self.dim = int(model.dim)
+        self.mu = (float(model.mu_k), float(model.mu_d), float(model.mu_m))
+        self.var = float(model.k_xd.variance)
+        w = model.k_xd.weights(2 * self.dim)
+        self.w = w
+        self.k_hat = model.k_hat
+
+    def beta(self, U: np.ndarray) -> np.ndarray:
+        """β = −2 Σ ẋ_U w ẋ_U of input rows ``U`` (depends on U only; precomputable)."""
+        D = self.dim
+        a = U[..., D : 2 * D]
+        return -2.0 * ((a * a) @ self.w[:D])
+
+    def rows(
+        self, U: np.ndarray, z1: np.ndarray, be: np.ndarray | None = None
+    ) -> tuple[np.ndarray, float, np.ndarray]:
+        """``(cov(U, z), cov(z, z), cross_xd(U, z))`` for rows ``U`` (n, ≥2D) and one ``z1``.
+
+        ``be``: :meth:`beta` of ``U`` if precomputed."""
+        D = self.dim
+        w = self.w
+        wp = w[:D]
+        r = U[:, : 2 * D] - z1[: 2 * D]
+        f = self.var * np.exp(-(r * r) @ w)
+        a = U[:, D : 2 * D]  # θ̇ of U = [ẋ, 0]: only the position block of w, r enters
+        b = z1[D : 2 * D]
+        rp = r[:, :D] * wp
+        al = -2.0 * (a * rp).sum(1)
+        alp = 2.0 * (rp @ b)
+        be = self.beta(U) if be is None else be
+        bep = -2.0 * float((b * b) @ wp)
+        ga = 2.0 * (a @ (wp * b))
+        mk, md, mm = self.mu
+        # Σ_ij μ_i μ_j P_ij factorises as A·B' + γ·(md² + 2 md mm (α + α') + mm² (4αα' + 2γ))
+        # with A = Σ_i μ_i P_i0 (the x_d cross term) and B' = Σ_j μ_j P_0j.
+        cross = mk + md * al + mm * (al * al + be)
+        other = mk + md * alp + mm * (alp * alp + bep)
+        k = cross * other + ga * (
+            md * md + mm * (2.0 * md * (al + alp) + mm * (4.0 * al * alp + 2.0 * ga))
+        )
+        bw = 2.0 * float((b * b) @ wp)  # γ at coincident points; α = α' = 0 there
+        kzz = self.var * (
+            mk * mk + md * md * bw + mm * mk * (-2.0 * bw) + mm * mm * (bw * bw + 2.0 * bw * bw)
+        )
+        k = f * k
+        if self.k_hat is not None:
+            xi_u = U[:, : 2 * D]
+            xi_z = z1[None, : 2 * D]
+            k = k + self.k_hat(xi_u, xi_z)[:, 0]
+            kzz += float(self.k_hat.diag(xi_z)[0])
+        return k, kzz, f * cross

@@ -40,9 +40,9 @@ import numpy as np
 from scipy.linalg import cho_solve
 from scipy.optimize import minimize
 
+from impenv.estimators._linalg import cholesky_jitter
 from impenv.estimators.gp.impedance import ImpedanceModel
-from impenv.estimators.gp.kernels import GPInputs
-from impenv.estimators.gp.regression import cholesky_jitter
+from impenv.estimators.gp.inputs import GPInputs
 
 IMPEDANCE_PARAMS = ("mu_m", "mu_d", "mu_k", "xd_variance", "xd_length_scale", "noise_variance")
 # Default hyperprior of ``IntentionEstimator.fit(optimize=True)`` (MAP-II): log-normal, centred

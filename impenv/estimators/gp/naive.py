@@ -15,7 +15,8 @@ import copy
 
 import numpy as np
 
-from impenv.estimators.gp.kernels import GPInputs, Kernel, SquaredExponential
+from impenv.estimators.gp.inputs import GPInputs
+from impenv.estimators.gp.kernels import Kernel, SquaredExponential
 from impenv.estimators.gp.learning import (
     OptimizationResult,
     log_marginal_likelihood,
@@ -73,6 +74,10 @@ class NaiveModel:
     def mean(self, A: GPInputs) -> np.ndarray:
         """Zero prior mean (n,)."""
         return np.zeros(A.n)
+
+    def row_evaluator(self) -> None:
+        """No closed-form rows: the sparse GP uses ``cov``/``diag``."""
+        return None
 
     @property
     def theta(self) -> np.ndarray:

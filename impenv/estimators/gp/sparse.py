@@ -36,11 +36,11 @@ Covariance models follow the core API (``ImpedanceModel``, ``NaiveModel``; one o
 returns (by default :class:`GPInputs` built from the columns ``z = [x, ẋ(, ẍ)]``). Internally
 everything is kept as rows of ``z``.
 
-Hot path: for ``ImpedanceModel(theta="state", zero_higher=True)`` with deterministic impedance
-(the paper's local sparse configuration) the kernel row, the prior variance and the x_d
-cross-covariance of one sample against all used inducing inputs come from one closed-form
-evaluation of the SE time derivatives (:class:`StateImpedanceRows`, checked against the model's
-``cov``/``diag``/``cross_xd`` in the tests); other models use their own methods.
+Hot path: a model may offer a closed-form evaluator of one sample's kernel row, prior variance
+and x_d cross-covariance against all used inducing inputs (``model.row_evaluator()``, a
+:class:`RowEvaluator`; the impedance model does for its paper configuration, θ = [x, ẋ] with
+acceleration zeroed and deterministic impedance); models that return None use their own
+``cov``/``diag``/``cross_xd``.
 """
 
 from __future__ import annotations
@@ -50,17 +50,16 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
-import scipy.linalg
 
-from impenv.estimators.gp.kernels import GPInputs, SquaredExponential
+from impenv.estimators._linalg import jittered_inverse
+from impenv.estimators.gp.inputs import GPInputs
 
 __all__ = [
     "CovarianceModel",
     "LocalGrid",
     "LocalSparseGP",
-    "StateImpedanceRows",
+    "RowEvaluator",
     "columns_to_inputs",
-    "jittered_inverse",
     "make_local_grid",
 ]
 
@@ -92,24 +91,30 @@ class CovarianceModel(Protocol):
         """Prior mean of ``x_d(star)`` (n*,) (m)."""
         ...
 
+    def row_evaluator(self) -> RowEvaluator | None:
+        """The model's closed-form evaluator of one sample's rows, or None (generic path)."""
+        ...
 
-def jittered_inverse(K: np.ndarray, jitter: float = 1e-10, max_tries: int = 8) -> np.ndarray:
-    """Inverse of a symmetric PSD matrix by Cholesky, adding ``jitter · mean(diag)`` ×10 per retry.
 
-    Never raises on ill-conditioning: after ``max_tries`` it falls back to the pseudo-inverse.
+class RowEvaluator(Protocol):
+    """Closed-form rows of a model for one sample against many inputs ``z = [x, ẋ]`` rows.
+
+    Offered by the model itself (``row_evaluator()``), so a change of the model's kernel is a
+    change of its evaluator; the evaluator assumes zero prior force mean and the prior mean
+    x_d = x (the equilibrium prior), as the models that offer one guarantee.
     """
-    K = 0.5 * (K + K.T)
-    scale = max(float(np.mean(np.diag(K))), 1e-300)
-    eye = np.eye(K.shape[0])
-    eps = 0.0
-    for i in range(max_tries):
-        try:
-            c, low = scipy.linalg.cho_factor(K + eps * eye, lower=True, check_finite=False)
-            inv = scipy.linalg.cho_solve((c, low), eye, check_finite=False)
-            return 0.5 * (inv + inv.T)
-        except np.linalg.LinAlgError:
-            eps = jitter * scale * 10.0**i
-    return np.linalg.pinv(K, hermitian=True)
+
+    var: float  # prior variance of x_d (m²)
+
+    def beta(self, U: np.ndarray) -> np.ndarray:
+        """A per-input quantity of rows ``U`` that :meth:`rows` may reuse (precomputable)."""
+        ...
+
+    def rows(
+        self, U: np.ndarray, z1: np.ndarray, be: np.ndarray | None = None
+    ) -> tuple[np.ndarray, float, np.ndarray]:
+        """``(cov(U, z), cov(z, z), cross_xd(U, z))`` for rows ``U`` and one sample ``z1``."""
+        ...
 
 
 class columns_to_inputs:
@@ -122,86 +127,6 @@ class columns_to_inputs:
         d = self.dim
         xdd = z[:, 2 * d : 3 * d] if z.shape[1] >= 3 * d else None
         return GPInputs(z[:, :d], z[:, d : 2 * d], xdd)
-
-
-class StateImpedanceRows:
-    """Closed-form rows of the state-θ impedance kernel for one sample against many inputs.
-
-    For θ = [x, ẋ] with θ̇ = [ẋ, 0], θ̈ = 0 (``zero_higher``), deterministic impedance and the SE
-    ``k_xd = σ² exp(−Σ w (θ − θ')²)``: with r = θ − θ', a = θ̇, b = θ̇',
-    α = −2 Σ a w r, α' = 2 Σ b w r, β = −2 Σ a w a, β' = −2 Σ b w b, γ = 2 Σ a w b, every
-    ``∂^{i+j} k_xd / ∂t^i ∂t'^j`` is ``k_xd · P_ij`` (P_10 = α, P_20 = α² + β, P_11 = αα' + γ,
-    P_21 = α²α' + 2αγ + βα', P_22 = α²α'² + α²β' + βα'² + 4αα'γ + 2γ² + ββ', and the mirrored
-    terms), and ``k_imp = Σ μ_i μ_j k_xd P_ij``, ``Cov[u, x_d'] = Σ μ_i k_xd P_i0`` (μ_0 = μ_k,
-    μ_1 = μ_d, μ_2 = μ_m). ``k_hat`` (if any) is added through the model's own kernel.
-    """
-
-    def __init__(self, model: Any) -> None:
-        self.dim = int(model.dim)
-        self.mu = (float(model.mu_k), float(model.mu_d), float(model.mu_m))
-        self.var = float(model.k_xd.variance)
-        w = model.k_xd.weights(2 * self.dim)
-        self.w = w
-        self.k_hat = model.k_hat
-
-    @classmethod
-    def supports(cls, model: Any) -> bool:
-        """True for ``ImpedanceModel(theta="state", zero_higher=True)``, deterministic, eq. 18."""
-        return (
-            isinstance(getattr(model, "theta", None), str)
-            and model.theta == "state"
-            and bool(getattr(model, "zero_higher", False))
-            and getattr(model, "sigma_m2", 1.0) == 0.0
-            and getattr(model, "k_d", 1) is None
-            and getattr(model, "k_k", 1) is None
-            and getattr(model, "xd_prior", None) == "equilibrium"
-            and isinstance(getattr(model, "k_xd", None), SquaredExponential)
-        )
-
-    def beta(self, U: np.ndarray) -> np.ndarray:
-        """β = −2 Σ ẋ_U w ẋ_U of input rows ``U`` (depends on U only; precomputable)."""
-        D = self.dim
-        a = U[..., D : 2 * D]
-        return -2.0 * ((a * a) @ self.w[:D])
-
-    def rows(
-        self, U: np.ndarray, z1: np.ndarray, be: np.ndarray | None = None
-    ) -> tuple[np.ndarray, float, np.ndarray]:
-        """``(cov(U, z), cov(z, z), cross_xd(U, z))`` for rows ``U`` (n, ≥2D) and one ``z1``.
-
-        ``be``: :meth:`beta` of ``U`` if precomputed."""
-        D = self.dim
-        w = self.w
-        wp = w[:D]
-        r = U[:, : 2 * D] - z1[: 2 * D]
-        f = self.var * np.exp(-(r * r) @ w)
-        a = U[:, D : 2 * D]  # θ̇ of U = [ẋ, 0]: only the position block of w, r enters
-        b = z1[D : 2 * D]
-        rp = r[:, :D] * wp
-        al = -2.0 * (a * rp).sum(1)
-        alp = 2.0 * (rp @ b)
-        be = self.beta(U) if be is None else be
-        bep = -2.0 * float((b * b) @ wp)
-        ga = 2.0 * (a @ (wp * b))
-        mk, md, mm = self.mu
-        # Σ_ij μ_i μ_j P_ij factorises as A·B' + γ·(md² + 2 md mm (α + α') + mm² (4αα' + 2γ))
-        # with A = Σ_i μ_i P_i0 (the x_d cross term) and B' = Σ_j μ_j P_0j.
-        cross = mk + md * al + mm * (al * al + be)
-        other = mk + md * alp + mm * (alp * alp + bep)
-        k = cross * other + ga * (
-            md * md + mm * (2.0 * md * (al + alp) + mm * (4.0 * al * alp + 2.0 * ga))
-        )
-        bw = 2.0 * float((b * b) @ wp)  # γ at coincident points; α = α' = 0 there
-        kzz = self.var * (
-            mk * mk + md * md * bw + mm * mk * (-2.0 * bw) + mm * mm * (bw * bw + 2.0 * bw * bw)
-        )
-        k = f * k
-        if self.k_hat is not None:
-            xi_u = U[:, : 2 * D]
-            xi_z = z1[None, : 2 * D]
-            k = k + self.k_hat(xi_u, xi_z)[:, 0]
-            kzz += float(self.k_hat.diag(xi_z)[0])
-        return k, kzz, f * cross
 
 
 @dataclass(frozen=True)
@@ -308,7 +233,7 @@ class LocalSparseGP:
         self.inducing = np.asarray(inducing, dtype=float)
         if self.inducing.ndim != 3 or self.inducing.shape[0] != self.centres.shape[0]:
             raise ValueError("inducing must have shape (L, B, D) with L = len(centres)")
-        L, B, _ = self.inducing.shape
+        L = self.inducing.shape[0]
         p = self.centres.shape[1]
         self.to_inputs = columns_to_inputs(p) if to_inputs is None else to_inputs
         self.weight_columns = np.arange(p) if weight_columns is None else np.asarray(weight_columns)
@@ -322,27 +247,55 @@ class LocalSparseGP:
         self.n_outputs = len(self.models)
         cov_model = self.models[0]
         # the closed-form rows assume the column layout z = [x, ẋ] of columns_to_inputs
-        fast_ok = isinstance(self.to_inputs, columns_to_inputs) and StateImpedanceRows.supports(
-            cov_model
+        self._fast = (
+            cov_model.row_evaluator() if isinstance(self.to_inputs, columns_to_inputs) else None
         )
-        self._fast = StateImpedanceRows(cov_model) if fast_ok else None
         self._has_xd = hasattr(cov_model, "cross_xd")
         # equilibrium-prior shortcuts of the fast path: E[u] = 0, E[x_d] = x_axis
         self._axes = [int(m.axis) for m in self.models] if self._fast is not None else None
-        self._kuu = np.empty((L, B, B))
-        # Q = K_UU⁻¹ and C stacked per model so that one product gives both Q k and C k
-        self._qc = np.zeros((L, 2 * B, B))
-        self._q = self._qc[:, :B]
-        self.C = self._qc[:, B:]
-        for l_ in range(L):
-            Ul = self.to_inputs(self.inducing[l_])
-            kuu = cov_model.cov(Ul, Ul)
-            self._kuu[l_] = 0.5 * (kuu + kuu.T)
-            self._q[l_] = jittered_inverse(self._kuu[l_], jitter)
-        self._be = self._fast.beta(self.inducing) if self._fast is not None else None
+        self.jitter = float(jitter)
+        self._prior_matrices()
         self.n_updates = np.zeros(L, dtype=np.int64)
         self._cache: tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.reset()
+
+    def _prior_matrices(self) -> None:
+        """K_UU and Q = K_UU⁻¹ per local model (derived from the models: not pickled)."""
+        L, B = self.inducing.shape[:2]
+        self._kuu = np.empty((L, B, B))
+        # Q = K_UU⁻¹ and C stacked per model so that one product gives both Q k and C k
+        self._qc = np.zeros((L, 2 * B, B))
+        for l_ in range(L):
+            Ul = self.to_inputs(self.inducing[l_])
+            kuu = self.models[0].cov(Ul, Ul)
+            self._kuu[l_] = 0.5 * (kuu + kuu.T)
+            self._qc[l_, :B] = jittered_inverse(self._kuu[l_], self.jitter)
+        self._be = self._fast.beta(self.inducing) if self._fast is not None else None
+
+    @property
+    def _q(self) -> np.ndarray:
+        """Q = K_UU⁻¹ per local model (L, B, B), a view into the stacked ``[Q; C]``."""
+        return self._qc[:, : self.inducing.shape[1]]
+
+    @property
+    def C(self) -> np.ndarray:
+        """C = Q − QΣQ per local model (L, B, B), a view into the stacked ``[Q; C]``."""
+        return self._qc[:, self.inducing.shape[1] :]
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle the data-dependent state only: α, and C of the models that were updated."""
+        state = self.__dict__.copy()
+        for key in ("_kuu", "_qc", "_be"):
+            del state[key]
+        used = np.flatnonzero(np.any(self.C != 0.0, axis=(1, 2)))
+        state["_c_used"] = (used, self.C[used].copy())
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        used, c_used = state.pop("_c_used")
+        self.__dict__.update(state)
+        self._prior_matrices()  # deterministic: the same K_UU and Q as before pickling
+        self.C[used] = c_used
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:

@@ -183,17 +183,17 @@ def test_exact_window_keeps_the_most_recent_max_points_samples(episode, max_poin
     for i in range(n):
         assert est.update(X[i], V[i], A[i], U[i])
     assert est.n_samples == n
-    assert est._Z.shape == (max_points, 4) and est._U.shape == (max_points, 2)
-    np.testing.assert_array_equal(est._Z, np.hstack([X, V])[n - max_points : n])
-    np.testing.assert_array_equal(est._U, U[n - max_points : n])
+    assert est._set.Z.shape == (max_points, 4) and est._set.U.shape == (max_points, 2)
+    np.testing.assert_array_equal(est._set.Z, np.hstack([X, V])[n - max_points : n])
+    np.testing.assert_array_equal(est._set.U, U[n - max_points : n])
     batch = IntentionEstimator(sparse=False, max_points=max_points).fit(X[:n], V[:n], A[:n], U[:n])
-    np.testing.assert_array_equal(batch._Z, est._Z)  # online window == batch window
+    np.testing.assert_array_equal(batch._set.Z, est._set.Z)  # online window == batch window
     mean, _ = est.predict_force(X[:3], V[:3])
     np.testing.assert_allclose(mean, batch.predict_force(X[:3], V[:3])[0], rtol=1e-12)
 
 
 def test_failed_hyperparameter_fit_is_counted(episode, monkeypatch):
-    import impenv.estimators.gp.estimator as module
+    import impenv.estimators.gp.stream as module
 
     t, X, V, A, U, _ = episode
     sl = slice(0, len(t) // 3, 40)
@@ -220,9 +220,9 @@ def test_failed_hyperparameter_fit_is_counted(episode, monkeypatch):
 def test_per_axis_priors_build_separate_models_and_learning_runs(episode):
     t, X, V, A, U, xd = episode
     est = IntentionEstimator(mu_k=[100.0, 200.0])
-    assert len(est._groups) == 2
+    assert len(est._set.groups) == 2
     shared = IntentionEstimator()
-    assert len(shared._groups) == 1
+    assert len(shared._set.groups) == 1
     sl = slice(0, len(t) // 3, 20)
     learned = IntentionEstimator(mu_m=2.0, mu_d=20.0, mu_k=250.0, n_restarts=0, optimize_points=150)
     learned.fit(X[sl], V[sl], A[sl], U[sl], optimize=True)

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from impenv.estimators.gp.impedance import ImpedanceModel
-from impenv.estimators.gp.kernels import GPInputs, SquaredExponential, theta_path
+from impenv.estimators.gp.inputs import GPInputs, theta_path
+from impenv.estimators.gp.kernels import SquaredExponential
 from impenv.estimators.gp.learning import (
     IMPEDANCE_PARAMS,
     fit_impedance_hyperparameters,

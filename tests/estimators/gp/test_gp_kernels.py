@@ -3,16 +3,14 @@
 import numpy as np
 import pytest
 
+from impenv.estimators.gp.inputs import GPInputs, ThetaPath, theta_path
 from impenv.estimators.gp.kernels import (
     ALL_ORDERS,
     ConstantKernel,
-    GPInputs,
     SquaredExponential,
-    ThetaPath,
     WhiteKernel,
     paper_to_standard_length_scale,
     standard_to_paper_length_scale,
-    theta_path,
 )
 
 RTOL = 1e-5

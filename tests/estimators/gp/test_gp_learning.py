@@ -9,7 +9,8 @@ from simulated_human import simulate_human
 
 from impenv.estimators.gp.estimator import IntentionEstimator
 from impenv.estimators.gp.impedance import ImpedanceModel
-from impenv.estimators.gp.kernels import GPInputs, SquaredExponential
+from impenv.estimators.gp.inputs import GPInputs
+from impenv.estimators.gp.kernels import SquaredExponential
 from impenv.estimators.gp.learning import (
     DEFAULT_LOG_BOUNDS,
     fit_impedance_hyperparameters,

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from impenv.estimators.gp.kernels import GPInputs, SquaredExponential
+from impenv.estimators.gp.inputs import GPInputs
+from impenv.estimators.gp.kernels import SquaredExponential
 from impenv.estimators.gp.naive import NaiveModel
 
 

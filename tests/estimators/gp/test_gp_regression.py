@@ -5,9 +5,11 @@ import pytest
 from scipy.stats import multivariate_normal
 
 from impenv.estimators.gp.impedance import ImpedanceModel
-from impenv.estimators.gp.kernels import GPInputs, SquaredExponential, theta_path
+from impenv.estimators.gp.inputs import GPInputs, theta_path
+from impenv.estimators.gp.kernels import SquaredExponential
 from impenv.estimators.gp.naive import NaiveModel
-from impenv.estimators.gp.regression import ExactGP, cholesky_jitter
+from impenv.estimators._linalg import cholesky_jitter
+from impenv.estimators.gp.regression import ExactGP
 
 
 def rff(k: SquaredExponential, p: int, n_feat: int, rng: np.random.Generator):

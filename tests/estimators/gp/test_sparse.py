@@ -7,11 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from impenv.estimators.gp.sparse import (
-    LocalSparseGP,
-    jittered_inverse,
-    make_local_grid,
-)
+from impenv.estimators._linalg import jittered_inverse
+from impenv.estimators.gp.sparse import LocalSparseGP, make_local_grid
 
 
 class LatentSE:
@@ -46,6 +43,9 @@ class LatentSE:
 
     def prior_mean_xd(self, star):
         return star[:, 0].copy()
+
+    def row_evaluator(self):
+        return None
 
 
 def exact(model, X, y, Xs, noise):
@@ -199,9 +199,9 @@ def test_update_is_fast():
 
 # ---------------------------------------------------------------- with the package's models
 from impenv.estimators.gp.impedance import ImpedanceModel  # noqa: E402
-from impenv.estimators.gp.kernels import GPInputs, SquaredExponential  # noqa: E402
+from impenv.estimators.gp.inputs import GPInputs  # noqa: E402
+from impenv.estimators.gp.kernels import SquaredExponential  # noqa: E402
 from impenv.estimators.gp.regression import ExactGP  # noqa: E402
-from impenv.estimators.gp.sparse import StateImpedanceRows  # noqa: E402
 
 
 def state_inputs(z):
@@ -218,10 +218,11 @@ def test_fast_rows_match_impedance_model(mu_m, k_hat):
     model = ImpedanceModel(
         theta="state", zero_higher=True, mu_m=mu_m, mu_d=12.0, mu_k=250.0, k_hat=k_hat
     )
-    assert StateImpedanceRows.supports(model)
+    fast = model.row_evaluator()
+    assert fast is not None
     rng = np.random.default_rng(3)
     U, z = random_states(rng, 40), random_states(rng, 1)
-    k, kzz, c = StateImpedanceRows(model).rows(U, z[0])
+    k, kzz, c = fast.rows(U, z[0])
     A, S = state_inputs(U), state_inputs(z)
     np.testing.assert_allclose(k, model.cov(A, S)[:, 0], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(kzz, model.diag(S)[0], rtol=1e-9)
@@ -229,11 +230,15 @@ def test_fast_rows_match_impedance_model(mu_m, k_hat):
 
 
 def test_fast_rows_not_used_for_other_models():
-    assert not StateImpedanceRows.supports(ImpedanceModel(theta="position"))
-    assert not StateImpedanceRows.supports(ImpedanceModel(theta="state", zero_higher=False))
-    assert not StateImpedanceRows.supports(
-        ImpedanceModel(theta="state", zero_higher=True, sigma_m2=0.1)
-    )
+    assert ImpedanceModel(theta="position").row_evaluator() is None
+    assert ImpedanceModel(theta="state", zero_higher=False).row_evaluator() is None
+    assert ImpedanceModel(theta="state", zero_higher=True, sigma_m2=0.1).row_evaluator() is None
+
+    class OtherSE(SquaredExponential):  # a kernel change must leave the closed form
+        pass
+
+    other = ImpedanceModel(theta="state", zero_higher=True, k_xd=OtherSE(1e-4, [0.02] * 4))
+    assert other.row_evaluator() is None
 
 
 def _impedance_data(rng, n):

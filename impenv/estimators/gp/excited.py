@@ -1,0 +1,198 @@
+"""Intention under robot excitation: the excitation response split and the impedance source.
+
+Why a split. With a known zero-mean robot excitation force ``e`` on the handle (for identifying
+the hand), the measured state ``x`` shakes in the excitation band. The impedance GP makes
+``x_d`` a smooth function of θ(x, ẋ) and gets ``θ̇`` from the measured state, so the shake
+enters its time derivatives, and the force the shake causes (``−M ẍ_f − D ẋ_f − K x_f``, of
+the order of the excitation) is unexplained by a slow ``x_d``. The human's intention does not
+follow the shake. Because the hand is linear in the model, ``u = M (ẍ_d − ẍ) + D (ẋ_d − ẋ) +
+K (x_d − x)`` splits exactly for any ``x = x_s + x_f``::
+
+    u_s = u + M ẍ_f + D ẋ_f + K x_f = M (ẍ_d − ẍ_s) + D (ẋ_d − ẋ_s) + K (x_d − x_s),
+
+and the GP runs on the slow stream ``(x_s, ẋ_s, ẍ_s, u_s)``. The choice of ``x_f`` decides how
+much an impedance error costs: the model error is ``(M̂ − M) ẍ_f + (D̂ − D) ẋ_f + (K̂ − K) x_f``
+on top of the error the same impedance error makes on the slow part. A filter split (a
+high-pass of ``x``) either leaves excitation in ``x_s`` or puts a phase-shifted copy of the
+slow path motion into ``x_f`` (causal filters near the band edge), which an impedance error
+then turns into a slow force error. :class:`ExcitationSplit` instead takes ``x_f`` as the
+closed-loop response to the known excitation alone,
+``(M_r + M̂) ẍ_f + (D_r + D̂) ẋ_f + K̂ x_f = e`` (robot admittance M_r, D_r, the current hand
+estimate, semi-implicit Euler at the sample period): ``x_f`` has no content below the
+excitation band, so the slow motion stays in ``x_s`` untouched.
+
+Impedance source. :class:`ImpedanceSource` supplies the (dim, dim) M, D, K the model uses and
+their relative uncertainty: given matrices with a declared relative standard deviation, or the
+running estimate of a :class:`~impenv.estimators.identification.HandImpedanceIdentifier` fed
+the same stream (its vague prior, with its wide errors, while it is not ``valid``).
+
+Uncertainty. Under the equilibrium prior with the default k_xd variance ``(force_scale /
+μ_k)²`` the x_d posterior is exactly covariant with the impedance scale: scaling M, D, K by c
+scales the posterior deviation ``x̂_d − x`` by 1/c and its variance by 1/c². With the compliance
+scale 1/c log-normal of mean 1 and log-standard deviation ``s`` per model axis (``s`` the
+relative standard deviation of the stiffness along that axis), the mixture over c has the same
+mean and the variance ``e^{s²} v + (e^{s²} − 1) (x̂_d − x)²`` (:func:`scale_mixture_variance`).
+The shape of the impedance (ratios D/K, M/K, the principal axes) is taken at its estimate.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from impenv.estimators.identification import HandImpedance, HandImpedanceIdentifier, vech_indices
+
+__all__ = ["IMPEDANCE_MODES", "ExcitationSplit", "ImpedanceSource", "scale_mixture_variance"]
+
+IMPEDANCE_MODES = ("given", "identify")
+
+
+def scale_mixture_variance(var: np.ndarray, dev: np.ndarray, s2: np.ndarray) -> np.ndarray:
+    """Variance (m²) of the log-normal impedance-scale mixture: ``e^{s²} var + (e^{s²} − 1)
+    dev²`` for posterior variance ``var``, deviation ``dev = x̂_d − x`` (m) and log-variance
+    ``s2`` of the compliance scale (broadcast per axis); ``var`` itself where ``s2 = 0``."""
+    g = np.expm1(s2)
+    return var + g * (var + dev * dev)
+
+
+def psd(mat: np.ndarray, floor: float = 0.0) -> np.ndarray:
+    """Symmetric part of ``mat`` with its eigenvalues clipped at ``floor``."""
+    sym = 0.5 * (mat + mat.T)
+    w, v = np.linalg.eigh(sym)
+    if np.all(w >= floor):
+        return sym
+    return (v * np.maximum(w, floor)) @ v.T
+
+
+class ExcitationSplit:
+    """Response ``x_f`` of the closed loop to the known excitation (see the module docstring).
+
+    ``robot_mass`` (kg) and ``robot_damping`` (Ns/m): the handle's admittance, (dim,) each;
+    ``dt`` the sample period (s). :meth:`run` returns ``[x_f, ẋ_f, ẍ_f]`` at each sample and
+    advances the state. An impedance estimate for which the discrete recursion would be
+    unstable switches the split off (``x_f = 0``) until a stable one is set.
+    """
+
+    def __init__(self, dim: int, dt: float, robot_mass: np.ndarray, robot_damping: np.ndarray):
+        self.dim, self.dt = int(dim), float(dt)
+        self.robot_mass = np.diag(robot_mass)
+        self.robot_damping = np.diag(robot_damping)
+        self.stable = False
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero response (the excitation has not started)."""
+        self._x = np.zeros(self.dim)
+        self._v = np.zeros(self.dim)
+
+    def set_impedance(self, mass: np.ndarray, damping: np.ndarray, stiffness: np.ndarray) -> None:
+        """Use hand matrices (dim, dim) (kg, Ns/m, N/m) from the next sample on."""
+        a = np.linalg.inv(self.robot_mass + mass)
+        ad, ak = a @ (self.robot_damping + damping), a @ stiffness
+        eye, dt = np.eye(self.dim), self.dt
+        step = np.block([[eye - dt * dt * ak, dt * (eye - dt * ad)], [-dt * ak, eye - dt * ad]])
+        self.stable = bool(np.max(np.abs(np.linalg.eigvals(step))) < 1.0)
+        self._gain, self._ad, self._ak = a, ad, ak
+        if not self.stable:
+            self.reset()
+
+    def run(self, excitation: np.ndarray) -> np.ndarray:
+        """``excitation`` (n, dim) N -> (n, 3, dim): x_f (m), ẋ_f (m/s), ẍ_f (m/s²)."""
+        n = excitation.shape[0]
+        out = np.zeros((n, 3, self.dim))
+        if not self.stable:
+            return out
+        x, v, dt = self._x, self._v, self.dt
+        ge = excitation @ self._gain.T
+        ad, ak = self._ad, self._ak
+        for i in range(n):
+            a = ge[i] - ad @ v - ak @ x
+            out[i, 0], out[i, 1], out[i, 2] = x, v, a
+            v = v + dt * a
+            x = x + dt * v
+        self._x, self._v = x, v
+        return out
+
+
+class ImpedanceSource:
+    """The hand impedance the model uses: given, or identified online (see module docstring).
+
+    Args:
+        mode: ``"given"`` or ``"identify"``.
+        prior: (mass, damping, stiffness) (dim, dim) matrices: the given impedance, or the
+            identifier's prior (returned, with its wide errors, while it is not valid).
+        rel_std: ``"given"``: relative standard deviation of the given matrices (>= 0).
+        dim, dt: axes and sample period (s) of the identifier.
+        identifier_kwargs: further arguments of ``HandImpedanceIdentifier`` (e.g. ``band``).
+        rebuild_tolerance: relative (Frobenius) change of M, D or K since the matrices in use
+            after which :meth:`refresh` adopts the new estimate.
+    """
+
+    def __init__(
+        self,
+        mode: str,
+        prior: tuple[np.ndarray, np.ndarray, np.ndarray],
+        rel_std: float,
+        dim: int,
+        dt: float,
+        identifier_kwargs: dict[str, Any] | None,
+        rebuild_tolerance: float,
+    ) -> None:
+        self.mode = mode
+        self.prior = tuple(np.array(p, dtype=float) for p in prior)
+        self.rel_std = float(rel_std)
+        self.rebuild_tolerance = float(rebuild_tolerance)
+        self.identifier: HandImpedanceIdentifier | None = None
+        if mode == "identify":
+            kw = dict(identifier_kwargs or {})
+            kw.setdefault("prior", tuple(psd(p, 1e-3) + 0.0 for p in self.prior))
+            self.identifier = HandImpedanceIdentifier(dim, dt, **kw)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the prior (identifier data forgotten)."""
+        if self.identifier is not None:
+            self.identifier.reset()
+        self.estimate: HandImpedance | None = None
+        self.matrices = self.prior
+        self._valid = False
+
+    @property
+    def valid(self) -> bool:
+        """``"identify"``: whether the matrices in use come from a valid identification."""
+        return self._valid
+
+    def refresh(self) -> bool:
+        """Read the identifier; True when the matrices in use changed (the model is rebuilt)."""
+        if self.identifier is None:
+            return False
+        est = self.identifier.estimate()
+        self.estimate = est
+        mats = (psd(est.mass), psd(est.damping), psd(est.stiffness, 1.0))
+        change = max(
+            np.linalg.norm(new - old) / max(np.linalg.norm(old), 1e-9)
+            for new, old in zip(mats, self.matrices, strict=True)
+        )
+        if est.valid != self._valid or change > self.rebuild_tolerance:
+            self.matrices, self._valid = mats, bool(est.valid)
+            return True
+        return False
+
+    def stiffness_rel_var(self, rotation: np.ndarray) -> np.ndarray:
+        """Relative variance s² (dim,) of the stiffness along each model axis (rows of
+        ``rotation``): ``rel_std²`` when given, from the identifier's covariance otherwise."""
+        dim = rotation.shape[0]
+        if self.identifier is None:
+            return np.full(dim, self.rel_std**2)
+        est = self.estimate if self.estimate is not None else self.identifier.estimate()
+        self.estimate = est
+        idx = vech_indices(dim)
+        q = len(idx)
+        cov = est.covariance[2 * q :, 2 * q :]
+        k = self.matrices[2]
+        out = np.empty(dim)
+        for i, r in enumerate(rotation):
+            g = np.array([r[a] * r[b] * (1.0 if a == b else 2.0) for a, b in idx])
+            out[i] = float(g @ cov @ g) / max(float(r @ k @ r), 1e-9) ** 2
+        return out

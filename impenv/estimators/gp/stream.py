@@ -1,0 +1,295 @@
+"""The sample pipeline of :class:`~impenv.estimators.gp.IntentionEstimator` (a mixin).
+
+Screening (:data:`~impenv.estimators.gp.validation.SAMPLE_LIMITS`) → excitation-response split
+and identifier (:mod:`~impenv.estimators.gp.excited`) → GP rows in the model frame (the
+principal axes of the stiffness in use) → model rebuilds when the identified impedance
+changes; plus the frames, input validation and state properties the public methods share.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from impenv.estimators.gp import validation as check
+from impenv.estimators.gp.inputs import GPInputs
+from impenv.estimators.gp.kernels import SquaredExponential
+from impenv.estimators.gp.learning import fit_impedance_hyperparameters, get_impedance_params
+from impenv.estimators.gp.modelset import AxisParameters, ModelSet, impedance_models
+from impenv.estimators.gp.naive import NaiveModel
+
+__all__ = ["StreamMixin"]
+
+
+class StreamMixin:
+    """Pipeline and state of the estimator; the attributes are set by its constructor."""
+
+    def _default_models(self) -> list:
+        d = self.dim
+        nls = np.concatenate(
+            [np.full(d, self.naive_length_scale[0]), np.full(d, self.naive_length_scale[1])]
+        )
+        if self.model == "naive":
+            kernel = SquaredExponential(self.naive_variance, nls, length_scale_bounds=(1e-3, 1e2))
+            return [NaiveModel(d, kernel, self.noise_variance) for _ in range(d)]
+        ls = self.xd_length_scale
+        ls = (
+            np.concatenate([np.full(d, ls[0]), np.full(d, ls[1])])
+            if len(ls) == 2
+            else (np.full(d, ls[0]) if self.theta == "position" else np.array([ls[0]]))
+        )
+        xd_prior = (
+            [self.xd_prior] * d
+            if self.xd_prior == "equilibrium"
+            else list(self.rotation @ np.full(d, self.xd_prior))
+        )
+        k_hat = SquaredExponential(self.residual_variance, nls) if self.residual_variance else None
+        mus = (self.mu_m, self.mu_d, self.mu_k)
+        return impedance_models(
+            d, self.theta, mus, self.xd_variance, ls, xd_prior, k_hat, self.noise_variance
+        )
+
+    def _set_models(self, models: list) -> None:
+        """Use ``models`` (one per model axis) with fresh, empty GPs."""
+        self.models = models
+        kw = {
+            "weight_lengthscale": self.weight_lengthscale,
+            "threshold": self.threshold,
+            "forgetting": self.forgetting,
+        }
+        self._set = ModelSet(
+            models, self._grid, self._to_inputs, self._ncols, self.uses_acceleration, kw,
+            self.max_points,
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------ state
+    @property
+    def valid(self) -> bool:
+        """Whether any sample has been accepted (predictions are the prior before that)."""
+        return self.n_samples > 0
+
+    @property
+    def has_intention(self) -> bool:
+        """Whether the model has a desired trajectory (the impedance model)."""
+        return self.model == "impedance"
+
+    @property
+    def impedance_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(M, D, K) (dim, dim) in use: kg, Ns/m, N/m (given, or the identified estimate)."""
+        return tuple(m.copy() for m in self._matrices)  # type: ignore[return-value]
+
+    @property
+    def impedance_estimate(self):
+        """The identifier's latest :class:`HandImpedance` (``"identify"``), else None."""
+        return self._source.estimate
+
+    @property
+    def impedance_rel_var(self) -> np.ndarray:
+        """Relative variance s² of the stiffness along each model axis (in the x_d variance)."""
+        return self._s2.copy()
+
+    @property
+    def last_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
+        """(x, ẋ, ẍ, t) of the latest accepted sample as the GP sees it (with
+        ``split_excitation`` the slow state, excitation response removed), or None: the state
+        at which to evaluate ``predict_*`` for the current intention."""
+        if self._last is None:
+            return None
+        x, v, a, t = self._last
+        return x.copy(), v.copy(), a.copy(), t
+
+    def parameters(self) -> list[AxisParameters]:
+        """Current hyperparameters, one entry per model axis."""
+        return self._set.parameters()
+
+    # ------------------------------------------------------------------ inputs
+    def _time_inputs(self, z: np.ndarray) -> GPInputs:
+        d = self.dim
+        return GPInputs(z[:, :d], z[:, d : 2 * d], z[:, 2 * d : 3 * d], t=z[:, 3 * d])
+
+    def _to_model(self, a: np.ndarray) -> np.ndarray:
+        """Cartesian rows (n, dim) -> model-axis rows (the principal axes of ``mu_k``)."""
+        return a @ self.rotation.T if self.rotated else a
+
+    def _rows_to_model(self, Z: np.ndarray) -> np.ndarray:
+        """Cartesian rows [x, ẋ(, ẍ)(, t)] -> model frame (t unchanged)."""
+        if not self.rotated:
+            return Z
+        d = self.dim
+        out = Z.copy()
+        for j in range((self._ncols - int(self.uses_time)) // d):
+            out[:, j * d : (j + 1) * d] = Z[:, j * d : (j + 1) * d] @ self.rotation.T
+        return out
+
+    def _to_cartesian(self, mean: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Model-axis (mean, var) rows -> Cartesian; the model axes are independent."""
+        if not self.rotated:
+            return mean, var
+        return mean @ self.rotation, var @ self.rotation**2
+
+    def _signals(
+        self, x: Any, xdot: Any, xddot: Any, u: Any, t: Any, excitation: Any, one: bool
+    ) -> tuple[np.ndarray, ...]:
+        """Validated (n, dim) X, V, A, U, E and (n,) T; ``ValueError`` on a bad shape."""
+        d = self.dim
+        X = check.as_sample("x", x, d)[None] if one else check.as_batch("x", x, d)
+        n = X.shape[0]
+
+        def rows(name: str, value: Any) -> np.ndarray:
+            return (
+                check.as_sample(name, value, d)[None] if one else check.as_batch(name, value, d, n)
+            )
+
+        V = rows("xdot", xdot)
+        need_a = self.uses_acceleration or self.split_excitation
+        if xddot is None and need_a:
+            raise ValueError(f"xddot is required for theta={self.theta!r} / split_excitation")
+        A = np.zeros_like(X) if xddot is None else rows("xddot", xddot)
+        U = rows("u", u)
+        E = np.zeros_like(X) if excitation is None else rows("excitation", excitation)
+        if t is None and (self.uses_time or self.split_excitation):
+            T = self._calls * self.dt + np.arange(n) * self.dt
+            if self.uses_time:
+                raise ValueError("theta='time' needs the sample times t (s)")
+        else:
+            T = np.zeros(n) if t is None else check.as_batch("t", t, None, n)
+        return X, V, A, U, E, T
+
+    def _cartesian_rows(self, X, V, A, T) -> np.ndarray:
+        cols = (
+            [X, V]
+            + ([A] if self.uses_acceleration else [])
+            + ([T[:, None]] if self.uses_time else [])
+        )
+        return np.hstack(cols)
+
+    # ------------------------------------------------------------------ stream
+    def _stream(self, X, V, A, U, E, T) -> int:
+        """Absorb validated samples in order; returns how many were accepted."""
+        ok = (
+            check.within_limits("x", X)
+            & check.within_limits("xdot", V)
+            & check.within_limits("xddot", A)
+            & check.within_limits("u", U)
+            & check.within_limits("t", T)
+        )
+        if not self.split_excitation:  # the GP alone: every accepted sample
+            self._absorb_rows(X[ok], V[ok], A[ok], U[ok], T[ok], None)
+            self._count(ok, X, V, A, T)
+            return int(ok.sum())
+        E = np.where(check.within_limits("excitation", E)[:, None], E, 0.0)
+        n, start = X.shape[0], 0
+        while start < n:  # chunks end where the identifier is read (same as per sample)
+            end = min(n, start + self._check_every - self._calls % self._check_every)
+            sl = slice(start, end)
+            F = self._split.run(E[sl])
+            if self._source.identifier is not None:
+                idf = self._source.identifier
+                if end - start == 1:
+                    idf.update(X[start], V[start], A[start], U[start], E[start])
+                else:
+                    idf.update_batch(X[sl], V[sl], A[sl], U[sl], E[sl])
+            pos = self._calls + np.arange(end - start)
+            take = ok[sl] & (pos % self.gp_every == 0)
+            Xs, Vs, As = X[sl] - F[:, 0], V[sl] - F[:, 1], A[sl] - F[:, 2]
+            self._absorb_rows(Xs[take], Vs[take], As[take], U[sl][take], T[sl][take], F[take])
+            self._count(ok[sl], Xs, Vs, As, T[sl])
+            if self._calls % self._check_every == 0 and self._source.refresh():
+                self._rebuild()
+            elif self._calls % self._check_every == 0:
+                self._s2 = self._source.stiffness_rel_var(self.rotation)
+            start = end
+        return int(ok.sum())
+
+    def _count(self, ok, X, V, A, T) -> None:
+        self._calls += ok.shape[0]
+        self.n_samples += int(ok.sum())
+        self.n_skipped += int(ok.shape[0] - ok.sum())
+        good = np.flatnonzero(ok)
+        if good.size:
+            k = good[-1]
+            self._last = (X[k].copy(), V[k].copy(), A[k].copy(), float(T[k]))
+
+    def _slow_force(self, U: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """u_s = u + M ẍ_f + D ẋ_f + K x_f with the matrices in use (N)."""
+        M, D, K = self._matrices
+        return U + F[:, 2] @ M.T + F[:, 1] @ D.T + F[:, 0] @ K.T
+
+    def _absorb_rows(self, X, V, A, U, T, F) -> None:
+        Z = self._cartesian_rows(X, V, A, T)
+        if F is not None:
+            if self._source.identifier is not None:  # kept for rebuilds
+                hz, hu, hf = self._hist
+                m = self.max_points
+                self._hist = (
+                    np.vstack([hz, Z])[-m:],
+                    np.vstack([hu, U])[-m:],
+                    np.concatenate([hf, F])[-m:],
+                )
+            U = self._slow_force(U, F)
+        self._set.absorb(self._rows_to_model(Z), self._to_model(U))
+
+    def _rebuild(self) -> None:
+        """Adopt the identifier's matrices: new models, refilled with the kept samples."""
+        self._set_impedance(*self._source.matrices)
+        self.n_rebuilds += 1
+        hz, hu, hf = self._hist
+        if hz.shape[0]:
+            U = self._slow_force(hu, hf)
+            self._set.absorb(self._rows_to_model(hz), self._to_model(U))
+
+    def _learn(self, X, V, A, U, E, T) -> None:
+        ok = np.ones(X.shape[0], bool)
+        for name, arr in (("x", X), ("xdot", V), ("xddot", A), ("u", U), ("t", T)):
+            ok &= check.within_limits(name, arr)
+        if self._split is not None:  # learn on the slow stream
+            F = self._split.run(np.where(check.within_limits("excitation", E)[:, None], E, 0.0))
+            self._split.reset()
+            X, V, A, U = X - F[:, 0], V - F[:, 1], A - F[:, 2], self._slow_force(U, F)
+        Z = self._rows_to_model(self._cartesian_rows(X, V, A, T))[ok]
+        Um = self._to_model(U)[ok]
+        if Z.shape[0] < 2:
+            return
+        idx = np.linspace(0, Z.shape[0] - 1, min(self.optimize_points, Z.shape[0]))
+        idx = np.unique(idx.round().astype(int))
+        inputs = self._to_inputs(Z[idx])
+        rng = np.random.default_rng(self.seed)
+        centres = self._default_models()  # hyperprior centres: the constructor's values
+        failed = 0
+        for i, m in enumerate(self.models):
+            try:
+                if isinstance(m, NaiveModel):
+                    m.fit_hyperparameters(
+                        inputs, Um[idx, i], n_restarts=self.n_restarts, random_state=rng,
+                        max_points=self.optimize_points,
+                    )  # fmt: skip
+                else:
+                    fit_impedance_hyperparameters(
+                        m, inputs, Um[idx, i], n_restarts=self.n_restarts, random_state=rng,
+                        max_points=self.optimize_points, log_prior_std=self.hyperprior_std,
+                        log_prior_mean=get_impedance_params(centres[i]),
+                    )  # fmt: skip
+            except (ValueError, np.linalg.LinAlgError):
+                failed += 1  # uninformative data: keep this axis' current hyperparameters
+        self._set_models(self.models)
+        self.n_fit_failed = failed
+
+    # ------------------------------------------------------------------ prediction
+    def _query(self, x, xdot, xddot, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Validated model-frame rows, their finite/in-limits mask and Cartesian x (n, dim)."""
+        d = self.dim
+        X = check.as_batch("x", x, d)
+        n = X.shape[0]
+        V = check.as_batch("xdot", xdot, d, n)
+        A = np.zeros_like(X) if xddot is None else check.as_batch("xddot", xddot, d, n)
+        if self.uses_time and t is None:
+            raise ValueError("theta='time' needs the sample times t (s)")
+        T = np.zeros(n) if t is None else check.as_batch("t", t, None, n)
+        ok = (
+            check.within_limits("x", X)
+            & check.within_limits("xdot", V)
+            & check.within_limits("xddot", A)
+            & check.within_limits("t", T)
+        )
+        return self._rows_to_model(self._cartesian_rows(X, V, A, T)), ok, X

@@ -1,0 +1,149 @@
+"""Argument checks and sample screening of :class:`~impenv.estimators.gp.IntentionEstimator`.
+
+Pure numpy. Configuration errors raise ``ValueError`` naming the parameter and the allowed
+range; stream samples are screened (:data:`SAMPLE_LIMITS`) and skipped, never raised on.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from impenv.estimators.gp.learning import DEFAULT_HYPERPRIOR_KEYS, IMPEDANCE_PARAMS
+
+__all__ = [
+    "SAMPLE_LIMITS",
+    "as_batch",
+    "as_sample",
+    "hyperprior",
+    "impedance_matrix",
+    "integer",
+    "positive",
+    "principal_axes",
+    "within_limits",
+]
+
+#: Physically absurd sample thresholds (absolute value per entry): a sample (or prediction row)
+#: beyond any of them is treated like a non-finite one (skipped and counted, NaN rows).
+SAMPLE_LIMITS = {
+    "x": 10.0,  # m
+    "xdot": 100.0,  # m/s
+    "xddot": 1.0e4,  # m/s²
+    "u": 1.0e4,  # N
+    "t": 1.0e9,  # s
+    "excitation": 1.0e4,  # N
+}
+
+
+def positive(name: str, value: Any) -> float:
+    """``value`` as a finite float > 0, else ``ValueError`` naming ``name``."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite value > 0, got {value!r}") from None
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a finite value > 0, got {value!r}")
+    return v
+
+
+def integer(name: str, value: Any, low: int) -> int:
+    """``value`` as an int >= ``low`` (bools rejected), else ``ValueError``."""
+    if isinstance(value, bool) or not (isinstance(value, int | np.integer) and value >= low):
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def impedance_matrix(name: str, value: Any, dim: int) -> np.ndarray:
+    """A scalar, ``dim`` per-axis values or a symmetric (dim, dim) matrix -> (dim, dim) matrix."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        arr = np.full((dim + 1,), np.nan)
+    if arr.ndim == 0:
+        arr = np.full(dim, float(arr))
+    if arr.ndim == 1 and arr.shape == (dim,):
+        arr = np.diag(arr)
+    ok = (
+        arr.shape == (dim, dim)
+        and np.all(np.isfinite(arr))
+        and np.all(np.diag(arr) >= 0)
+        and np.allclose(arr, arr.T, rtol=1e-9, atol=1e-12)
+    )
+    if not ok:
+        raise ValueError(
+            f"{name} must be a finite value >= 0, {dim} such values or a symmetric ({dim}, {dim}) "
+            f"matrix with a non-negative diagonal, got {value!r}"
+        )
+    return 0.5 * (arr + arr.T)
+
+
+def principal_axes(mu_k: np.ndarray) -> np.ndarray:
+    """Rows: the model axes for a stiffness prior matrix (N/m), (dim, dim) orthogonal.
+
+    The identity for a diagonal ``mu_k``; otherwise its eigenvectors (ascending eigenvalues,
+    each signed so that its largest component is positive, for reproducibility).
+    """
+    if np.count_nonzero(mu_k - np.diag(np.diag(mu_k))) == 0:
+        return np.eye(mu_k.shape[0])
+    _, vecs = np.linalg.eigh(mu_k)
+    rows = vecs.T
+    sign = np.sign(rows[np.arange(rows.shape[0]), np.abs(rows).argmax(1)])
+    return rows * sign[:, None]
+
+
+def hyperprior(std: float | dict[str, float] | None) -> dict[str, float] | None:
+    """``hyperprior_std`` -> the ``log_prior_std`` dict of ``fit_impedance_hyperparameters``."""
+    if std is None:
+        return None
+    if isinstance(std, dict):
+        out = {str(k): float(v) for k, v in std.items()}
+    else:
+        out = dict.fromkeys(DEFAULT_HYPERPRIOR_KEYS, float(std))
+    bad = {k for k, v in out.items() if k not in IMPEDANCE_PARAMS or not (np.isfinite(v) and v > 0)}
+    if bad:
+        raise ValueError(
+            f"hyperprior_std must be None, a float > 0 or a dict with keys in {IMPEDANCE_PARAMS} "
+            f"and finite values > 0, got {std!r}"
+        )
+    return out
+
+
+def _float_array(name: str, value: Any) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from None
+
+
+def as_sample(name: str, value: Any, dim: int) -> np.ndarray:
+    """One sample of a (dim,) signal: exactly shape (dim,) (or (1, dim)), else ``ValueError``."""
+    arr = _float_array(name, value)
+    if arr.shape == (1, dim):
+        arr = arr[0]
+    if arr.shape != (dim,):
+        raise ValueError(f"{name} must have shape ({dim},), got {arr.shape}")
+    return arr
+
+
+def as_batch(name: str, value: Any, dim: int | None, n: int | None = None) -> np.ndarray:
+    """Rows of a signal: (n, dim) (a (dim,) array is one row), or (n,) when ``dim`` is None
+    (a scalar is one entry); ``ValueError`` for any other shape or a row count other than n."""
+    arr = _float_array(name, value)
+    if dim is None:
+        arr = arr.reshape(1) if arr.ndim == 0 else arr
+        if arr.ndim != 1:
+            raise ValueError(f"{name} must have shape (n,), got {arr.shape}")
+    else:
+        arr = arr[None] if arr.shape == (dim,) else arr
+        if arr.ndim != 2 or arr.shape[1] != dim:
+            raise ValueError(f"{name} must have shape (n, {dim}) or ({dim},), got {arr.shape}")
+    if n is not None and arr.shape[0] != n:
+        raise ValueError(f"{name} must have {n} rows, got {arr.shape[0]}")
+    return arr
+
+
+def within_limits(name: str, arr: np.ndarray) -> np.ndarray:
+    """Rows (n,) of ``arr`` ((n, d) or (n,)) that are finite and within ``SAMPLE_LIMITS[name]``."""
+    ok = np.isfinite(arr) & (np.abs(arr) <= SAMPLE_LIMITS[name])
+    return ok if ok.ndim == 1 else ok.all(axis=1)
