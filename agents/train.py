@@ -81,6 +81,7 @@ DEFAULT_TIMESTEPS = 100_000
 DEFAULT_N_ENVS = 2
 VECTOR_MODES = ("subproc", "batched")
 MAX_N_ENVS = 256
+EVAL_SEED_OFFSET = 10_000  # the evaluation env is seeded seed + this
 CHECKPOINT_DIR = "checkpoints"
 BEST_DIR = "best"
 
@@ -394,14 +395,17 @@ def validate(
         raise ValueError(f"max_episode_steps must be >= 1 or None, got {max_episode_steps!r}")
     if vector not in VECTOR_MODES:
         raise ValueError(f"vector must be one of {VECTOR_MODES}, got {vector!r}")
-    if vector == "batched":
-        _batched_factory()
     out = check_out_dir(out)
     check_env_id(env_id)
     if not isinstance(env_kwargs or {}, dict):
         raise TypeError(f"env_kwargs must be a dict, got {env_kwargs!r}")
     env_kwargs, wrappers = dict(env_kwargs or {}), list(wrappers or [])
     params = check_hyperparams(algo, hyperparams)
+    if vector == "batched":  # the batched env and its wrappers exist for this env id
+        kwargs = dict(env_kwargs)
+        if max_episode_steps is not None:
+            kwargs["max_episode_steps"] = max_episode_steps
+        _batched_factory()(env_id, 1, seed, kwargs, wrappers).close()
     env = make_env(env_id, env_kwargs, wrappers, max_episode_steps)  # env/wrapper kwargs errors
     try:
         check_spaces(env, env_id)
@@ -490,7 +494,8 @@ def train(
     return run(spec, callback)
 
 
-def _training_env(spec: TrainSpec, factory: Callable[[], gym.Env]) -> Any:
+def _vec_envs(spec: TrainSpec, factory: Callable[[], gym.Env]) -> tuple[Any, Any]:
+    """The training VecEnv and the evaluation VecEnv (one env, wrapped the same way)."""
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
@@ -498,17 +503,24 @@ def _training_env(spec: TrainSpec, factory: Callable[[], gym.Env]) -> Any:
         kwargs = dict(spec.env_kwargs)
         if spec.max_episode_steps is not None:
             kwargs["max_episode_steps"] = spec.max_episode_steps
-        venv = _batched_factory()(spec.env_id, spec.n_envs, spec.seed, kwargs, spec.wrappers)
-        return venv if isinstance(venv, VecMonitor) else VecMonitor(venv)
+        make = _batched_factory()
+        envs = []
+        for n, seed in ((spec.n_envs, spec.seed), (1, spec.seed + EVAL_SEED_OFFSET)):
+            venv = make(spec.env_id, n, seed, kwargs, spec.wrappers)
+            envs.append(venv if isinstance(venv, VecMonitor) else VecMonitor(venv))
+        return envs[0], envs[1]
     vec_cls = SubprocVecEnv if spec.n_envs > 1 else DummyVecEnv
-    return make_vec_env(factory, n_envs=spec.n_envs, seed=spec.seed, vec_env_cls=vec_cls)
+    venv = make_vec_env(factory, n_envs=spec.n_envs, seed=spec.seed, vec_env_cls=vec_cls)
+    eval_env = DummyVecEnv([factory])
+    eval_env.seed(spec.seed + EVAL_SEED_OFFSET)
+    return venv, eval_env
 
 
 def run(spec: TrainSpec, callback: Any = None) -> Path:
     """Train a validated :class:`TrainSpec` and write :data:`OUTPUT_LAYOUT`."""
     import stable_baselines3 as sb3
     from stable_baselines3.common.callbacks import EvalCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import VecNormalize
 
     out, params = spec.out, spec.params
     out.mkdir(parents=True, exist_ok=True)
@@ -525,12 +537,10 @@ def run(spec: TrainSpec, callback: Any = None) -> Path:
         "impenv_version": impenv.__version__,
         "source_digest": digest,
     }
-    venv = _training_env(spec, factory)
-    eval_env = DummyVecEnv([factory])
+    venv, eval_env = _vec_envs(spec, factory)
     if spec.normalize:
         venv = VecNormalize(venv, gamma=params.get("gamma", 0.99))
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
-    eval_env.seed(spec.seed + 10_000)
     per_env = max(1, spec.n_envs)
     callbacks = [
         EvalCallback(

@@ -271,6 +271,15 @@ def test_batched_vector_without_its_module_exits_2(tmp_path, capsys):
     assert "agents.vector.make_training_vec_env" in capsys.readouterr().err
 
 
+@pytest.mark.skipif(not HAS_VECTOR, reason="agents.vector.make_training_vec_env not available")
+def test_batched_vector_checks_its_env_before_any_work(tmp_path, capsys):
+    args = ["--vector", "batched", "--env", "impenv/SlidingProbe-v0", "--out", str(tmp_path / "x")]
+    assert train.main([*args, "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("impenv-train: error:") and len(err.splitlines()) == 1
+    assert not (tmp_path / "x").exists()
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not HAS_VECTOR, reason="agents.vector.make_training_vec_env not available")
 def test_batched_vector_trains_and_saves(tmp_path):
@@ -287,9 +296,12 @@ def test_batched_vector_trains_and_saves(tmp_path):
         max_episode_steps=50,
         progress_bar=False,
         vector="batched",
+        wrappers=[{"name": "intention", "kwargs": {}}],
     )
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["vector"] == "batched" and cfg["trained_timesteps"] >= 256
+    # trained on the batched wrapper, scored on the single-env HumanIntention: same layout
     policy, env = build_policy(f"sb3:{out}", gym.make(ENV_ID))
+    assert env.observation_space.shape == (14,)
     assert env.action_space.contains(policy.predict(env.reset(seed=0)[0])[0])
     assert model_io.read_policy_config(out / "model")["num_timesteps"] >= 256
