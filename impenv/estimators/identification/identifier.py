@@ -67,6 +67,7 @@ DEFAULT_LIMITS = (10.0, 10.0, 1.0e3, 1.0e3, 1.0e3)
 _SETTLE_TOLERANCE = 1e-2  # default settle time: slowest filter mode decays to this fraction
 _MAX_CONDITION = 1e12  # scaled condition number above which the moments count as unidentified
 _CHUNK = 256  # single-sample updates buffered before they are processed together
+_LOOP_ROWS = 48  # fewer rows are filtered by a state-space loop, more by scipy's sosfilt
 _HP_ORDER = 4  # high-pass order: suppresses the slow intention terms (K x_d, ...) in the band
 _HP_RATIO = 0.75  # high-pass corner / band[0]
 
@@ -275,6 +276,9 @@ class HandImpedanceIdentifier:
         for i in range(d):
             c[(3 * d + i) * d + i] = 1.0
         self._P, self._c = P, c
+        self._gq = np.stack([P[:, q].reshape(ny, d).T for q in range(self._p)])  # (p, d, ny)
+        self.reset()
+        self._build_state_space()
         self.reset()
 
     # --- state ------------------------------------------------------------------------------
@@ -301,6 +305,7 @@ class HandImpedanceIdentifier:
         self._q = np.zeros((ny * nz, ny * nz))
         self._w1 = 0.0  # Σ decayed block weights (used fraction of a block)
         self._w2 = 0.0  # Σ squared
+        self._cache: tuple[tuple[int, int, int], HandImpedance] | None = None
 
     # --- input --------------------------------------------------------------------------------
     def _row(self, x: Any, xdot: Any, xddot: Any, u: Any, excitation: Any) -> np.ndarray:
@@ -324,8 +329,14 @@ class HandImpedanceIdentifier:
     def update(self, x: Any, xdot: Any, xddot: Any, u: Any, excitation: Any) -> bool:
         """Add one sample ((dim,) each: m, m/s, m/s², N, N); True if it is accumulated (False:
         rejected by the screening, or within a settling period)."""
-        row = self._row(x, xdot, xddot, u, excitation)
-        ok = bool(np.all(np.abs(row) <= self._lim_row))
+        try:
+            row = np.array((xddot, xdot, x, u, excitation), dtype=np.float64)
+        except (TypeError, ValueError):
+            row = None
+        if row is None or row.shape != (5, self.dim):
+            row = self._row(x, xdot, xddot, u, excitation)  # raises the precise ValueError
+        row = row.ravel()
+        ok = bool((np.abs(row) <= self._lim_row).all())
         used = False
         if not ok:
             self.n_rejected += 1
@@ -380,6 +391,9 @@ class HandImpedanceIdentifier:
     def _classify(self, ok: np.ndarray) -> np.ndarray:
         """Vectorised twin of the screening/settling logic of :meth:`update`."""
         m = ok.shape[0]
+        if self._started and self._gap == 0 and self._since > self._n_settle and ok.all():
+            self.n_samples += m  # steady state: every sample is used
+            return np.ones(m, dtype=bool)
         pos = np.arange(m)
         self.n_rejected += int(m - ok.sum())
         if self._started:
@@ -410,7 +424,6 @@ class HandImpedanceIdentifier:
         self._process(v, flags[:, 0], flags[:, 1])
 
     def _process(self, v: np.ndarray, ok: np.ndarray, used: np.ndarray) -> None:
-        d = self.dim
         if not self._filter_on:
             good = np.flatnonzero(ok)
             if good.size == 0:
@@ -425,13 +438,10 @@ class HandImpedanceIdentifier:
             src = np.maximum.accumulate(np.where(ok, np.arange(m), -1))
             v = np.where((src >= 0)[:, None], v[np.maximum(src, 0)], self._last_valid)
         self._last_valid = v[-1].copy()
-        out, self._zi = sosfilt(self._bp, v, axis=0, zi=self._zi)
-        zs = [out[:, 4 * d :]]
-        for k in range(self.n_instruments - 1):
-            nxt, self._zi_lp[k] = sosfilt(self._lp, zs[-1], axis=0, zi=self._zi_lp[k])
-            zs.append(nxt)
-        z = np.hstack(zs)
-        y = out[:, : 4 * d]
+        if m < _LOOP_ROWS:
+            y, z = self._filter_loop(v)
+        else:
+            y, z = self._filter_sos(v)
         w = used.astype(np.float64)
         start = 0
         B = self._block
@@ -445,6 +455,50 @@ class HandImpedanceIdentifier:
                 self._close_block()
             start = end
         self._k += m
+
+    def _filter_sos(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Band-pass all channels and build the instruments (scipy's sosfilt, state kept)."""
+        d = self.dim
+        out, self._zi = sosfilt(self._bp, v, axis=0, zi=self._zi)
+        zs = [out[:, 4 * d :]]
+        for k in range(self.n_instruments - 1):
+            nxt, self._zi_lp[k] = sosfilt(self._lp, zs[-1], axis=0, zi=self._zi_lp[k])
+            zs.append(nxt)
+        return out[:, : 4 * d], np.hstack(zs)
+
+    def _filter_loop(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The same linear filter as :meth:`_filter_sos` as one state-space step per row (the
+        states are the sosfilt states): cheaper for a few rows."""
+        n_out, n_bp = self._n_out, self._zi.size
+        state = np.concatenate([self._zi.ravel(), self._zi_lp.ravel()])
+        drive = v @ self._ss_in.T  # input contributions, (m, n_out + n_state)
+        ss = self._ss_state
+        out = np.empty((v.shape[0], n_out))
+        for i in range(v.shape[0]):
+            w = ss @ state + drive[i]
+            out[i] = w[:n_out]
+            state = w[n_out:]
+        self._zi = state[:n_bp].reshape(self._zi.shape)
+        self._zi_lp = state[n_bp:].reshape(self._zi_lp.shape)
+        d = self.dim
+        return out[:, : 4 * d], out[:, 4 * d :]
+
+    def _build_state_space(self) -> None:
+        """Matrices of one filter step, probed from :meth:`_filter_sos` (exactly linear)."""
+        d = self.dim
+        n_bp, n_lp, n_in = self._zi.size, self._zi_lp.size, 5 * d
+        self._n_out = 4 * d + self._nz
+        cols = []
+        for j in range(n_bp + n_lp + n_in):
+            basis = np.zeros(n_bp + n_lp + n_in)
+            basis[j] = 1.0
+            self._zi = basis[:n_bp].reshape(self._zi.shape).copy()
+            self._zi_lp = basis[n_bp : n_bp + n_lp].reshape(self._zi_lp.shape).copy()
+            y, z = self._filter_sos(basis[None, n_bp + n_lp :])
+            cols.append(np.concatenate([y[0], z[0], self._zi.ravel(), self._zi_lp.ravel()]))
+        full = np.array(cols).T
+        self._ss_state = full[:, : n_bp + n_lp].copy()
+        self._ss_in = full[:, n_bp + n_lp :].copy()
 
     def _close_block(self) -> None:
         lam = self._decay
@@ -463,6 +517,14 @@ class HandImpedanceIdentifier:
     def estimate(self) -> HandImpedance:
         """The current estimate (the prior with wide errors while not ``valid``)."""
         self._flush()
+        key = (self._k, self.n_samples, self.n_rejected)
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        est = self._estimate()
+        self._cache = (key, est)
+        return est
+
+    def _estimate(self) -> HandImpedance:
         Y = self._tot_y + self._cur_y
         Z = self._tot_z + self._cur_z
         vec = self._cur_y.ravel(order="F")
@@ -501,7 +563,7 @@ class HandImpedanceIdentifier:
         self, Y: np.ndarray, Z: np.ndarray, Q: np.ndarray, n_blocks: float
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """2SLS estimate and sandwich covariance, or None when not identified."""
-        d, nz = self.dim, self._nz
+        d = self.dim
         scale = np.sqrt(np.diag(Z))
         if not np.all(scale > 0) or not np.all(np.isfinite(Y)):
             return None
@@ -510,30 +572,30 @@ class HandImpedanceIdentifier:
             L = np.linalg.cholesky(zn)
         except np.linalg.LinAlgError:
             return None
-        if np.linalg.cond(zn) > _MAX_CONDITION:
+        if np.min(np.diag(L)) ** 2 < len(zn) / _MAX_CONDITION:  # λ_min(zn) bound, trace = nz
             return None
-        eye = np.eye(d)
-        kyt = np.kron(Y.T, eye)  # g = (Yᵀ ⊗ I) vec(Γ)
-        A = kyt @ self._P
-        b = kyt @ self._c
+        nz = self._nz
+        # moments g(θ) = vec(Γ_θ Y) = A θ + b (column-major vec: index j d + a)
+        A = np.einsum("qai,ij->jaq", self._gq, Y).reshape(nz * d, self._p)
+        bvec = Y[3 * d :].T.ravel()
         # whiten with W = Z⁻¹ ⊗ I: Lw = (L⁻¹ diag(1/scale)) ⊗ I
         Linv = np.linalg.solve(L, np.diag(1.0 / scale))
-        Lw = np.kron(Linv, eye)
-        Aw, bw = Lw @ A, Lw @ b
+        Aw = np.tensordot(Linv, A.reshape(nz, d, self._p), 1).reshape(nz * d, self._p)
+        bw = (Linv @ bvec.reshape(nz, d)).ravel()
         col = np.linalg.norm(Aw, axis=0)
         if not np.all(col > 0):
             return None
-        As = Aw / col
-        u_, s_, vt = np.linalg.svd(As, full_matrices=False)
+        u_, s_, vt = np.linalg.svd(Aw / col, full_matrices=False)
         if s_[-1] <= 0 or s_[0] / s_[-1] > math.sqrt(_MAX_CONDITION):
             return None
-        # θ̂ = −H⁻¹ Awᵀ bw, with H⁻¹ Awᵀ = diag(1/col) V S⁻¹ Uᵀ
         pinv = (vt.T / s_) @ u_.T / col[:, None]  # (p, nz d)
         theta = -pinv @ bw
+        # θ̂ − θ ≈ −J g with J = pinv Lw
+        J = np.einsum("pjb,jl->plb", pinv.reshape(self._p, nz, d), Linv).reshape(self._p, nz * d)
         gamma = (self._P @ theta + self._c).reshape(4 * d, d).T  # Γ = [M, D, K, I] (d × 4d)
-        G = np.kron(np.eye(nz), gamma)  # g_b = (I ⊗ Γ) vec(Y_b)
-        S = G @ Q @ G.T
-        J = pinv @ Lw  # θ̂ − θ ≈ −J g
+        q4 = Q.reshape(nz, 4 * d, nz, 4 * d)  # vec(Y_b) index j ny + i -> [j, i]
+        S = np.einsum("ai,jilb->jalb", gamma, np.tensordot(q4, gamma, ([3], [1])))
+        S = S.reshape(nz * d, nz * d)
         cov = J @ S @ J.T * (n_blocks / (n_blocks - 1.0))
         cov = 0.5 * (cov + cov.T)
         if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(cov))):
