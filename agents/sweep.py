@@ -794,8 +794,8 @@ def summarize(rows: Sequence[Mapping[str, Any]], cfg: SweepConfig) -> list[dict]
         }
         for m in st.metrics:
             values = [float(r[m]) for r in members if m in r]
-            if not values:
-                entry["metrics"][m] = None
+            if not any(math.isfinite(v) for v in values):  # no trial, or all NaN/inf
+                entry["metrics"][m] = None if not values else {"n": 0, "per_seed": values}
                 continue
             agg = aggregate(values, reps=st.reps, confidence=st.confidence, seed=st.seed)
             entry["metrics"][m] = {
@@ -847,7 +847,7 @@ def markdown_table(summary: Sequence[Mapping[str, Any]], cfg: SweepConfig) -> st
         cells = [g["policy"], g["wrapper"], g["env"], str(len(g["seeds"]))]
         for m in cfg.statistics.metrics:
             s, (_, _, scale) = g["metrics"][m], _label_unit(m)
-            if s is None:
+            if s is None or s["n"] == 0:
                 cells += ["–", "–"]
                 continue
             cells += [

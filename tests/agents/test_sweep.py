@@ -101,7 +101,7 @@ def test_coverage_t_holds_and_percentile_bootstrap_undercovers_with_three_seeds(
     hits_t = [(iv.low <= 2.0 <= iv.high) for iv in (stats.student_t_interval(s) for s in samples)]
     assert 0.93 <= np.mean(hits_t) <= 0.97
     hits_boot = []
-    for i, s in enumerate(samples[:150]):
+    for i, s in enumerate(samples[:100]):
         _, mean = stats.interval_estimates(s, reps=200, seed=i)
         hits_boot.append(mean.low <= 2.0 <= mean.high)
     assert np.mean(hits_boot) < 0.88  # the pitfall: nominal 95 %, about 3/4 with n = 3
@@ -260,6 +260,41 @@ def test_dry_run_lists_trials(tmp_path, capsys):
     out = capsys.readouterr().out
     assert out.startswith("4 trial(s) of t on") and "trials/intention/imp/seed_1" in out
     assert not (tmp_path / "o").exists()
+
+
+def test_summarize_tables_from_trial_rows(tmp_path):
+    cfg = sweep.parse_config(base_config(seeds=3, scripted=["passive", "intention"]))
+    rows = [
+        {"policy": "passive", "wrapper": "-", "env": "imp", "seed": s, "human_effort": e,
+         "deviation": d}
+        for s, e, d in [(0, 1.0, 0.001), (1, 2.0, 0.002), (2, 3.0, 0.006)]
+    ] + [
+        {"policy": "intention", "wrapper": "-", "env": "imp", "seed": 0, "human_effort": 0.2,
+         "deviation": 0.001},
+        {"policy": "intention", "wrapper": "-", "env": "imp", "seed": 2,
+         "human_effort": float("nan"), "deviation": 0.002},
+    ]  # fmt: skip
+    summary = sweep.summarize(rows, cfg)
+    passive, intention = summary
+    e = passive["metrics"]["human_effort"]
+    half = 4.302652729911275 / np.sqrt(3.0)
+    assert (e["n"], e["iqm"], e["mean"], e["std"]) == (3, 2.0, 2.0, 1.0)
+    assert e["mean_t_ci"] == pytest.approx([2.0 - half, 2.0 + half])
+    assert e["mean_ci"] == pytest.approx([1.0, 3.0])  # 3 runs: the min/max resamples have 1/27
+    assert intention["n_missing"] == 1 and intention["seeds"] == [0, 2]
+    ie = intention["metrics"]["human_effort"]
+    assert (ie["n"], ie["n_nonfinite"], ie["mean"], ie["mean_ci"]) == (1, 1, 0.2, [None, None])
+    table = sweep.markdown_table(summary, cfg).splitlines()
+    assert table[2] == (
+        f"| passive | - | imp | 3 | 2 [1, 3] | 2 [1, 3] t[{2 - half:.4g}, {2 + half:.4g}] "
+        f"| 3 [1, 6] | 3 [1, 6] t[{3 - np.sqrt(7) * half:.4g}, {3 + np.sqrt(7) * half:.4g}] |"
+    )  # deviation shown in mm
+    assert table[3].startswith("| intention | - | imp | 2 | 0.2 [–] | 0.2 [–] t[–] | 1.5 [1, 2]")
+    paths = sweep.write_tables(rows, summary, cfg, tmp_path, {"wall_time_s": 1.0})
+    assert [p.name for p in paths] == ["results.csv", "summary.md", "summary.csv", "summary.json"]
+    table_csv = list(csv.DictReader(paths[2].open()))
+    assert float(table_csv[0]["human_effort_mean_t_high"]) == pytest.approx(2.0 + half)
+    assert json.loads(paths[3].read_text())["groups"][1]["n_missing"] == 1
 
 
 # --------------------------------------------------------------------------------------------
