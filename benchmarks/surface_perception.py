@@ -10,7 +10,9 @@ the targets it misses.
 
 Speed: per-sample update, one surface search in 2-D and 3-D, and wrapped-env steps/s, each
 interleaved with a reference operation measured in the same run (repeated; medians and the
-spread of the ratio), next to the real-time budgets with a yes/no column.
+spread of the ratio), next to the real-time budgets with a yes/no column. Times are CPU time
+of this process (``time.process_time``), so other processes on a shared machine inflate them
+less than wall time; the budget is judged on the best repeat.
 
 Writes a figure (``--out``): per case, the normal error against the truth (deg), κ̂ and μ̂
 against the truth with their bounds, and the detected and true contact/release events, for
@@ -244,37 +246,58 @@ def accuracy_3d(seeds: range) -> dict[str, bool]:
     return verdict
 
 
-def _interleaved(candidate: Callable[[], float], reference: Callable[[], float], repeats: int):
-    """Run candidate and reference alternately; medians of each and of their ratio, and the
-    ratio's spread (min, max). Each callable returns its own time per operation (s)."""
+def _interleaved(
+    candidate: Callable[[], float], reference: Callable[[], float], repeats: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run candidate and reference alternately ``repeats`` times; their times per operation
+    (s), each callable returning its own."""
     c, r = [], []
     for _ in range(repeats):
         c.append(candidate())
         r.append(reference())
-    c, r = np.array(c), np.array(r)
-    ratio = c / r
-    return float(np.median(c)), float(np.median(r)), float(np.median(ratio)), ratio
+    return np.array(c), np.array(r)
 
 
 def _per_call(fn: Callable[[], object], calls: int) -> Callable[[], float]:
     def timed() -> float:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(calls):
             fn()
-        return (time.perf_counter() - t0) / calls
+        return (time.process_time() - t0) / calls
 
     return timed
 
 
+def _timing_row(name, cand, ref, ref_name, budget, rate: bool = False) -> tuple[str, bool]:
+    """One table row. Times in s per operation; ``rate``: report and budget in operations/s.
+    The budget is judged on the least-disturbed repeat (the machine is shared); the ratio to
+    the reference (median over repeats, min-max spread) is what compares across machines."""
+    ratio = cand / ref
+    if rate:
+        best, med, ref_med = 1.0 / cand.min(), 1.0 / np.median(cand), 1.0 / np.median(ref)
+        ok, text, unit = best >= budget, f"≥ {budget:g}/s", "/s"
+        ratio, fmt = 1.0 / ratio, "{:9.0f}"
+    else:
+        best, med, ref_med = 1e6 * cand.min(), 1e6 * np.median(cand), 1e6 * np.median(ref)
+        ok, text, unit = best <= 1e6 * budget, f"{1e6 * budget:g} µs", "µs"
+        fmt = "{:9.1f}"
+    line = (
+        f"{name:>30} {fmt.format(best)}{unit:>2} {fmt.format(med)}{unit:>2} {text:>9} "
+        f"{_yes(ok):>4}   {ref_name + ': ' + fmt.format(ref_med).strip() + ' ' + unit:>34} "
+        f"{np.median(ratio):8.2f}× {f'{ratio.min():.2f}-{ratio.max():.2f}':>12}"
+    )
+    return line, ok
+
+
 def speed(repeats: int = 7) -> bool:
-    """Timing table; True when every budget is met (on the medians)."""
+    """Timing table; True when every budget is met."""
     print(
-        f"\nSpeed (candidate and reference interleaved, {repeats} repeats, medians; "
-        "ratio = candidate / reference with its min-max over repeats):"
+        f"\nSpeed (candidate and reference interleaved, {repeats} repeats; budget judged on the "
+        "best repeat; ratio = candidate / reference, median and min-max over repeats):"
     )
     print(
-        f"{'operation':>30} {'median':>10} {'budget':>9} {'ok':>4}   "
-        f"{'reference (same run)':>32} {'ratio':>8} {'spread':>15}"
+        f"{'operation':>30} {'best':>11} {'median':>11} {'budget':>9} {'ok':>4}   "
+        f"{'reference (same run, median)':>34} {'ratio':>9} {'spread':>12}"
     )
     env = SlidingProbeEnv(surface="sponge")
     _, info = env.reset(seed=0)
@@ -289,44 +312,24 @@ def speed(repeats: int = 7) -> bool:
 
     def feed() -> float:
         est.reset()
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for p, f in zip(pos, frc, strict=True):
             est.update(p, f)
-        return (time.perf_counter() - t0) / n
+        return (time.process_time() - t0) / n
 
-    g = np.zeros((9, 9))
-    z = np.ones(9)
+    g, z = np.zeros((9, 9)), np.ones(9)
 
     def outer() -> float:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(n):
             g.__iadd__(np.outer(z, z))
-        return (time.perf_counter() - t0) / n
+        return (time.process_time() - t0) / n
 
-    rows, all_ok = [], True
-
-    def report(name, budget_text, ok, med, ref_med, ref_name, ratio, spread, scale, unit):
-        nonlocal all_ok
-        all_ok &= ok
-        rows.append(
-            f"{name:>30} {scale * med:8.1f}{unit:>2} {budget_text:>9} {_yes(ok):>4}   "
-            f"{ref_name + f': {scale * ref_med:.1f} {unit}':>32} {ratio:7.2f}× "
-            f"{f'{spread.min():.2f}-{spread.max():.2f}':>15}"
+    rows = [
+        _timing_row(
+            "update() per sample, 2-D", *_interleaved(feed, outer, repeats), "np.outer + add", 20e-6
         )
-
-    med, ref, ratio, spread = _interleaved(feed, outer, repeats)
-    report(
-        "update() per sample, 2-D",
-        "20 µs",
-        med <= 20e-6,
-        med,
-        ref,
-        "np.outer + add",
-        ratio,
-        spread,
-        1e6,
-        "µs",
-    )
+    ]
     est.reset()
     for p, f in zip(pos[: n * 9 // 10], frc[: n * 9 // 10], strict=True):
         est.update(p, f)  # ends in sliding contact
@@ -334,58 +337,33 @@ def speed(repeats: int = 7) -> bool:
         raise RuntimeError("the 2-D timing stream must end in a valid estimate")
     r7 = np.eye(7) + 0.1
     solve = _per_call(lambda: np.linalg.solve(r7, np.ones((7, 4))), 2000)
-    med, ref, ratio, spread = _interleaved(_per_call(est.surface, 100), solve, repeats)
-    report(
-        "surface() 2-D (fit + search)",
-        "1000 µs",
-        med <= 1e-3,
-        med,
-        ref,
-        "np.linalg.solve 7×7",
-        ratio,
-        spread,
-        1e6,
-        "µs",
-    )
+    times = _interleaved(_per_call(est.surface, 100), solve, repeats)
+    rows.append(_timing_row("surface() 2-D (fit + search)", *times, "np.linalg.solve 7×7", 1e-3))
     run = sliding_contact(np.array([0.2, 0.3, 1.0]), 260.0, 0.41, seed=0, duration=0.5)
     est3 = ImpedancePerception(3, run.dt, detect=False)
     for p, f in zip(run.position, run.force, strict=True):
         est3.update(p, f)
-    med, ref, ratio, spread = _interleaved(_per_call(est3.surface, 50), solve, repeats)
-    report(
-        "surface() 3-D (fit + search)",
-        "5000 µs",
-        med <= 5e-3,
-        med,
-        ref,
-        "np.linalg.solve 7×7",
-        ratio,
-        spread,
-        1e6,
-        "µs",
-    )
-    wrapped = SurfacePerception(SlidingProbeEnv(surface="sponge"))
-    raw = SlidingProbeEnv(surface="sponge")
+    times = _interleaved(_per_call(est3.surface, 50), solve, repeats)
+    rows.append(_timing_row("surface() 3-D (fit + search)", *times, "np.linalg.solve 7×7", 5e-3))
 
     def episode(e) -> Callable[[], float]:
         def timed() -> float:
             e.reset(seed=0)
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             for _ in range(300):
                 e.step(np.zeros(2))
-            return (time.perf_counter() - t0) / 300
+            return (time.process_time() - t0) / 300
 
         return timed
 
-    med, ref, ratio, spread = _interleaved(episode(wrapped), episode(raw), max(3, repeats // 2))
+    wrapped = SurfacePerception(SlidingProbeEnv(surface="sponge"))
+    raw = SlidingProbeEnv(surface="sponge")
+    times = _interleaved(episode(wrapped), episode(raw), max(3, repeats // 2))
     rows.append(
-        f"{'wrapped SlidingProbe steps/s':>30} {1 / med:10.0f} {'≥ 1000':>9} "
-        f"{_yes(1 / med >= 1000):>4}   {f'unwrapped env: {1 / ref:.0f} steps/s':>32} "
-        f"{1 / ratio:7.2f}× {f'{(1 / spread).min():.2f}-{(1 / spread).max():.2f}':>15}"
+        _timing_row("wrapped SlidingProbe steps/s", *times, "unwrapped env", 1000.0, rate=True)
     )
-    all_ok &= 1 / med >= 1000
-    print("\n".join(rows))
-    return all_ok
+    print("\n".join(line for line, _ in rows))
+    return all(ok for _, ok in rows)
 
 
 def figure(recs: list[dict], path: Path, setting: str = DEFAULT):

@@ -157,7 +157,11 @@ _value = st.one_of(
 
 
 @settings(
-    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True
+    max_examples=25,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+    derandomize=True,
+    database=None,
 )
 @given(
     d=st.sampled_from([2, 3]),
@@ -204,7 +208,7 @@ def test_fuzz_streams_give_clean_errors_or_finite_outputs(d, start, edits, scale
     _finite_outputs(est)
 
 
-@settings(max_examples=40, deadline=None, derandomize=True)
+@settings(max_examples=40, deadline=None, derandomize=True, database=None)
 @given(
     name=st.sampled_from(
         [

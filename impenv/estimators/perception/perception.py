@@ -256,6 +256,7 @@ class ImpedancePerception:
         self._n_accepted = 0
         self.n_skipped = 0
         self._nhist = 0  # consecutive accepted samples in the history (saturates at 2)
+        self._last_position: list[float] = []  # latest accepted p_r (m)
         self._hist = np.zeros((3, 3 * d))  # rows newest first: [p_r, f, Δp_v]
         self._offset = np.zeros(m + d)
         self._offset[0] = 1.0
@@ -321,19 +322,29 @@ class ImpedancePerception:
         pos = as_vector("position", position, d)
         frc = as_vector("force", force, d)
         self._k += 1
-        h = self._hist
-        h[1:] = h[:-1]
-        h[0, :d] = pos
-        h[0, d : 2 * d] = frc
-        mp, mf = self.max_position, self.max_force  # (comparisons with NaN are False)
-        ok = all(-mp <= v <= mp for v in pos.tolist()) and all(-mf <= v <= mf for v in frc.tolist())
+        # plain-Python checks (d <= 3 numbers; comparisons with NaN are False, no overflow)
+        pl, mp, mf = pos.tolist(), self.max_position, self.max_force
+        ok = True
+        for v in pl:
+            if not -mp <= v <= mp:
+                ok = False
+        for v in frc.tolist():
+            if not -mf <= v <= mf:
+                ok = False
         if ok and self._nhist > 0:
-            step = h[0, :d] - h[1, :d]
-            ok = float(step @ step) <= self._max_step2
+            s2 = 0.0
+            for a, b in zip(pl, self._last_position, strict=True):
+                s2 += (a - b) * (a - b)
+            ok = s2 <= self._max_step2
         if not ok:
             self.n_skipped += 1
             self._nhist = 0
             return NO_EVENT
+        self._last_position = pl
+        h = self._hist
+        h[1:] = h[:-1]
+        h[0, :d] = pos
+        h[0, d : 2 * d] = frc
         self._n_accepted += 1
         if self._nhist == 0:  # (re)start: finger at rest under the current force
             h[0, 2 * d :] = frc * (1.0 / self.soft_finger_stiffness)

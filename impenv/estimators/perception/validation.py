@@ -55,6 +55,8 @@ def check_range(name: str, value: float, low: float, high: float, unit: str = ""
 def as_vector(name: str, value: object, dim: int) -> np.ndarray:
     """``value`` as a float64 array of shape (dim,): TypeError unless real numbers (bool and
     strings are refused), ValueError for another shape."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (dim,):
+        return value  # the common case, checked cheaply
     try:
         arr = np.asarray(value)
     except (TypeError, ValueError):
