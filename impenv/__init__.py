@@ -24,16 +24,25 @@ register(
     entry_point="impenv.envs.admittance_handle:AdmittanceHandleEnv",
     vector_entry_point="impenv.envs.batched_handle:BatchedAdmittanceHandleEnv",
     max_episode_steps=2880,  # three repetitions of the paper's 9.6 s path at 100 Hz
+    # the scripted intention controller's mean return, measured once with
+    # `impenv-eval --env impenv/AdmittanceHandle-v0 --policy intention --episodes 3` (defaults:
+    # impedance human, low preset, seeds 0-2: -11.71 ± 0.37); passive scores far below
+    reward_threshold=-11.7,
 )
 register(
     id="impenv/SlidingProbe-v0",
     entry_point="impenv.envs.sliding_probe:SlidingProbeEnv",
     max_episode_steps=650,  # 6.5 s at 10 ms agent steps: hold, 5.5 s semicircular stroke, hold
+    # no reward_threshold: a perception task (the reward only scores tracking of the script)
 )
 register(
     id="impenv/SurfaceForce-v0",
     entry_point="impenv.envs.surface_force:SurfaceForceEnv",
     max_episode_steps=500,  # 5 s at 10 ms agent steps
+    # the scripted force controller's mean return, measured once with
+    # `impenv-eval --env impenv/SurfaceForce-v0 --policy surface_force --episodes 5` (random
+    # material and angle, seeds 0-4: -263.6 ± 6.0)
+    reward_threshold=-264.0,
 )
 
 # Public API, imported lazily (PEP 562) so that ``import impenv.estimators`` stays free of

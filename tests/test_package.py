@@ -56,3 +56,22 @@ def test_public_api_resolves(name):
 def test_unknown_attribute_raises():
     with pytest.raises(AttributeError, match="no_such_thing"):
         impenv.no_such_thing  # noqa: B018
+
+
+@pytest.mark.parametrize("env_id", ["impenv/AdmittanceHandle-v0", "impenv/SurfaceForce-v0"])
+def test_reward_threshold_is_out_of_reach_of_the_passive_policy(env_id):
+    """The registered threshold (a scripted controller's return) is a real bar: a full episode
+    with zero action scores below it."""
+    import numpy as np
+
+    env = gym.make(env_id)
+    threshold = env.spec.reward_threshold
+    assert threshold is not None and threshold < 0
+    env.reset(seed=0)
+    total, done = 0.0, False
+    while not done:
+        _, r, term, trunc, _ = env.step(np.zeros(2, dtype=np.float32))
+        total += r
+        done = term or trunc
+    assert total < threshold
+    assert gym.spec("impenv/SlidingProbe-v0").reward_threshold is None

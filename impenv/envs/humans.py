@@ -69,8 +69,8 @@ ARM_COM = (0.165, 0.19)  # m, centre of mass from the proximal joint
 #: Muscle moment arms (m), rows: shoulder flexor/extensor, elbow flexor/extensor, bi-articular
 #: flexor/extensor; columns: shoulder, elbow. Franklin et al. (J Neurosci 2008) / Tee et al.
 #: (Biol Cybern 2010). With K_0 = 3360 N/m this yields hand stiffness of the order of Table I;
-#: the larger moment arms of Franklin et al. 2009 (up to 5.4 cm) would give >= 175/220 N/m at
-#: u_CNS = 0 in any posture, 50 % above Table I.
+#: the larger moment arms of Franklin et al. 2009 (up to 5.4 cm) would put the hand stiffness
+#: above Table I even without co-contraction.
 MOMENT_ARMS = 0.01 * np.array(
     [[2.0, 0.0], [-2.0, 0.0], [0.0, 2.0], [0.0, -2.0], [1.5, 2.0], [-2.0, -1.5]]
 )
@@ -81,8 +81,9 @@ ARM_DAMPING_RATIO = 1.0 / 12.0  # D_λ = K_λ / 12 (s)
 #: stiffness along the paper path matches Table I (see benchmarks/human_impedance.py).
 ARM_U_CNS = 50.0
 #: Shoulder position (m) in the workspace frame: 0.22 m right of and 0.37 m below the
-#: workspace centre (a right arm reaching forward-left, elbow out). This posture gives the
-#: Table I ratio k_y / k_x ≈ 1.25; it was chosen by a grid search over shoulder positions.
+#: workspace centre (a right arm reaching forward-left, elbow out), chosen by a grid search
+#: over shoulder positions for Table I's ratio k_y / k_x (benchmarks/human_impedance.py
+#: measures it).
 ARM_SHOULDER = (0.22, -0.37)
 
 

@@ -17,7 +17,7 @@ Paths:
 - :func:`paper_path`: the simulated-arm path of Medina et al. Sec. V.A: a 0.04 m radius circle
   joined with four 270 degree arcs (radius 0.04 m) attached laterally and vertically, every arc
   traversed at 2.618 rad/s. The traversal order (central quarter, petal, ...) is documented in
-  the function. As NOTES.md points out, the printed shape cannot be tangent-continuous: it has
+  the function. The printed shape cannot be tangent-continuous (docs/notes.md#impedance-gp): it has
   eight 90 degree corners, which are smoothed along arc length (default 5 mm) so that the
   desired acceleration stays bounded.
 - :func:`flower_path`: the human experiment's flower (Fig. 5 of the paper is not available; a
@@ -173,7 +173,8 @@ def paper_path(
     bottom petal, right petal, central quarter top, left petal, central quarter bottom — a
     closed curve of total turning 4 × 90° + 4 × 270° = 8π rad, i.e. one repetition lasts
     ``8π / rate`` (9.6 s at 2.618 rad/s). Every junction is a 90° corner, smoothed by a
-    Gaussian of ``smoothing`` m along arc length (NOTES.md: otherwise ẍ_d is unbounded).
+    Gaussian of ``smoothing`` m along arc length (otherwise ẍ_d is unbounded;
+    docs/notes.md#impedance-gp).
     """
     r = radius
     c = r * np.sqrt(2.0)
