@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
+from impenv.estimators._linalg import cholesky_jitter
 from impenv.estimators.gp.impedance import ImpedanceModel
 from impenv.estimators.gp.inputs import GPInputs, theta_path
 from impenv.estimators.gp.kernels import SquaredExponential
 from impenv.estimators.gp.naive import NaiveModel
-from impenv.estimators._linalg import cholesky_jitter
 from impenv.estimators.gp.regression import ExactGP
 
 

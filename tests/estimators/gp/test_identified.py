@@ -72,7 +72,7 @@ def test_identified_impedance_gives_an_accurate_and_covered_intention(excited):
 def test_without_excitation_identification_stays_invalid_and_bands_stay_honest():
     data = episode(False)
     est = IntentionEstimator(impedance="identify", gp_every=10)
-    ratio, cover = score(est, data, stream=True)
+    _ratio, cover = score(est, data, stream=True)
     assert not est.impedance_estimate.valid
     np.testing.assert_allclose(est.impedance_matrices[2], 300.0 * np.eye(2))  # its prior
     assert np.all(est.impedance_rel_var >= 0.5)  # the identifier's vague prior
