@@ -175,7 +175,7 @@ class HandImpedanceIdentifier:
         block_time: float = 0.5,
         n_instruments: int = 4,
         min_blocks: int = 8,
-        max_relative_se: float = 0.3,
+        max_relative_se: float = 0.5,
         settle_time: float | None = None,
         bridge_time: float = 0.005,
         prior: tuple[Any, Any, Any] = (1.5, 30.0, 400.0),
