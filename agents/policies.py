@@ -182,7 +182,7 @@ def resolve_model_path(path: str) -> Path:
         if c.is_file():
             return c
     raise PolicyError(
-        f"model not found: {path} (expected an impenv-train run folder, a policy directory "
+        f"model file not found: {path} (expected an impenv-train run folder, a policy directory "
         f"with {model_io.POLICY_JSON}, or an SB3 .zip)"
     )
 

@@ -252,7 +252,7 @@ def test_sb3_legacy_zip_needs_trust_and_its_statistics(tmp_path):
     (tmp_path / "config.json").write_text(json.dumps({"algo": "ppo", "normalize": True}))
     with pytest.raises(PolicyError, match="trust_pickle=True"):
         build_policy(f"sb3:{tmp_path}", gym.make(ENV_ID))
-    with pytest.raises(PolicyError, match="model not found"):
+    with pytest.raises(PolicyError, match="model file not found"):
         build_policy(f"sb3:{tmp_path / 'nothing'}", gym.make(ENV_ID))
 
 
