@@ -85,20 +85,27 @@ EVAL_SEED_OFFSET = 10_000  # the evaluation env is seeded seed + this
 CHECKPOINT_DIR = "checkpoints"
 BEST_DIR = "best"
 
-OUTPUT_LAYOUT = f"""output folder (--out DIR):
-  DIR/{CONFIG_NAME}                  the run: env id/kwargs, wrappers, algo, hyperparameters,
-                                  seed, versions, source digest, wall time
-  DIR/{MODEL_DIR}/                       the final policy, a policy directory:
-      {model_io.POLICY_JSON}                 algorithm, policy class/kwargs, spaces, observation
-                                  layout, env and wrappers, normalisation settings
-      {model_io.WEIGHTS}          the policy weights (safetensors, no pickle)
-      {model_io.STATS}   its observation/return statistics (when normalised)
-  DIR/{BEST_DIR}/                        the best policy of the periodic evaluations (same files)
-  DIR/{CHECKPOINT_DIR}/step_<N>/         a policy every --checkpoint-freq steps (same files)
-  DIR/eval/evaluations.npz        the periodic evaluation returns
-  DIR/tb/                         TensorBoard logs
-score one with: impenv-eval --env ID --policy sb3:DIR
-  (or sb3:DIR/{BEST_DIR}, sb3:DIR/{CHECKPOINT_DIR}/step_<N>)"""
+_LAYOUT_ROWS = (
+    (f"DIR/{CONFIG_NAME}", "the run: env id/kwargs, wrappers, algo, hyperparameters, seed,"),
+    ("", "versions, source digest, wall time"),
+    (f"DIR/{MODEL_DIR}/", "the final policy, a policy directory of:"),
+    (f"  {model_io.POLICY_JSON}", "algorithm, policy class/kwargs, spaces, observation layout,"),
+    ("", "env and wrappers, normalisation settings"),
+    (f"  {model_io.WEIGHTS}", "the weights (safetensors: tensors only, no pickle)"),
+    (f"  {model_io.STATS}", "its own observation/return statistics (when normalised)"),
+    (f"DIR/{BEST_DIR}/", "the best policy of the periodic evaluations (same files)"),
+    (f"DIR/{CHECKPOINT_DIR}/step_<N>/", "the policy after N steps (same files)"),
+    ("DIR/eval/evaluations.npz", "the periodic evaluation returns"),
+    ("DIR/tb/", "TensorBoard logs"),
+)
+OUTPUT_LAYOUT = "\n".join(
+    [
+        "output folder (--out DIR):",
+        *(f"  {path:<30} {text}" for path, text in _LAYOUT_ROWS),
+        "score one with: impenv-eval --env ID --policy sb3:DIR",
+        f"  (or sb3:DIR/{BEST_DIR}, sb3:DIR/{CHECKPOINT_DIR}/step_<N>)",
+    ]
+)
 
 
 # ------------------------------------------------------------------------ hyperparameter checks
