@@ -45,6 +45,20 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     With ``model="naive"`` (no desired trajectory) the two x̂_d blocks are 0. Non-finite
     estimates (only possible for non-finite sensor data) are reported as 0.
 
+    **Probing and identification** (``impedance="identify"``, or ``split_excitation=True`` with
+    given priors): every sensor sample goes to the estimator with the env's known probing
+    force ``SensorBatch.excitation`` (zeros when absent; enable it on the AdmittanceHandle with
+    the config key ``excitation``); the estimator identifies the hand from the excitation
+    response, runs its GP on the slow stream and absorbs every ``stride``-th sample into the
+    GP. The estimates are evaluated at the estimator's slow state (``last_state``); ``x̂_d − x``
+    is relative to the measured handle position. The sample period and the robot admittance
+    (``dt``, ``robot_mass``, ``robot_damping``) default to the env's ``config`` (``physics_dt``,
+    ``robot_mass``, ``robot_damping``) when it has one.
+
+    **Copies**: ``pickle`` / ``copy.deepcopy`` copy the estimator's state (compactly: derived
+    sparse-GP matrices are rebuilt on load), so a copy of a wrapped env that copies faithfully
+    continues bit-identically.
+
     Args:
         env: the env to wrap (``Box`` observations).
         model: ``"impedance"`` or ``"naive"`` (ignored when ``estimator`` is given).
@@ -112,9 +126,10 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         base = env.observation_space
         if not isinstance(base, spaces.Box) or len(base.shape) != 1:
             raise ValueError("HumanIntention needs a 1-D Box observation space")
-        self.estimator = (
-            IntentionEstimator(model=model, **estimator_kwargs) if estimator is None else estimator
-        )
+        if estimator is None:
+            estimator_kwargs = _probing_defaults(env, stride, estimator_kwargs)
+            estimator = IntentionEstimator(model=model, **estimator_kwargs)
+        self.estimator = estimator
         d = self.estimator.dim
         self.update_mode = update
         self.stride = int(stride)
@@ -170,6 +185,9 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(f"info['sensor'] has {sensor.dim} axes, the estimator has dim={d}")
         x, u = sensor.position, sensor.force
         v, a = sensor.velocity_or_zeros(), sensor.acceleration_or_zeros()
+        if self.estimator.split_excitation:
+            self._consume_all(info, sensor, x, v, a, u, t)
+            return
         first = (-self._count) % self.stride
         used = np.arange(first, n, self.stride)
         self._count += n
@@ -180,6 +198,27 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             for k in used:
                 est.update(x[k], v[k], a[k], u[k], t=t[k])
         self._features = self._estimate(x[-1], v[-1], a[-1], t[-1])
+
+    def _consume_all(self, info, sensor, x, v, a, u, t) -> None:
+        """Probing mode: every sample (in order) through the estimator's split/identifier."""
+        n = t.shape[0]
+        self._count += n
+        keep = n
+        if self.update_mode == "frozen":
+            keep = 0
+        elif self.update_mode == "first_repetition":
+            keep = int(np.count_nonzero(self._before_limit(info, t)))  # a prefix in time
+        est = self.estimator
+        if keep:
+            e = sensor.excitation_or_zeros()
+            est.update_batch(
+                x[:keep], v[:keep], a[:keep], u[:keep], t=t[:keep], excitation=e[:keep]
+            )
+        state = est.last_state if keep == n else None
+        if state is None:  # not fed now: the measured state
+            self._features = self._estimate(x[-1], v[-1], a[-1], t[-1])
+        else:
+            self._features = self._estimate(*state, x_ref=x[-1])
 
     def _before_limit(self, info: dict[str, Any], t: np.ndarray) -> np.ndarray:
         if self.until_time is not None:
@@ -192,16 +231,45 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         phase = float(info["path_phase"]) - (t[-1] - t) / float(info["path_duration"])
         return phase < self.until_phase
 
-    def _estimate(self, x: np.ndarray, v: np.ndarray, a: np.ndarray, t: float) -> np.ndarray:
+    def _estimate(
+        self, x: np.ndarray, v: np.ndarray, a: np.ndarray, t: float, x_ref: np.ndarray | None = None
+    ) -> np.ndarray:
         est = self.estimator
         d = est.dim
         tt = np.array([t])
+        x_ref = x if x_ref is None else x_ref
         fm, fv = est.predict_force(x[None], v[None], a[None], t=tt)
         if est.has_intention:
             dm, dv = est.predict_desired(x[None], v[None], t=tt)
-            off, off_std = dm[0] - x, np.sqrt(np.maximum(dv[0], 0.0))
+            off, off_std = dm[0] - x_ref, np.sqrt(np.maximum(dv[0], 0.0))
         else:
             off, off_std = np.zeros(d), np.zeros(d)
         feats = np.concatenate([off, off_std, fm[0], np.sqrt(np.maximum(fv[0], 0.0))])
         feats = np.nan_to_num(feats, nan=0.0, posinf=0.0, neginf=0.0)
         return np.clip(feats, self._low, self._high).astype(np.float32)
+
+
+def _probing_defaults(env: gym.Env, stride: int, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Estimator arguments for probing (identify / split): the sample period and the robot
+    admittance from the env's ``config`` where present, the GP every ``stride`` samples."""
+    probing = kwargs.get("impedance") == "identify" or bool(kwargs.get("split_excitation"))
+    if not probing:
+        return kwargs
+    out = dict(kwargs)
+    try:
+        cfg = env.get_wrapper_attr("config")
+    except AttributeError:
+        cfg = None
+    if isinstance(cfg, dict):
+        for key, name in (("dt", "physics_dt"), ("robot_mass", "robot_mass")):
+            if name in cfg:
+                out.setdefault(key, cfg[name])
+        if "robot_damping" in cfg:
+            out.setdefault("robot_damping", cfg["robot_damping"])
+        excitation = cfg.get("excitation")
+        if isinstance(excitation, dict) and "band" in excitation:
+            ident = dict(out.get("identifier_kwargs") or {})
+            ident.setdefault("band", tuple(excitation["band"]))
+            out["identifier_kwargs"] = ident
+    out.setdefault("gp_every", int(stride))
+    return out

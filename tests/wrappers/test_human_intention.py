@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import pickle
 import warnings
 from typing import ClassVar
@@ -245,3 +246,64 @@ def test_coupled_prior_on_two_link_arm_beats_the_diagonal_model():
             HumanIntention(AdmittanceHandleEnv(human="two_link"), mu_k=k), skip_render_check=True
         )
     )
+
+
+# ------------------------------------------------------------------ probing and copies
+EXCITED = {"excitation": {"kind": "multisine", "rms": 1.0, "band": (2.0, 15.0), "lines": 12}}
+
+
+def _run(env, steps, seed=None):
+    obs = None
+    if seed is not None:
+        obs, _ = env.reset(seed=seed)
+    out = []
+    for _ in range(steps):
+        obs, _, _, _, info = env.step(np.zeros(2, np.float32))
+        out.append((obs, info["x_d"]))
+    return out
+
+
+def test_probing_wrapper_identifies_the_hand_and_tracks_the_intention():
+    env = HumanIntention(
+        AdmittanceHandleEnv(human="impedance", preset="low", path="flower", config=EXCITED),
+        impedance="identify",
+    )
+    layout = env.observation_layout
+    rows = _run(env, 2000, seed=0)
+    est = env.estimator
+    assert est.split_excitation and est.gp_every == 10 and est.dt == 1e-3
+    assert est.impedance_estimate.valid and est.n_rebuilds >= 1
+    assert est.n_samples == 1 + 2000 * 10  # every 1 kHz sample went through the split
+    late = rows[1000:]
+    off = np.array([o[layout.slice("intention_error")] for o, _ in late])
+    truth = np.array([xd - o[layout.slice("position")] for o, xd in late])
+    std = np.array([o[layout.slice("intention_std")] for o, _ in late])
+    assert np.sqrt(np.mean((off - truth) ** 2) / np.mean(truth**2)) < 0.45  # measured 0.32
+    assert np.mean(np.abs(off - truth) <= 2 * std) > 0.8  # measured 0.89
+    assert np.all(np.isfinite(off))
+
+
+@pytest.mark.parametrize("how", ["pickle", "deepcopy"])
+@pytest.mark.parametrize("kwargs", [{}, {"impedance": "identify"}])
+def test_mid_episode_copies_continue_bit_identically(how, kwargs):
+    env = HumanIntention(ContractEnv(), **kwargs)
+    _run(env, 50, seed=0)
+    blob = pickle.dumps(env)
+    clone = pickle.loads(blob) if how == "pickle" else copy.deepcopy(env)
+    assert len(blob) < 1_500_000
+    a, b = _run(env, 30), _run(clone, 30)
+    for (oa, _), (ob, _) in zip(a, b, strict=True):
+        np.testing.assert_array_equal(oa, ob)
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"impedance": "identify"}])
+def test_clone_after_reset_gives_the_features_of_the_original(kwargs):
+    cfg = EXCITED if kwargs else None
+    env = HumanIntention(AdmittanceHandleEnv(config=cfg), **kwargs)
+    _run(env, 300, seed=1)
+    blob = pickle.dumps(env)
+    assert len(blob) < 2_000_000
+    clone = pickle.loads(blob)
+    a, b = _run(env, 100, seed=0), _run(clone, 100, seed=0)
+    for (oa, _), (ob, _) in zip(a, b, strict=True):
+        np.testing.assert_array_equal(oa, ob)
