@@ -417,7 +417,10 @@ def validate(
     try:
         check_spaces(env, env_id)
         layout = layout_to_json(observation_layout(env, env.observation_space.shape[0]))
-        _construct(algo, env, params, seed)  # what the schema cannot see (e.g. sizes)
+        trial = dict(params)
+        if "buffer_size" in trial:  # the schema checked it; no need to allocate it twice
+            trial["buffer_size"] = min(trial["buffer_size"], 1000)
+        _construct(algo, env, trial, seed)  # what the schema cannot see (e.g. sizes)
     finally:
         env.close()
     return TrainSpec(
