@@ -1,91 +1,298 @@
-"""Env steps per second and real-time factor, next to Pendulum-v1 measured in the same run.
+"""Env steps per second, batched vector env and PPO throughput, as ratios measured in one run.
 
-Run: ``python benchmarks/env_speed.py [--seconds 3]``. Every env is created with
-``gym.make(..., disable_env_checker=True)`` (TimeLimit and OrderEnforcing wrappers included,
-random actions, resets on truncation) and timed with
-``gymnasium.utils.performance.benchmark_step`` on one core. Real-time factor = simulated seconds
-per wall-clock second = steps/s × agent step (s). Targets (one core, 10 physics substeps per
-step): impedance human ≥ 5,000 steps/s, two-link arm ≥ 2,000 steps/s.
+Run: ``python benchmarks/env_speed.py [--window 0.4] [--rounds 7] [--ppo-rounds 3] [--no-ppo]``.
+
+Method (robust on a shared, noisy machine): every meter (an env or a training set-up) is run for
+a short window in each round, all meters in one round in rotated order, so that a candidate and
+its reference are measured seconds apart under the same load; each row reports the median over
+rounds of the per-round ratio (or steps/s) and the spread [min, max] of the rounds, and prints
+yes/no against its budget. Single envs are ``gym.make(..., disable_env_checker=True)`` (time
+limit included) stepped with random actions and reset on truncation; vector envs autoreset.
+Steps/s of a vector env count sub-env steps (N per vector step).
+
+Budgets: AdmittanceHandle impedance human ≥ 5,000 steps/s and two-link ≥ 2,000 (one core),
+SlidingProbe and SurfaceForce ≥ 2,000; the batched AdmittanceHandle (N = 64, impedance human)
+≥ 10× the single env and ≥ 2× Pendulum-v1; batched env + batched HumanIntention ≥ 5× the
+single wrapped env; PPO + HumanIntention trained on the batched env (``agents.vector``,
+64 sub-envs) ≥ 5× the subprocess path of ``impenv-train`` (2 ``SubprocVecEnv`` workers), same
+PPO hyperparameters and rollout size.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small matrices: one BLAS thread
+
 import gymnasium as gym
-from gymnasium.utils.performance import benchmark_step
+import numpy as np
 
 import impenv  # noqa: F401  (registers the envs)
+
+HANDLE = "impenv/AdmittanceHandle-v0"
+N_BATCH = 64
+
+
+class SingleMeter:
+    """Steps/s of one env under random actions, reset on termination or truncation."""
+
+    def __init__(self, make: Callable[[], gym.Env]) -> None:
+        self.env = make()
+        self.env.reset(seed=0)
+        self.rng = np.random.default_rng(0)
+        self.env.action_space.seed(0)
+
+    def run(self, seconds: float) -> float:
+        env = self.env
+        actions = [env.action_space.sample() for _ in range(256)]
+        steps, t0 = 0, time.perf_counter()
+        while True:
+            for a in actions:
+                _, _, te, tr, _ = env.step(a)
+                if te or tr:
+                    env.reset()
+            steps += len(actions)
+            dt = time.perf_counter() - t0
+            if dt >= seconds:
+                return steps / dt
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class VectorMeter:
+    """Sub-env steps/s of a vector env under random actions (autoreset)."""
+
+    def __init__(self, make: Callable[[], gym.vector.VectorEnv]) -> None:
+        self.env = make()
+        self.env.reset(seed=0)
+        self.env.action_space.seed(0)
+
+    def run(self, seconds: float) -> float:
+        env = self.env
+        actions = [env.action_space.sample() for _ in range(16)]
+        steps, t0 = 0, time.perf_counter()
+        while True:
+            for a in actions:
+                env.step(a)
+            steps += len(actions) * env.num_envs
+            dt = time.perf_counter() - t0
+            if dt >= seconds:
+                return steps / dt
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def _batched(**kwargs):
+    return lambda: gym.make_vec(
+        HANDLE, num_envs=N_BATCH, vectorization_mode="vector_entry_point", **kwargs
+    )
+
+
+def _batched_intention():
+    from impenv.wrappers.batched import BatchedHumanIntention
+
+    return BatchedHumanIntention(_batched()())
+
+
+def _single_intention():
+    from impenv.wrappers.human_intention import HumanIntention
+
+    return HumanIntention(gym.make(HANDLE, disable_env_checker=True))
+
+
+def _single(env_id: str, **kwargs):
+    return lambda: gym.make(env_id, disable_env_checker=True, **kwargs)
+
+
+ENV_METERS: dict[str, tuple[type, Callable]] = {
+    "pendulum": (SingleMeter, _single("Pendulum-v1")),
+    "imp_low": (SingleMeter, _single(HANDLE, human="impedance")),
+    "imp_high": (SingleMeter, _single(HANDLE, human="impedance", preset="high")),
+    "arm_low": (SingleMeter, _single(HANDLE, human="two_link")),
+    "arm_high": (SingleMeter, _single(HANDLE, human="two_link", preset="high")),
+    "probe": (SingleMeter, _single("impenv/SlidingProbe-v0")),
+    "surface": (SingleMeter, _single("impenv/SurfaceForce-v0")),
+    "batched_imp": (VectorMeter, _batched()),
+    "batched_arm": (VectorMeter, _batched(human="two_link")),
+    "single_intention": (SingleMeter, _single_intention),
+    "batched_intention": (VectorMeter, _batched_intention),
+}
 
 
 @dataclass
 class Row:
     label: str
-    env_id: str
-    kwargs: dict
-    target: float | None  # steps/s budget, None for the reference
+    candidate: str
+    reference: str | None  # None: absolute steps/s
+    budget: float | None  # steps/s (absolute) or ratio; None: reported only
 
 
 ROWS = [
-    Row("Pendulum-v1 (reference)", "Pendulum-v1", {}, None),
-    Row(
-        "AdmittanceHandle impedance/low", "impenv/AdmittanceHandle-v0", {"human": "impedance"}, 5000
-    ),
-    Row(
-        "AdmittanceHandle impedance/high",
-        "impenv/AdmittanceHandle-v0",
-        {"human": "impedance", "preset": "high"},
-        5000,
-    ),
-    Row("AdmittanceHandle two_link/low", "impenv/AdmittanceHandle-v0", {"human": "two_link"}, 2000),
-    Row(
-        "AdmittanceHandle two_link/high",
-        "impenv/AdmittanceHandle-v0",
-        {"human": "two_link", "preset": "high"},
-        2000,
-    ),
-    Row("SlidingProbe-v0", "impenv/SlidingProbe-v0", {}, 2000),
-    Row("SurfaceForce-v0", "impenv/SurfaceForce-v0", {}, 2000),
+    Row("Pendulum-v1 (reference)", "pendulum", None, None),
+    Row("AdmittanceHandle impedance/low", "imp_low", None, 5000),
+    Row("AdmittanceHandle impedance/high", "imp_high", None, 5000),
+    Row("AdmittanceHandle two_link/low", "arm_low", None, 2000),
+    Row("AdmittanceHandle two_link/high", "arm_high", None, 2000),
+    Row("SlidingProbe-v0", "probe", None, 2000),
+    Row("SurfaceForce-v0", "surface", None, 2000),
+    Row("single envs / Pendulum: impedance/low", "imp_low", "pendulum", None),
+    Row("single envs / Pendulum: SurfaceForce", "surface", "pendulum", None),
+    Row(f"batched N={N_BATCH} impedance / single", "batched_imp", "imp_low", 10.0),
+    Row(f"batched N={N_BATCH} impedance / Pendulum", "batched_imp", "pendulum", 2.0),
+    Row(f"batched N={N_BATCH} two_link / single", "batched_arm", "arm_low", None),
+    Row("batched + HumanIntention / single wrapped", "batched_intention", "single_intention", 5.0),
 ]
 
 
-def agent_dt(env: gym.Env) -> float:
-    """Simulated seconds per env step."""
-    base = env.unwrapped
-    if "agent_dt" in getattr(base, "config", {}):
-        return float(base.config["agent_dt"])
-    if hasattr(base, "dt"):
-        return float(base.dt)
-    return 1.0 / float(base.metadata["render_fps"])
+def _rounds(meters: dict, rounds: int, window: float) -> dict[str, list[float]]:
+    names = list(meters)
+    out: dict[str, list[float]] = {n: [] for n in names}
+    for r in range(rounds):
+        k = r % len(names)
+        for name in names[k:] + names[:k]:  # rotated order
+            out[name].append(meters[name].run(window))
+    return out
+
+
+# ------------------------------------------------------------------ PPO throughput
+PPO_PARAMS = {"batch_size": 256, "n_epochs": 10, "gamma": 0.98, "learning_rate": 3e-4}
+ROLLOUT = 1024  # transitions per PPO update (both set-ups)
+MAX_STEPS = 200  # episode length of the training runs (several autoresets per run)
+
+
+def _subprocess_vec():
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    from impenv.wrappers.human_intention import HumanIntention
+
+    return make_vec_env(
+        HANDLE,
+        n_envs=2,
+        seed=0,
+        vec_env_cls=SubprocVecEnv,
+        wrapper_class=HumanIntention,
+        env_kwargs={"max_episode_steps": MAX_STEPS},
+    )
+
+
+def _batched_vec():
+    from agents.vector import make_training_vec_env
+
+    return make_training_vec_env(
+        HANDLE,
+        N_BATCH,
+        0,
+        {"max_episode_steps": MAX_STEPS},
+        [{"name": "intention", "kwargs": {}}],
+    )
+
+
+class PPOMeter:
+    """Training steps/s of PPO (rollout + update) on a vector env built by ``make``."""
+
+    def __init__(self, make: Callable, n_envs: int, updates: int) -> None:
+        from stable_baselines3 import PPO
+
+        self.venv = make()
+        self.model = PPO(
+            "MlpPolicy",
+            self.venv,
+            n_steps=ROLLOUT // n_envs,
+            seed=0,
+            device="cpu",
+            policy_kwargs={"net_arch": [64, 64]},
+            **PPO_PARAMS,
+        )
+        self.steps = updates * ROLLOUT
+
+    def run(self, seconds: float) -> float:
+        t0 = time.perf_counter()
+        self.model.learn(self.steps, reset_num_timesteps=False)
+        return self.steps / (time.perf_counter() - t0)
+
+    def close(self) -> None:
+        self.venv.close()
+
+
+def _fmt(values: list[float], ratio: bool) -> tuple[str, str]:
+    med = statistics.median(values)
+    lo, hi = min(values), max(values)
+    if ratio:
+        return f"{med:9.2f}x", f"[{lo:.2f}, {hi:.2f}]"
+    return f"{med:10.0f}", f"[{lo:.0f}, {hi:.0f}]"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=3.0, help="timing per env (s)")
+    parser.add_argument("--window", type=float, default=0.4, help="seconds per meter and round")
+    parser.add_argument("--rounds", type=int, default=7, help="interleaved rounds (env rows)")
+    parser.add_argument("--ppo-rounds", type=int, default=3, help="interleaved PPO rounds")
+    parser.add_argument("--ppo-updates", type=int, default=2, help="PPO updates per PPO run")
+    parser.add_argument("--no-ppo", action="store_true", help="skip the PPO throughput row")
     args = parser.parse_args()
-    header = (
-        f"{'env':34s} {'steps/s':>10s} {'dt (s)':>8s} {'x real time':>12s} "
-        f"{'target':>8s} {'ok':>4s}"
-    )
+    import torch
+
+    torch.set_num_threads(1)
+    meters = {name: cls(make) for name, (cls, make) in ENV_METERS.items()}
+    for m in meters.values():  # warm-up (caches, first allocations)
+        m.run(0.05)
+    start = time.perf_counter()
+    sps = _rounds(meters, args.rounds, args.window)
+    for m in meters.values():
+        m.close()
+    header = f"{'row':46s} {'median':>11s} {'spread (rounds)':>20s} {'budget':>8s} {'ok':>4s}"
     print(header)
     print("-" * len(header))
-    ref = None
     for row in ROWS:
-        try:
-            env = gym.make(row.env_id, disable_env_checker=True, **row.kwargs)
-        except Exception as e:  # an env of another module may not exist yet
-            print(f"{row.label:34s} unavailable: {type(e).__name__}: {e}")
-            continue
-        sps = benchmark_step(env, target_duration=args.seconds, seed=0)
-        dt = agent_dt(env)
-        env.close()
-        ref = sps if ref is None else ref
-        target = f"{row.target:8.0f}" if row.target else f"{'-':>8s}"
-        ok = ("yes" if sps >= row.target else "NO") if row.target else "-"
-        print(f"{row.label:34s} {sps:10.0f} {dt:8.3f} {sps * dt:12.1f} {target} {ok:>4s}")
-    if ref is not None:
-        print(f"(Pendulum-v1 reference measured in this run: {ref:.0f} steps/s)")
+        cand = np.array(sps[row.candidate])
+        ratio = row.reference is not None
+        values = list(cand / np.array(sps[row.reference])) if ratio else list(cand)
+        med, spread = _fmt(values, ratio)
+        budget = (
+            "-" if row.budget is None else (f"{row.budget:.0f}x" if ratio else f"{row.budget:.0f}")
+        )
+        ok = (
+            "-"
+            if row.budget is None
+            else ("yes" if statistics.median(values) >= row.budget else "NO")
+        )
+        print(f"{row.label:46s} {med:>11s} {spread:>20s} {budget:>8s} {ok:>4s}")
+    print(
+        f"(steps/s medians over {args.rounds} interleaved rounds of {args.window} s; Pendulum-v1 "
+        f"{statistics.median(sps['pendulum']):.0f} steps/s in this run)"
+    )
+    if not args.no_ppo:
+        ppo = {
+            "subprocess": PPOMeter(_subprocess_vec, 2, args.ppo_updates),
+            "batched": PPOMeter(_batched_vec, N_BATCH, args.ppo_updates),
+        }
+        for m in ppo.values():  # warm-up: one update each (worker start-up, first rollout)
+            m.model.learn(ROLLOUT, reset_num_timesteps=False)
+        rates = _rounds(ppo, args.ppo_rounds, 0.0)
+        for m in ppo.values():
+            m.close()
+        ratio = list(np.array(rates["batched"]) / np.array(rates["subprocess"]))
+        med, spread = _fmt(ratio, True)
+        ok = "yes" if statistics.median(ratio) >= 5.0 else "NO"
+        label = f"PPO+HumanIntention batched N={N_BATCH} / subprocess 2"
+        print(f"{label:46s} {med:>11s} {spread:>20s} {'5x':>8s} {ok:>4s}")
+        for name in ("subprocess", "batched"):
+            m, s = _fmt(rates[name], False)
+            print(f"{'  PPO training steps/s, ' + name:46s} {m:>11s} {s:>20s} {'-':>8s} {'-':>4s}")
+        print(
+            f"(PPO: rollout {ROLLOUT} transitions, batch {PPO_PARAMS['batch_size']}, "
+            f"{PPO_PARAMS['n_epochs']} epochs, {args.ppo_updates} updates per run, "
+            f"{args.ppo_rounds} interleaved rounds, torch on 1 thread)"
+        )
+    print(f"(wall time {time.perf_counter() - start:.0f} s)")
 
 
 if __name__ == "__main__":

@@ -58,6 +58,7 @@ from impenv.envs.humans import ARM_COM, ARM_LENGTHS
 __all__ = ["BatchedAdmittanceHandleEnv", "RecordBatch"]
 
 _PATH_CHUNK = 20000  # physics samples of the desired path tabulated at once
+_NOISE_CHUNK = 64  # agent steps of step noise drawn at once per sub-env
 _ARM_FIELDS = (
     pb.BodyFields.ANGLE
     | pb.BodyFields.POSITION
@@ -219,6 +220,12 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         self._za = math.exp(-self._dt / tau) if tau > 0 else 0.0
         self._zb = math.sqrt(1.0 - self._za * self._za)
         self._rngs: list[np.random.Generator | None] = [None] * N
+        # step noise drawn ahead in chunks unless a noise excitation shares the generator
+        per_step = self._excite and ex_cfg.kind == "noise"
+        self._chunk_len = self._n * (1 if per_step else _NOISE_CHUNK)
+        self._noise = np.zeros((N, self._chunk_len, 4))
+        self._chunk_pos = np.full(N, self._chunk_len, dtype=np.int64)
+        self._chunk_state: list[dict | None] = [None] * N
         self._seeds: list[int | None] = [None] * N
         self._x0, self._v0, self._a0, _ = self.path.evaluate(0.0)
         self._path_c0 = 0
@@ -250,9 +257,46 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         return [None if s is None else int(s) for s in seeds]
 
     def _rng(self, i: int, seed: int | None) -> np.random.Generator:
+        """Sub-env ``i``'s generator, positioned where the single env's would be: a new one
+        for a seed, else the old one rewound past the unused pre-drawn step noise."""
         if seed is not None or self._rngs[i] is None:
             self._rngs[i], self._seeds[i] = seeding.np_random(seed)
+        elif self._chunk_state[i] is not None:
+            rng = self._rngs[i]
+            rng.bit_generator.state = self._chunk_state[i]
+            if self._chunk_pos[i]:
+                rng.standard_normal((int(self._chunk_pos[i]), 4))  # the draws actually used
+        self._chunk_state[i] = None
+        self._chunk_pos[i] = self._chunk_len
         return self._rngs[i]
+
+    def _step_noise(self, active: np.ndarray) -> np.ndarray:
+        """The (N, n, 4) standard normal draws of this step (zeros for inactive sub-envs).
+
+        Each sub-env's draws come from its generator in the single env's order. Unless the
+        excitation draws from it too, they are drawn :data:`_NOISE_CHUNK` steps at a time
+        (the generator's state at the chunk start is kept, so that a reset rewinds it to
+        exactly the draws used)."""
+        N, n = self.num_envs, self._n
+        if self._chunk_len == n:  # drawn step by step
+            rnd = np.zeros((N, n, 4))
+            for i in active:
+                self._rngs[i].standard_normal(out=rnd[i])
+            return rnd
+        pos, buf = self._chunk_pos, self._noise
+        for i in active[pos[active] + n > self._chunk_len]:
+            rng = self._rngs[i]
+            self._chunk_state[i] = rng.bit_generator.state
+            rng.standard_normal(out=buf[i])
+            pos[i] = 0
+        if active.size == N and np.all(pos == pos[0]):
+            p = int(pos[0])
+            rnd = buf[:, p : p + n]
+        else:
+            rnd = buf[np.arange(N)[:, None], pos[:, None] + np.arange(n)]
+            rnd[np.setdiff1d(np.arange(N), active)] = 0.0
+        pos[active] += n
+        return rnd
 
     # ------------------------------------------------------------------ path table
     def _desired(self, k: np.ndarray, m: int) -> tuple[np.ndarray, ...]:
@@ -560,19 +604,20 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         U = self._U.copy()  # the info's assist arrays are views of it
         k = self._k
         tab = self._desired(k, n + 1)
-        xd, vd, ad = tab[0], tab[1], tab[2]
-        rnd = np.zeros((N, n, 4))
+        # contiguous (n + 1, N, 2) rows: a substep's operands are plain (N, 2) arrays
+        xd, vd, ad = (np.ascontiguousarray(np.broadcast_to(t, (n + 1, N, 2))) for t in tab[:3])
+        rnd = self._step_noise(active)
         ex = np.zeros((N, n, 2)) if self._excite else None
-        for i in active:
-            self._rngs[i].standard_normal(out=rnd[i])
-            if self._excite:
+        if self._excite:
+            for i in active:
                 ex[i] = self._excitations[i].advance(n, self._rngs[i])
         if self._excite:
             assist = U[None] + np.concatenate([self._E[None], ex.transpose(1, 0, 2)], axis=0)
             self._E[active] = ex[active, -1]
         else:
             assist = np.broadcast_to(U[None], (n + 1, N, 2))
-        zw = (self._zb * rnd[:, :, :2]).transpose(1, 0, 2)  # (n, N, 2)
+        assist = np.ascontiguousarray(assist)
+        zw = np.ascontiguousarray((self._zb * rnd[:, :, :2]).transpose(1, 0, 2))  # (n, N, 2)
         kg, dg, w = cfg["grasp_stiffness"], cfg["grasp_damping"], self._w
         mass, damp = self._m, self._d
         # the handle body has mass m_x: y forces are scaled by m_x / m_y (as the single env)
@@ -592,7 +637,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
             hminv = (1.0 / self._hm[:, 0])[:, None]
         elif human == "two_link":
             arm = self._arm_state
-            q_d, dq_d = tab[3], tab[4]
+            q_d, dq_d = (np.ascontiguousarray(np.broadcast_to(t, (n + 1, N, 2))) for t in tab[3:5])
             tau = tab[5][:n] * self._ffs[None]
             kq = self._kq.reshape(N, 4).T.copy()
             dqg = self._dqg.reshape(N, 4).T.copy()
@@ -681,7 +726,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         raw["noise"] = rnd[:, :, 2:] * cfg["force_noise_std"]
         raw["t"] = (k[:, None] + self._sub[None, 1:]) * dt
         for key, arr in (("xd", xd), ("vd", vd), ("ad", ad), ("assist", assist)):
-            raw[key] = np.broadcast_to(arr[1:].transpose(1, 0, 2), (N, n, 2))
+            raw[key] = arr[1:].transpose(1, 0, 2)
         if self._excite:
             raw["excitation"] = ex
         raw["count"] = np.full(N, n, dtype=np.intp)

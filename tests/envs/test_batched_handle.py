@@ -106,7 +106,8 @@ def test_impedance_human_is_bit_identical():
 
 def test_excitation_and_no_human_match_single():
     cfg = {"excitation": {"kind": "multisine", "rms": 1.0, "band": (2.0, 15.0), "lines": 12}}
-    for kw in ({"config": cfg}, {"human": "none"}):
+    noise = {"excitation": {"kind": "noise", "rms": 1.5, "band": (3.0, 20.0)}}
+    for kw in ({"config": cfg}, {"config": noise, "human": "two_link"}, {"human": "none"}):
         actions = np.random.default_rng(2).uniform(-1, 1, (12, 2, 2))
         venv = _vec(2, max_episode_steps=8, **kw)
         obs, info = venv.reset(seed=11)
@@ -242,3 +243,25 @@ def test_render_draws_sub_env_zero_like_the_single_env(human):
     assert np.array_equal(frame, ref)
     venv.close()
     env.close()
+
+
+def test_unseeded_reset_mid_episode_continues_like_the_single_env():
+    """Step noise is drawn ahead in chunks; a reset rewinds each generator to the draws used."""
+    venv = _vec(2)
+    envs = [gym.make(ID) for _ in range(2)]
+    venv.reset(seed=21)
+    for i, e in enumerate(envs):
+        e.reset(seed=21 + i)
+    a = np.random.default_rng(0).uniform(-1, 1, (30, 2, 2))
+    for k in range(30):
+        if k in (7, 19):
+            obs, info = venv.reset()
+            singles = [e.reset() for e in envs]
+        else:
+            obs, *_, info = venv.step(a[k])
+            singles = [e.step(a[k, i]) for i, e in enumerate(envs)]
+        for i, out in enumerate(singles):
+            np.testing.assert_allclose(obs[i], out[0], rtol=1e-6, atol=1e-7)
+            np.testing.assert_allclose(
+                RecordBatch.of(info)[i].force, SensorBatch.of(out[-1]).force, rtol=1e-9
+            )
