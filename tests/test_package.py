@@ -29,7 +29,10 @@ def test_make_without_import_uses_module_prefix():
     assert out.stdout.strip() == "impenv/AdmittanceHandle-v0"
 
 
-@pytest.mark.parametrize("module", ["impenv.estimators.gp", "impenv.estimators.perception"])
+@pytest.mark.parametrize(
+    "module",
+    ["impenv.estimators.gp", "impenv.estimators.perception", "impenv.estimators.identification"],
+)
 def test_estimators_import_neither_gymnasium_nor_pymunk(module):
     # ``import impenv`` itself registers the envs with gymnasium; the estimators add nothing of
     # gymnasium's and never load pymunk, so they run on logged data without the simulators.
