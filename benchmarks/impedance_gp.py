@@ -393,8 +393,9 @@ def intention_table(intention: dict, episodes: dict, stride: int, quick: bool) -
         )
         for label, std, optimize in variants:
             est = IntentionEstimator(
-                optimize_points=250 if quick else 400, n_restarts=1, hyperprior_std=std
-            )
+                optimize_points=150 if quick else 400, n_restarts=0 if quick else 1,
+                hyperprior_std=std,
+            )  # fmt: skip
             t0 = time.perf_counter()
             est.fit(ep.x[rep1], ep.v[rep1], ep.a[rep1], ep.u[rep1], optimize=optimize)
             dt = time.perf_counter() - t0
@@ -542,19 +543,21 @@ def speed(ep: Episode, ep_coupled: Episode) -> None:
                 "0.200",
                 "yes" if np.median(cpu) <= 2e-4 else "NO",
             ],
-            ["   (best block)", f"{1e3 * np.min(wall):.3f}", f"{1e3 * np.min(cpu):.3f}", "", ""],
+            ["   (best block)", f"{1e3 * np.min(wall):.3f}", f"{1e3 * np.min(cpu):.3f}", "-", "-"],
         ]
         if label == "diagonal mu":
             n = min(4000, ep.t.size)
             n_used = np.mean(
                 [
                     np.count_nonzero(
-                        est._groups[0].sparse.weights(np.hstack([ep.x[k : k + 1], ep.v[k : k + 1]]))
+                        est._set.groups[0].sparse.weights(
+                            np.hstack([ep.x[k : k + 1], ep.v[k : k + 1]])
+                        )
                     )
                     for k in range(0, n, 50)
                 ]
             )
-            rows.append(["   mean local models touched per sample", f"{n_used:.2f}", "", "", ""])
+            rows.append(["   mean local models touched per sample", f"{n_used:.2f}", "", "-", "-"])
     for n_ex in (500, 1000, 2000):
         idx = np.unique(np.linspace(0, ep.t.size - 1, n_ex).round().astype(int))
         ex = IntentionEstimator(
@@ -567,13 +570,28 @@ def speed(ep: Episode, ep_coupled: Episode) -> None:
         ex.predict_desired(ep.x[-1], ep.v[-1])
         rows.append(
             [
-                f"exact GP refit + predict_desired, n = {n_ex}",
+                f"exact GP refit + predict_desired, n = {n_ex} (no budget: offline use)",
                 f"{1e3 * (time.perf_counter() - w0):.1f}",
                 f"{1e3 * (time.process_time() - c0):.1f}",
-                "0.200",
-                "",
+                "-",
+                "-",
             ]
         )
+    idx = np.unique(np.linspace(0, ep.t.size - 1, 1000).round().astype(int))
+    learn = IntentionEstimator()  # default learning settings
+    c0 = time.process_time()
+    learn.fit(ep.x[idx], ep.v[idx], ep.a[idx], ep.u[idx], optimize=True)
+    fit_cpu = time.process_time() - c0
+    rows.append(
+        [
+            f"fit(optimize=True) on 1,000 samples, defaults ({learn.optimize_points} points, "
+            f"{learn.n_restarts} restarts), s",
+            "",
+            f"{fit_cpu:.1f}",
+            "10 s",
+            "yes" if fit_cpu <= 10.0 else "NO",
+        ]
+    )
     for label, kw in (
         ("raw AdmittanceHandle", None),
         ("HumanIntention stride 10", 10),
@@ -588,13 +606,14 @@ def speed(ep: Episode, ep_coupled: Episode) -> None:
         w0, c0 = time.perf_counter(), time.process_time()
         for _ in range(steps):
             env.step(a)
+        cpu_rate = steps / (time.process_time() - c0)
         rows.append(
             [
                 f"{label}: steps/s",
                 f"{steps / (time.perf_counter() - w0):.0f}",
-                f"{steps / (time.process_time() - c0):.0f}",
+                f"{cpu_rate:.0f}",
                 "100 (real time)",
-                "",
+                "yes" if cpu_rate >= 100 else "NO",
             ]
         )
     table(
@@ -608,15 +627,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/impedance_gp", help="directory for the PNG")
     parser.add_argument("--stride", type=int, default=10, help="ms between used samples")
-    parser.add_argument("--quick", action="store_true", help="smaller grids and fewer fits")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="low presets only, 3 flower repetitions, smaller grids and fits (<= 3 min)",
+    )
     args = parser.parse_args()
     t_all = time.perf_counter()
 
     t0 = time.perf_counter()
-    paper = {h: run_episode(*h, "paper", 3) for h in HUMANS}
-    flower = {h: run_episode(*h, "flower", 10) for h in HUMANS}
-    d4 = {h: run_episode(*h, "paper", 3, robot_damping=4.0) for h in HUMANS}
-    print(f"simulated {len(HUMANS) * 3} episodes in {time.perf_counter() - t0:.1f} s")
+    humans = tuple(h for h in HUMANS if h[1] == "low") if args.quick else HUMANS
+    paper = {h: run_episode(*h, "paper", 3) for h in humans}
+    flower = {h: run_episode(*h, "flower", 3 if args.quick else 10) for h in humans}
+    d4 = {h: run_episode(*h, "paper", 3, robot_damping=4.0) for h in humans}
+    print(f"simulated {len(humans) * 3} episodes in {time.perf_counter() - t0:.1f} s")
 
     t0 = time.perf_counter()
     fig3(paper, args.quick)
@@ -625,7 +649,7 @@ def main() -> None:
     intention = table2(flower, args.stride)
     print(f"[Table II: {time.perf_counter() - t0:.1f} s]")
     t0 = time.perf_counter()
-    transfer({h: (paper[h], d4[h]) for h in HUMANS}, args.quick)
+    transfer({h: (paper[h], d4[h]) for h in humans}, args.quick)
     print(f"[transfer: {time.perf_counter() - t0:.1f} s]")
     t0 = time.perf_counter()
     intention_table(intention, flower, args.stride, args.quick)

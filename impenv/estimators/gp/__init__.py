@@ -3,6 +3,7 @@
 Medina, Endo & Hirche, "Impedance-based Gaussian Processes for Predicting Human Behavior during
 Physical Interaction" (sections III–V), with the errata of ``shared/papers/NOTES.md``.
 
+- :mod:`~impenv.estimators.gp.inputs`: kinematic inputs (``GPInputs``) and θ(t) paths.
 - :mod:`~impenv.estimators.gp.kernels`: SE kernel (ARD) and its time derivatives through θ(t).
 - :mod:`~impenv.estimators.gp.impedance`: the impedance model's mean, covariance and
   cross-covariance with the desired trajectory x_d (one output axis per model).
@@ -11,6 +12,11 @@ Physical Interaction" (sections III–V), with the errata of ``shared/papers/NOT
 - :mod:`~impenv.estimators.gp.learning`: hyperparameters by the log marginal likelihood.
 - :mod:`~impenv.estimators.gp.metrics`: SMSE and MSLL (Rasmussen & Williams §2.5).
 - :mod:`~impenv.estimators.gp.sparse`: local sparse online GPs (KRLS-T on fixed inducing inputs).
+- :mod:`~impenv.estimators.gp.excited`: the excitation-response split and the impedance source
+  (given or identified) with the impedance-scale mixture of the x_d variance.
+- :mod:`~impenv.estimators.gp.modelset`: the per-axis models and their GPs.
+- :mod:`~impenv.estimators.gp.stream`: the estimator's sample pipeline (screening, split, rows).
+- :mod:`~impenv.estimators.gp.validation`: argument checks and sample limits.
 - :mod:`~impenv.estimators.gp.estimator`: the :class:`IntentionEstimator` facade.
 """
 

@@ -193,8 +193,8 @@ class IntentionEstimator(StreamMixin):
         threshold: float = 0.5,
         forgetting: float = 1.0,
         max_points: int = 2000,
-        optimize_points: int = 400,
-        n_restarts: int = 2,
+        optimize_points: int = 200,
+        n_restarts: int = 0,
         seed: int = 0,
         hyperprior_std: float | dict[str, float] | None = DEFAULT_HYPERPRIOR_STD,
     ) -> None:
