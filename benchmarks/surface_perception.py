@@ -39,7 +39,10 @@ from impenv.wrappers.surface_perception import SurfacePerception
 CASES = [(s, a) for s in ("acrylic", "file", "sponge") for a in (0.0, 30.0)]
 DEFAULT = "default"
 SETTINGS = {DEFAULT: {}, "paper 1 mm": {"min_halving_samples": 0}}
-EVENT_TOL = 0.03  # s
+EVENT_TOL = 0.03  # s, latest accepted detection after a true event
+# s, earliest: one sensor sample before the interpolated true time (a lift-off's force falls to
+# the noise level while the penetration is still vanishing)
+EVENT_EARLY = 2e-3
 SETTLE = 0.2  # s excluded after each detected contact
 
 # (column, label, test on the pooled metric)
@@ -92,6 +95,11 @@ def run_episode(surface: str, angle: float, seed: int, kwargs: dict) -> dict:
     return rec
 
 
+def _near(detected: float, true: float) -> bool:
+    """A detection at ``detected`` (s) reports the true event at ``true`` (s)."""
+    return -EVENT_EARLY <= detected - true <= EVENT_TOL
+
+
 def score(recs: list[dict]) -> dict:
     """Pooled accuracy metrics of a list of episodes."""
     ne, ke, me, kc, mc = [], [], [], [], []
@@ -122,14 +130,12 @@ def score(recs: list[dict]) -> dict:
                 clusters.append([te])
         det_t = [t for t, _ in r["detected"]]
         for c in clusters:
-            hits = [t - c[0] for t in det_t if any(0.0 <= t - te <= EVENT_TOL for te in c)]
+            hits = [t - c[0] for t in det_t if any(_near(t, te) for te in c)]
             if hits:
-                delays.append(min(hits))
+                delays.append(max(min(hits), 0.0))
             else:
                 misses += 1
-        false_det += sum(
-            not any(0.0 <= t - te <= EVENT_TOL for te, _ in r["true_events"]) for t in det_t
-        )
+        false_det += sum(not any(_near(t, te) for te, _ in r["true_events"]) for t in det_t)
     ne, ke, me = np.array(ne), np.array(ke), np.array(me)
     nan = float("nan")
     return {
