@@ -81,6 +81,7 @@ def _effort(policy, env):
 def test_checkpoint_best_and_final_act_as_saved_and_score_like_by_hand(tmp_path):
     out = tmp_path / "run"
     live = LiveActions()
+    digest_before = source_digest()
     final = train.train(
         ENV_ID,
         "ppo",
@@ -106,7 +107,9 @@ def test_checkpoint_best_and_final_act_as_saved_and_score_like_by_hand(tmp_path)
     assert not list(out.rglob("*.pkl")) and not list(out.rglob("*.zip"))
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["completed"] and cfg["trained_timesteps"] >= 768
-    assert cfg["source_digest"] == source_digest() and cfg["hyperparams"]["n_steps"] == 128
+    # the digest of the source at the start (the repository may be edited while it trains)
+    assert cfg["source_digest"] in (digest_before, source_digest())
+    assert cfg["hyperparams"]["n_steps"] == 128
 
     checkpoints = sorted(out.glob("checkpoints/step_*"), key=lambda p: int(p.name[5:]))
     assert [int(p.name[5:]) for p in checkpoints] == [256, 512, 768]
