@@ -243,6 +243,10 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         self._started = False
         self._autoreset = np.zeros(N, dtype=bool)
         self._steps = np.zeros(N, dtype=np.int64)
+        self._everyone = np.arange(N)
+        self._all_true = np.ones(N, dtype=bool)
+        self._all_true.flags.writeable = False  # one shared mask for the keys of a full info
+        self._durations = np.full(N, self.path.duration)
 
     # ------------------------------------------------------------------ seeding
     def _seed_list(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
@@ -293,8 +297,8 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
             p = int(pos[0])
             rnd = buf[:, p : p + n]
         else:
-            rnd = buf[np.arange(N)[:, None], pos[:, None] + np.arange(n)]
-            rnd[np.setdiff1d(np.arange(N), active)] = 0.0
+            rnd = np.zeros((N, n, 4))
+            rnd[active] = buf[active[:, None], pos[active, None] + np.arange(n)]
         pos[active] += n
         return rnd
 
@@ -439,6 +443,8 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         self._R[idx] = x0
         self._RV[idx] = v0
         self._Z[idx] = 0.0
+        self._U = self._U.copy()  # earlier infos hold views of these
+        self._A = self._A.copy()
         self._U[idx] = 0.0
         self._A[idx] = 0.0
         hand, hand_v = self._hand_state(idx)
@@ -557,12 +563,21 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
                 "with reset(options={'reset_mask': mask}) (autoreset_mode DISABLED)"
             )
         resetting = self._autoreset.copy() if mode == AutoresetMode.NEXT_STEP else np.zeros(N, bool)
-        active = np.flatnonzero(~resetting)
+        everyone = not resetting.any()
+        active = self._everyone if everyone else np.flatnonzero(~resetting)
         raw = self._simulate(a, active)
-        self._steps[active] += 1
-        done = np.zeros(N, dtype=bool)
-        if self.max_episode_steps is not None:
-            done[active] = self._steps[active] >= self.max_episode_steps
+        if everyone:
+            self._steps += 1
+            done = (
+                self._steps >= self.max_episode_steps
+                if self.max_episode_steps is not None
+                else np.zeros(N, dtype=bool)
+            )
+        else:
+            self._steps[active] += 1
+            done = np.zeros(N, dtype=bool)
+            if self.max_episode_steps is not None:
+                done[active] = self._steps[active] >= self.max_episode_steps
         truncated = done.copy()
         terminated = np.zeros(N, dtype=bool)
         if mode == AutoresetMode.NEXT_STEP:
@@ -599,13 +614,19 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         N, n, dt = self.num_envs, self._n, self._dt
         cfg = self.config
         raw = self._raw
-        self._A[active] = a[active]
-        self._U[active] = a[active] * cfg["max_assist_force"]
-        U = self._U.copy()  # the info's assist arrays are views of it
+        if active.size == N:
+            self._A = a
+            self._U = a * cfg["max_assist_force"]
+        else:
+            self._A = self._A.copy()
+            self._U = self._U.copy()
+            self._A[active] = a[active]
+            self._U[active] = a[active] * cfg["max_assist_force"]
+        U = self._U  # replaced, never modified in place: the info's assist arrays are views
         k = self._k
         tab = self._desired(k, n + 1)
         # contiguous (n + 1, N, 2) rows: a substep's operands are plain (N, 2) arrays
-        xd, vd, ad = (np.ascontiguousarray(np.broadcast_to(t, (n + 1, N, 2))) for t in tab[:3])
+        xd, vd, ad = (_rows(t, N) for t in tab[:3])
         rnd = self._step_noise(active)
         ex = np.zeros((N, n, 2)) if self._excite else None
         if self._excite:
@@ -628,7 +649,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         c = self._noise_c[:, None]
         za = self._za
         Z = self._Z
-        pos_rows, vel_rows, acc_rows, fc_rows = [], [], [], []
+        rows: list[np.ndarray] = []  # per substep: position, velocity, net force, grasp force
         if human == "impedance":
             H, HV = self._H, self._HV
             hd, hk = self._hd, self._hk
@@ -637,7 +658,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
             hminv = (1.0 / self._hm[:, 0])[:, None]
         elif human == "two_link":
             arm = self._arm_state
-            q_d, dq_d = (np.ascontiguousarray(np.broadcast_to(t, (n + 1, N, 2))) for t in tab[3:5])
+            q_d, dq_d = (_rows(t, N) for t in tab[3:5])
             tau = tab[5][:n] * self._ffs[None]
             kq = self._kq.reshape(N, 4).T.copy()
             dqg = self._dqg.reshape(N, 4).T.copy()
@@ -686,7 +707,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
             if human == "impedance":
                 H = H + HV * dt
                 HV = HV + (HF * hminv) * dt
-            if (np.abs(R) >= w).any():
+            if np.abs(R).max() >= w:
                 hit_hi, hit_lo = R >= w, R <= -w
                 RV = np.where(
                     hit_hi, np.minimum(RV, 0.0), np.where(hit_lo, np.maximum(RV, 0.0), RV)
@@ -703,14 +724,11 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
             else:
                 FC = kg * (R - R) + dg * (RV - RV)
             G = FC + assist[j + 1] - damp * RV
-            pos_rows.append(R)
-            vel_rows.append(RV)
-            acc_rows.append(G / mass)
-            fc_rows.append(FC)
-        samples = np.concatenate(
-            [np.stack(rows, axis=1) for rows in (pos_rows, vel_rows, acc_rows, fc_rows)], axis=2
-        )
-        if not np.isfinite(samples[active]).all():
+            rows += (R, RV, G, FC)
+        # (n, 4, N, 2) -> (N, n, 8): position, velocity, acceleration, grasp force
+        samples = np.array(rows).reshape(n, 4, N, 2).transpose(2, 0, 1, 3).reshape(N, n, 8)
+        samples[:, :, 4:6] /= mass  # commanded acceleration (F_net / M_r)
+        if not np.isfinite(samples if active.size == N else samples[active]).all():
             bad = active[~np.isfinite(samples[active]).all(axis=(1, 2))]
             raise NonFiniteStateError(
                 f"the physics diverged in sub-env(s) {bad.tolist()} (non-finite handle state or "
@@ -733,23 +751,25 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         return raw
 
     # ------------------------------------------------------------------ outputs
-    def _impedance_matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Current hand mass, damping, stiffness (N, 2, 2) (as the humans' impedance_matrices)."""
+    def _impedance_matrices(self) -> tuple[np.ndarray, ...]:
+        """Current hand mass, damping, stiffness (N, 2, 2) (as the humans' impedance_matrices)
+        and their diagonals (3, N, 2)."""
         N = self.num_envs
         if self.human_name != "two_link":
             if self._const_imp is None:  # constant over an episode: recomputed after resets
                 if self.human_name == "impedance":
                     eye = np.eye(2)
-                    mats = tuple(v[:, :, None] * eye for v in (self._hm, self._hd, self._hk))
+                    mats = [v[:, :, None] * eye for v in (self._hm, self._hd, self._hk)]
                 else:
-                    mats = tuple(np.zeros((N, 2, 2)) for _ in range(3))
-                self._const_imp = mats
+                    mats = [np.zeros((N, 2, 2)) for _ in range(3)]
+                self._const_imp = (*mats, np.stack([m.diagonal(0, 1, 2) for m in mats]))
             return tuple(m.copy() for m in self._const_imp)
         q1 = self._arm_state[:, 0, 0]
         q2 = self._arm_state[:, 1, 0] - q1
         jinv = np.linalg.inv(self.human.jacobian(q1, q2))
         jt = np.swapaxes(jinv, 1, 2)
-        return tuple(jt @ x @ jinv for x in (self.human.mass_matrix(q2), self._dqg, self._kq))
+        mats = [jt @ x @ jinv for x in (self.human.mass_matrix(q2), self._dqg, self._kq)]
+        return (*mats, np.stack([m.diagonal(0, 1, 2) for m in mats]))
 
     def _finish(
         self, raw: dict[str, Any], idx: np.ndarray
@@ -788,7 +808,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         obs = np.clip(
             np.concatenate([last_row[:, 0:4], obs_f], axis=1), self._obs_low, self._obs_high
         ).astype(np.float32)
-        mass_m, damping_m, stiffness_m = self._impedance_matrices()
+        mass_m, damping_m, stiffness_m, diags = self._impedance_matrices()
         hand, _ = self._hand_state(slice(None))
         t_now = self._k * self._dt
         # the raw arrays are fresh every step (a reset copies before writing), so the records
@@ -805,16 +825,15 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
             assist=raw["assist"],
         )
         truth = RecordBatch(HandleTruth, count, x_d=xd, xdot_d=raw["vd"], force_true=ft)
-        diag = np.arange(2)
         info: dict[str, Any] = {
             "sensor": sensor,
             "truth": truth,
             "x_d": np.array(x_d),
             "xdot_d": np.array(xdot_d),
             "xddot_d": np.array(xddot_d),
-            "human_mass": mass_m[:, diag, diag].copy(),
-            "human_damping": damping_m[:, diag, diag].copy(),
-            "human_stiffness": stiffness_m[:, diag, diag].copy(),
+            "human_mass": diags[0],
+            "human_damping": diags[1],
+            "human_stiffness": diags[2],
             "human_mass_matrix": mass_m,
             "human_damping_matrix": damping_m,
             "human_stiffness_matrix": stiffness_m,
@@ -823,13 +842,13 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
             "hand_position": np.array(hand, dtype=np.float64),
             "reward_terms": {"effort": -effort, "deviation": -deviation, "action": -act},
             "path_phase": t_now / self.path.duration,
-            "path_duration": np.full(N, self.path.duration),
+            "path_duration": self._durations.copy(),
             "human_params": {key: v.copy() for key, v in self._hp.items()},
         }
         if self._excite:
             info["excitation_lines"] = np.array([e.frequencies for e in self._excitations])
         self._last_draw = (last_row[0, 0:2].copy(), np.array(x_d[0]), last_row[0, 6:8].copy())
-        return obs, reward, _remask(info, np.ones(N, dtype=bool))
+        return obs, reward, _remask(info, self._all_true)
 
     # ------------------------------------------------------------------ rendering
     def render(self) -> np.ndarray | None:
@@ -895,12 +914,21 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         self.single.close()
 
 
+def _rows(table: np.ndarray, n_envs: int) -> np.ndarray:
+    """Time-major (m, N, 2) contiguous rows of a path table slice ((m, 1, 2) in lockstep)."""
+    if table.shape[1] == n_envs:
+        return np.ascontiguousarray(table)
+    return np.repeat(table, n_envs, axis=1)
+
+
 def _remask(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
-    """``info`` with a mask ``_key`` (a copy of ``mask``) for every key, recursively."""
+    """``info`` with a mask ``_key`` for every key, recursively: a copy of ``mask``, or
+    ``mask`` itself when it is read-only (the all-true mask shared by the keys of a step)."""
     out: dict[str, Any] = {}
+    shared = not mask.flags.writeable
     for key, value in info.items():
         if key.startswith("_"):
             continue
         out[key] = _remask(value, mask) if isinstance(value, dict) else value
-        out[f"_{key}"] = mask.copy()
+        out[f"_{key}"] = mask if shared else mask.copy()
     return out

@@ -246,16 +246,20 @@ def test_render_draws_sub_env_zero_like_the_single_env(human):
 
 
 def test_unseeded_reset_mid_episode_continues_like_the_single_env():
-    """Step noise is drawn ahead in chunks; a reset rewinds each generator to the draws used."""
-    venv = _vec(2)
+    """Step noise is drawn ahead in chunks; a reset rewinds each generator to the draws used
+    (resets at 7 and 19 steps, then an autoreset after a chunk's 64 steps)."""
+    venv = _vec(2, max_episode_steps=64)
     envs = [gym.make(ID) for _ in range(2)]
     venv.reset(seed=21)
     for i, e in enumerate(envs):
         e.reset(seed=21 + i)
-    a = np.random.default_rng(0).uniform(-1, 1, (30, 2, 2))
-    for k in range(30):
+    a = np.random.default_rng(0).uniform(-1, 1, (100, 2, 2))
+    for k in range(100):
         if k in (7, 19):
             obs, info = venv.reset()
+            singles = [e.reset() for e in envs]
+        elif k == 84:  # 64 steps after the reset at 19: the NEXT_STEP autoreset
+            obs, *_, info = venv.step(a[k])
             singles = [e.reset() for e in envs]
         else:
             obs, *_, info = venv.step(a[k])
