@@ -7,8 +7,11 @@ a short window in each round, all meters in one round in rotated order, so that 
 its reference are measured seconds apart under the same load; each row reports the median over
 rounds of the per-round ratio (or steps/s) and the spread [min, max] of the rounds, and prints
 yes/no against its budget. Single envs are ``gym.make(..., disable_env_checker=True)`` (time
-limit included) stepped with random actions and reset on truncation; vector envs autoreset.
-Steps/s of a vector env count sub-env steps (N per vector step).
+limit included) stepped with a random action drawn every step (as
+``gymnasium.utils.performance.benchmark_step`` does) and reset on truncation; vector envs
+autoreset and draw one batched action per vector step. Steps/s of a vector env count sub-env
+steps (N per vector step). One row repeats the Pendulum comparison with pre-drawn actions (the
+pure step cost of both).
 
 Budgets: AdmittanceHandle impedance human ≥ 5,000 steps/s and two-link ≥ 2,000 (one core),
 SlidingProbe and SurfaceForce ≥ 2,000; the batched AdmittanceHandle (N = 64, impedance human)
@@ -39,21 +42,27 @@ N_BATCH = 64
 
 
 class SingleMeter:
-    """Steps/s of one env under random actions, reset on termination or truncation."""
+    """Steps/s of one env, reset on termination or truncation.
 
-    def __init__(self, make: Callable[[], gym.Env]) -> None:
+    ``sample``: a random action is drawn from the action space every step (the convention of
+    ``gymnasium.utils.performance.benchmark_step``, which the Pendulum-v1 reference of this
+    benchmark has always used); otherwise 256 pre-drawn actions are cycled (pure step cost).
+    """
+
+    def __init__(self, make: Callable[[], gym.Env], sample: bool = True) -> None:
         self.env = make()
         self.env.reset(seed=0)
-        self.rng = np.random.default_rng(0)
         self.env.action_space.seed(0)
+        self.sample = sample
 
     def run(self, seconds: float) -> float:
         env = self.env
-        actions = [env.action_space.sample() for _ in range(256)]
+        space = env.action_space
+        actions = [space.sample() for _ in range(256)]
         steps, t0 = 0, time.perf_counter()
         while True:
             for a in actions:
-                _, _, te, tr, _ = env.step(a)
+                _, _, te, tr, _ = env.step(space.sample() if self.sample else a)
                 if te or tr:
                     env.reset()
             steps += len(actions)
@@ -66,20 +75,23 @@ class SingleMeter:
 
 
 class VectorMeter:
-    """Sub-env steps/s of a vector env under random actions (autoreset)."""
+    """Sub-env steps/s of a vector env (autoreset); ``sample`` as :class:`SingleMeter` (one
+    draw of the batched action space per vector step)."""
 
-    def __init__(self, make: Callable[[], gym.vector.VectorEnv]) -> None:
+    def __init__(self, make: Callable[[], gym.vector.VectorEnv], sample: bool = True) -> None:
         self.env = make()
         self.env.reset(seed=0)
         self.env.action_space.seed(0)
+        self.sample = sample
 
     def run(self, seconds: float) -> float:
         env = self.env
-        actions = [env.action_space.sample() for _ in range(16)]
+        space = env.action_space
+        actions = [space.sample() for _ in range(16)]
         steps, t0 = 0, time.perf_counter()
         while True:
             for a in actions:
-                env.step(a)
+                env.step(space.sample() if self.sample else a)
             steps += len(actions) * env.num_envs
             dt = time.perf_counter() - t0
             if dt >= seconds:
@@ -111,7 +123,7 @@ def _single(env_id: str, **kwargs):
     return lambda: gym.make(env_id, disable_env_checker=True, **kwargs)
 
 
-ENV_METERS: dict[str, tuple[type, Callable]] = {
+ENV_METERS: dict[str, tuple[type, Callable] | tuple[type, Callable, bool]] = {
     "pendulum": (SingleMeter, _single("Pendulum-v1")),
     "imp_low": (SingleMeter, _single(HANDLE, human="impedance")),
     "imp_high": (SingleMeter, _single(HANDLE, human="impedance", preset="high")),
@@ -123,6 +135,9 @@ ENV_METERS: dict[str, tuple[type, Callable]] = {
     "batched_arm": (VectorMeter, _batched(human="two_link")),
     "single_intention": (SingleMeter, _single_intention),
     "batched_intention": (VectorMeter, _batched_intention),
+    # pure step cost: pre-drawn actions
+    "pendulum_pre": (SingleMeter, _single("Pendulum-v1"), False),
+    "batched_imp_pre": (VectorMeter, _batched(), False),
 }
 
 
@@ -148,6 +163,7 @@ ROWS = [
     Row(f"batched N={N_BATCH} impedance / Pendulum", "batched_imp", "pendulum", 2.0),
     Row(f"batched N={N_BATCH} two_link / single", "batched_arm", "arm_low", None),
     Row("batched + HumanIntention / single wrapped", "batched_intention", "single_intention", 5.0),
+    Row("  same, pre-drawn actions: batched / Pendulum", "batched_imp_pre", "pendulum_pre", None),
 ]
 
 
@@ -238,13 +254,13 @@ def main() -> None:
     parser.add_argument("--ppo-updates", type=int, default=2, help="PPO updates per PPO run")
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO throughput row")
     args = parser.parse_args()
+    start = time.perf_counter()
     import torch
 
     torch.set_num_threads(1)
-    meters = {name: cls(make) for name, (cls, make) in ENV_METERS.items()}
+    meters = {name: spec[0](*spec[1:]) for name, spec in ENV_METERS.items()}
     for m in meters.values():  # warm-up (caches, first allocations)
         m.run(0.05)
-    start = time.perf_counter()
     sps = _rounds(meters, args.rounds, args.window)
     for m in meters.values():
         m.close()
