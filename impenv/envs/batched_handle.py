@@ -15,8 +15,10 @@ steps as it does alone), and their torques and states are written and read in on
 physics step through :mod:`pymunk.batch`. Humans, paths, sensors and rewards are batched numpy.
 
 Randomness. Sub-env ``i`` owns a generator that draws exactly what the single env's
-``np_random`` draws, in the same order; ``reset(seed=s)`` seeds sub-env ``i`` with ``s + i``
-(as Gymnasium's own vector envs do), a list gives one seed per sub-env.
+``np_random`` draws, in the same order (its step noise is drawn a chunk of steps ahead and the
+generator rewound at a reset to the draws actually used); ``reset(seed=s)`` seeds sub-env ``i``
+with ``s + i`` (as Gymnasium's own vector envs do), a list gives one seed per sub-env. The
+config's ``excitation`` is supported (one excitation signal per sub-env).
 
 Autoreset (``metadata["autoreset_mode"]``, Gymnasium 1.x): ``NEXT_STEP`` (default: the step
 after a sub-env's episode ended resets it, returning its reset observation, reward 0 and its
@@ -609,8 +611,8 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         """Advance the ``active`` sub-envs by one agent step (all are integrated; the others'
         results are overwritten by their reset). Fills the raw step arrays.
 
-        Arrays indexed by substep are time-major, (n + 1, N, 2) (or (n + 1, 1, 2) when all
-        sub-envs are at the same time), so that a substep's rows are one view."""
+        Arrays indexed by substep are time-major and contiguous, (n + 1, N, 2), so that a
+        substep's operands are plain (N, 2) arrays."""
         N, n, dt = self.num_envs, self._n, self._dt
         cfg = self.config
         raw = self._raw
