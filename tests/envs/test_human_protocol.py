@@ -24,7 +24,7 @@ class SpringHuman(humans.Human):
     }
 
     def sample_params(self, rng, overrides):
-        humans._check_keys(overrides, self.param_keys)
+        humans.check_param_keys(overrides, self.param_keys)
         return {"offset": float(overrides.get("offset", self.cfg["spring_offset"]))}
 
     def hand_bounds(self, params):
