@@ -1,6 +1,6 @@
 """Env steps per second, batched vector env and PPO throughput, as ratios measured in one run.
 
-Run: ``python benchmarks/env_speed.py [--window 0.4] [--rounds 7] [--ppo-rounds 3] [--no-ppo]``.
+Run: ``python benchmarks/env_speed.py [--window 0.15] [--rounds 15] [--ppo-rounds 4] [--no-ppo]``.
 
 Method (robust on a shared, noisy machine): every meter (an env or a training set-up) is run for
 a short window in each round, all meters in one round in rotated order, so that a candidate and
@@ -248,9 +248,9 @@ def _fmt(values: list[float], ratio: bool) -> tuple[str, str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--window", type=float, default=0.4, help="seconds per meter and round")
-    parser.add_argument("--rounds", type=int, default=7, help="interleaved rounds (env rows)")
-    parser.add_argument("--ppo-rounds", type=int, default=3, help="interleaved PPO rounds")
+    parser.add_argument("--window", type=float, default=0.15, help="seconds per meter and round")
+    parser.add_argument("--rounds", type=int, default=15, help="interleaved rounds (env rows)")
+    parser.add_argument("--ppo-rounds", type=int, default=4, help="interleaved PPO rounds")
     parser.add_argument("--ppo-updates", type=int, default=2, help="PPO updates per PPO run")
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO throughput row")
     args = parser.parse_args()
