@@ -44,6 +44,7 @@ from impenv.envs.config import (
 from impenv.envs.excitation import Excitation, ExcitationConfig
 from impenv.envs.humans import HUMANS, PRESETS, Human, coupled_rates
 from impenv.envs.paths import PATH_NAMES, PeriodicPath, make_path
+from impenv.envs.rendering import FRAME_SIZE, RenderView, Viewer, draw_handle_scene
 from impenv.envs.replay import EpisodeReplay
 
 _PATH_CHUNK = 20000  # physics samples of the desired path computed at once and cached
@@ -230,7 +231,12 @@ class AdmittanceHandleEnv(EpisodeReplay, gym.Env):
         )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_layout = OBSERVATION_LAYOUT
-        self._canvas = None
+        self._viewer = Viewer(
+            render_mode,
+            RenderView(self._bounds(), FRAME_SIZE),
+            self.metadata["render_fps"],
+            "impenv AdmittanceHandle",
+        )
         self._space: pymunk.Space | None = None
         self._path_cache: tuple[int, tuple[np.ndarray, ...]] = (0, (np.empty((0, 2)),) * 3)
 
@@ -509,6 +515,7 @@ class AdmittanceHandleEnv(EpisodeReplay, gym.Env):
 
     # --- rendering ------------------------------------------------------------------------
     def _bounds(self) -> tuple[float, float, float, float]:
+        """The square world region (m) of the frames: the workspace and the human's points."""
         w = self._w + 0.01
         x0, x1, y0, y1 = -w, w, -w, w
         extra = self.human.view_points(self.path)
@@ -519,8 +526,15 @@ class AdmittanceHandleEnv(EpisodeReplay, gym.Env):
         cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
         return (cx - span / 2, cx + span / 2, cy - span / 2, cy + span / 2)
 
+    def render_view(self) -> RenderView:
+        """The world-to-pixel map of the frames :meth:`render` draws (fixed per env):
+        ``bounds`` (x0, x1, y0, y1) m and ``size`` (width, height) px, a read-only dict with
+        those keys (also attributes); ``render_view().pixel(p)`` is the pixel of world point p."""
+        return self._viewer.view
+
     def render(self) -> np.ndarray | None:
-        """Draw workspace, path, desired point, handle, human and forces."""
+        """Draw workspace, path, human, desired point, handle and force arrows
+        (:func:`impenv.envs.rendering.draw_handle_scene`)."""
         if self.render_mode is None:
             gym.logger.warn(
                 "You are calling render method without specifying any render mode. "
@@ -529,33 +543,22 @@ class AdmittanceHandleEnv(EpisodeReplay, gym.Env):
             return None
         if self._space is None:
             raise RuntimeError("call reset() before render()")
-        if self._canvas is None:
-            from impenv.envs.rendering import Canvas
-
-            self._canvas = Canvas(
-                self.render_mode,
-                self._bounds(),
-                size=(500, 500),
-                fps=self.metadata["render_fps"],
-                title="impenv AdmittanceHandle",
-            )
-        cv = self._canvas
-        cv.clear()
-        w = self._w
-        cv.polyline(np.array([[-w, -w], [w, -w], [w, w], [-w, w]]), (90, 90, 90), True, 2)
-        cv.polyline(self.path.outline(), (200, 200, 200), True, 2)
+        cv = self._viewer.canvas()
         pos, xd, force = self._last
-        self.human.draw(cv, pos)
-        cv.circle(xd, 0.005, (220, 40, 40))
-        cv.circle(pos, 0.01, (40, 90, 220))
-        cv.arrow(pos, force * 0.01, (200, 30, 160))
-        cv.arrow(pos, self._u * 0.01, (30, 160, 60))
+        draw_handle_scene(
+            cv,
+            half_width=self._w,
+            outline=self.path.outline(),
+            position=pos,
+            x_d=xd,
+            force=force,
+            assist=self._u,
+            draw_human=lambda canvas: self.human.draw(canvas, pos),
+        )
         return cv.present()
 
     def close(self) -> None:
-        if self._canvas is not None:
-            self._canvas.close()
-            self._canvas = None
+        self._viewer.close()
 
 
 def _reject_other_humans_keys(human: str, config: dict[str, Any] | None) -> None:

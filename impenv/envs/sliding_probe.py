@@ -36,6 +36,13 @@ from impenv.envs.config import (
 )
 from impenv.envs.contact import PenaltyContact
 from impenv.envs.placement import contact_params, placement_depth, surface_frame, weight_force
+from impenv.envs.rendering import (
+    FRAME_SIZE,
+    RenderView,
+    Viewer,
+    draw_probe_path,
+    draw_probe_scene,
+)
 from impenv.envs.replay import EpisodeReplay
 from impenv.envs.sensors import ActuatorRipple, ProbeSensors
 from impenv.envs.surfaces import Surface, get_surface, series_stiffness
@@ -43,6 +50,7 @@ from impenv.envs.surfaces import Surface, get_surface, series_stiffness
 _OBS_HIGH = np.array([1.0, 1.0, 10.0, 10.0, 100.0, 100.0, 1.0, 1.0], dtype=np.float32)
 _MAX_SUBSTEPS = 1000  # physics steps per agent step (bounds the per-step arrays)
 MIN_CUTOFF_HZ = 0.1  # lowest filter/ripple cutoff: bounds the ripple's burn-in and response
+VIEW_HALF_WIDTH = 0.1  # m, half the side of the square world region the frames show
 
 #: named blocks of the observation vector (see the class docstring's table)
 OBSERVATION_LAYOUT = FeatureLayout((("position", 2), ("velocity", 2), ("force", 2), ("target", 2)))
@@ -190,8 +198,15 @@ class SlidingProbeEnv(EpisodeReplay, gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = spaces.Box(-_OBS_HIGH, _OBS_HIGH, dtype=np.float32)
         self.observation_layout = OBSERVATION_LAYOUT
-        self._canvas = None
         self._space: pymunk.Space | None = None
+        cx, cy = self._view_center()
+        half = VIEW_HALF_WIDTH
+        self._viewer = Viewer(
+            render_mode,
+            RenderView((cx - half, cx + half, cy - half, cy + half), FRAME_SIZE),
+            self.metadata["render_fps"],
+            type(self).__name__,
+        )
         self._set_surface(get_surface("acrylic") if surface is None else surface, angle or 0.0)
 
     # ----------------------------------------------------------------- configuration
@@ -501,59 +516,47 @@ class SlidingProbeEnv(EpisodeReplay, gym.Env):
         }
 
     # ----------------------------------------------------------------- rendering
+    def render_view(self) -> RenderView:
+        """The world-to-pixel map of the frames :meth:`render` draws (fixed per env):
+        ``bounds`` (x0, x1, y0, y1) m and ``size`` (width, height) px, a read-only dict with
+        those keys (also attributes); ``render_view().pixel(p)`` is the pixel of world point p."""
+        return self._viewer.view
+
     def render(self) -> np.ndarray | None:
+        """Draw surface, target path, PD target, probe and measured force
+        (:func:`impenv.envs.rendering.draw_probe_scene`)."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; set it at construction")
             return None
         if self._space is None:
             raise RuntimeError("call reset() before render()")
-        if self._canvas is not None and self.render_mode == "human":
-            display = self._canvas._pg.display
-            if not display.get_init() or display.get_surface() is not self._canvas.window:
-                self._canvas = None  # another window closed the shared pygame display
-        if self._canvas is None:
-            from impenv.envs.rendering import Canvas
-
-            half = 0.1
-            cx, cy = self._view_center()
-            self._canvas = Canvas(
-                self.render_mode,
-                (cx - half, cx + half, cy - half, cy + half),
-                size=(500, 500),
-                fps=self.metadata["render_fps"],
-                title=type(self).__name__,
-            )
-        cv = self._canvas
-        cv.clear()
-        t, n, q = self._t_vec, self._n_vec, self._q
-        colors = {"acrylic": (150, 200, 230), "file": (120, 120, 130), "sponge": (235, 210, 90)}
-        color = colors.get(self.surface.name, (170, 170, 170))
-        cv.polygon(
-            np.array([q - 1.0 * t, q + 1.0 * t, q + 1.0 * t - 0.5 * n, q - 0.5 * n - t]), color
+        cv = self._viewer.canvas()
+        draw_probe_scene(
+            cv,
+            material=self.surface.name,
+            tangent=self._t_vec,
+            normal=self._n_vec,
+            point=self._q,
+            target=self._target,
+            position=np.array(self._body.position),
+            radius=self.config["probe_radius"],
+            force=self._last_sensor["force"][-1],
+            draw_path=self._render_path,
         )
-        cv.line(q - 1.0 * t, q + 1.0 * t, (40, 40, 40), 2)
-        self._render_path(cv)
-        cv.circle(self._target, 0.003, (220, 40, 40))
-        pos = np.array(self._body.position)
-        cv.circle(pos, self.config["probe_radius"], (240, 240, 240))
-        cv.circle(pos, self.config["probe_radius"], (30, 30, 30), 2)
-        f = self._last_sensor["force"][-1]
-        contact_pt = pos - self.config["probe_radius"] * n
-        cv.arrow(contact_pt, 0.02 * f, (20, 120, 20))
         return cv.present()
 
     def _view_center(self) -> tuple[float, float]:
+        """Centre (m) of the frames' world region (see :data:`VIEW_HALF_WIDTH`)."""
         return 0.0, -0.3 * self.config["path_radius"]
 
     def _render_path(self, cv: Any) -> None:
+        """Draw the scripted target path (a hook: SurfaceForce draws none)."""
         duration = 2 * self.config["hold_duration"] + self.config["stroke_duration"]
         pts = np.array([self._path(s)[:2] for s in np.linspace(0.0, duration, 80)])
-        cv.polyline(pts, (200, 120, 120), width=1)
+        draw_probe_path(cv, pts)
 
     def close(self) -> None:
-        if self._canvas is not None:
-            self._canvas.close()
-            self._canvas = None
+        self._viewer.close()
 
 
 def __getattr__(name: str) -> Any:

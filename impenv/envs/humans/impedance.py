@@ -16,6 +16,7 @@ from impenv.envs.humans.common import (
     scaled_draw,
 )
 from impenv.envs.humans.protocol import Human, check_param_keys
+from impenv.envs.rendering import draw_hand
 
 # Table I of Medina et al.: average hand damping (Ns/m) and stiffness (N/m), (x, y).
 TABLE_I = {
@@ -150,4 +151,4 @@ class ImpedanceHuman(Human):
         SET_FORCE(self.body, (fx - fcx, (fy - fcy) * self._my_scale))
 
     def draw(self, canvas: Any, handle: np.ndarray) -> None:
-        canvas.circle(self.body.position, 0.006, (230, 150, 60))
+        draw_hand(canvas, self.body.position)

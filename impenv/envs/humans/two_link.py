@@ -30,6 +30,7 @@ from impenv.envs.humans.common import (
     scaled_draw,
 )
 from impenv.envs.humans.protocol import Human, check_param_keys
+from impenv.envs.rendering import draw_arm
 
 
 class TwoLinkArmHuman(Human):
@@ -230,8 +231,4 @@ class TwoLinkArmHuman(Human):
         q1 = self.upper.angle
         l1 = ARM_LENGTHS[0]
         elbow = (sx + l1 * math.cos(q1), sy + l1 * math.sin(q1))
-        x, y = self.hand_state()[:2]
-        canvas.line((sx, sy), elbow, (230, 150, 60), 6)
-        canvas.line(elbow, (x, y), (230, 150, 60), 5)
-        canvas.circle((sx, sy), 0.012, (120, 80, 40))
-        canvas.circle(elbow, 0.009, (120, 80, 40))
+        draw_arm(canvas, (sx, sy), elbow, self.hand_state()[:2])
