@@ -1,17 +1,17 @@
 """Env steps per second, batched vector env and PPO throughput, as ratios measured in one run.
 
-Run: ``python benchmarks/env_speed.py [--window 0.15] [--rounds 15] [--ppo-rounds 4] [--no-ppo]``.
+Run: ``python benchmarks/env_speed.py [--window 0.1] [--rounds 11] [--ppo-rounds 4] [--no-ppo]``.
 
-Method (robust on a shared, noisy machine): every meter (an env or a training set-up) is run for
-a short window in each round, all meters in one round in rotated order, so that a candidate and
-its reference are measured seconds apart under the same load; each row reports the median over
-rounds of the per-round ratio (or steps/s) and the spread [min, max] of the rounds, and prints
-yes/no against its budget. Single envs are ``gym.make(..., disable_env_checker=True)`` (time
-limit included) stepped with a random action drawn every step (as
-``gymnasium.utils.performance.benchmark_step`` does) and reset on truncation; vector envs
-autoreset and draw one batched action per vector step. Steps/s of a vector env count sub-env
-steps (N per vector step). One row repeats the Pendulum comparison with pre-drawn actions (the
-pure step cost of both).
+Method (robust on a shared, noisy machine): in every round each ratio row is measured as
+reference, candidate, candidate, reference (short windows back to back, so that a load
+drifting over the four cancels) and each absolute row once; rounds repeat in rotated row order.
+Each row reports the median over rounds of the ratio (or steps/s), the spread [min, max] of
+the rounds, and yes/no against its budget; PPO runs alternate subprocess and batched. Single
+envs are ``gym.make(..., disable_env_checker=True)`` (time limit included) stepped with a
+random action drawn every step (as ``gymnasium.utils.performance.benchmark_step`` does) and
+reset on truncation; vector envs autoreset and draw one batched action per vector step.
+Steps/s of a vector env count sub-env steps (N per vector step). One row repeats the Pendulum
+comparison with pre-drawn actions (the pure step cost of both).
 
 Budgets: AdmittanceHandle impedance human ≥ 5,000 steps/s and two-link ≥ 2,000 (one core),
 SlidingProbe and SurfaceForce ≥ 2,000; the batched AdmittanceHandle (N = 64, impedance human)
@@ -29,6 +29,7 @@ import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small matrices: one BLAS thread
 
@@ -168,12 +169,34 @@ ROWS = [
 
 
 def _rounds(meters: dict, rounds: int, window: float) -> dict[str, list[float]]:
+    """Steps/s of every meter, ``rounds`` times, in rotated order."""
     names = list(meters)
     out: dict[str, list[float]] = {n: [] for n in names}
     for r in range(rounds):
         k = r % len(names)
         for name in names[k:] + names[:k]:  # rotated order
             out[name].append(meters[name].run(window))
+    return out
+
+
+def _abba(ref: Any, cand: Any, window: float) -> float:
+    """Candidate / reference steps/s measured reference, candidate, candidate, reference:
+    a load that drifts linearly over the four windows cancels out."""
+    a1, b1, b2, a2 = ref.run(window), cand.run(window), cand.run(window), ref.run(window)
+    return (b1 + b2) / (a1 + a2)
+
+
+def _measure(meters: dict, rounds: int, window: float) -> dict[str, list[float]]:
+    """Per round: every absolute row's meter once, every ratio row as one ABBA sequence."""
+    out: dict[str, list[float]] = {row.label: [] for row in ROWS}
+    for r in range(rounds):
+        rows = ROWS[r % len(ROWS) :] + ROWS[: r % len(ROWS)]
+        for row in rows:
+            cand = meters[row.candidate]
+            if row.reference is None:
+                out[row.label].append(cand.run(window))
+            else:
+                out[row.label].append(_abba(meters[row.reference], cand, window))
     return out
 
 
@@ -248,8 +271,8 @@ def _fmt(values: list[float], ratio: bool) -> tuple[str, str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--window", type=float, default=0.15, help="seconds per meter and round")
-    parser.add_argument("--rounds", type=int, default=15, help="interleaved rounds (env rows)")
+    parser.add_argument("--window", type=float, default=0.1, help="seconds per measurement")
+    parser.add_argument("--rounds", type=int, default=11, help="rounds over the env rows")
     parser.add_argument("--ppo-rounds", type=int, default=4, help="interleaved PPO rounds")
     parser.add_argument("--ppo-updates", type=int, default=2, help="PPO updates per PPO run")
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO throughput row")
@@ -261,16 +284,15 @@ def main() -> None:
     meters = {name: spec[0](*spec[1:]) for name, spec in ENV_METERS.items()}
     for m in meters.values():  # warm-up (caches, first allocations)
         m.run(0.05)
-    sps = _rounds(meters, args.rounds, args.window)
+    results = _measure(meters, args.rounds, args.window)
     for m in meters.values():
         m.close()
     header = f"{'row':46s} {'median':>11s} {'spread (rounds)':>20s} {'budget':>8s} {'ok':>4s}"
     print(header)
     print("-" * len(header))
     for row in ROWS:
-        cand = np.array(sps[row.candidate])
         ratio = row.reference is not None
-        values = list(cand / np.array(sps[row.reference])) if ratio else list(cand)
+        values = results[row.label]
         med, spread = _fmt(values, ratio)
         budget = (
             "-" if row.budget is None else (f"{row.budget:.0f}x" if ratio else f"{row.budget:.0f}")
@@ -282,8 +304,8 @@ def main() -> None:
         )
         print(f"{row.label:46s} {med:>11s} {spread:>20s} {budget:>8s} {ok:>4s}")
     print(
-        f"(steps/s medians over {args.rounds} interleaved rounds of {args.window} s; Pendulum-v1 "
-        f"{statistics.median(sps['pendulum']):.0f} steps/s in this run)"
+        f"(medians over {args.rounds} rounds; windows of {args.window} s; ratios measured "
+        f"reference-candidate-candidate-reference)"
     )
     if not args.no_ppo:
         ppo = {
