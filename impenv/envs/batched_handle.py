@@ -240,7 +240,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
             self._force_rows = np.zeros((2 * N + 1, 3))  # + a zero row for the static body
             self._buf = pb.Buffer()
             self._fbuf = pb.Buffer()
-        self._canvas = None
+        self._viewer: Any = None
         self._const_imp: tuple[np.ndarray, ...] | None = None
         self._started = False
         self._autoreset = np.zeros(N, dtype=bool)
@@ -854,7 +854,8 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
 
     # ------------------------------------------------------------------ rendering
     def render(self) -> np.ndarray | None:
-        """rgb_array (H, W, 3) of sub-env 0: workspace, path, x_d, handle, human, forces."""
+        """rgb_array (H, W, 3) of sub-env 0, drawn as the single env draws its frame
+        (:func:`impenv.envs.rendering.draw_handle_scene`, the single env's view)."""
         if self.render_mode is None:
             from gymnasium import logger
 
@@ -862,57 +863,44 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
             return None
         if not self._started:
             raise RuntimeError("call reset() before render()")
-        if self._canvas is None:
-            from impenv.envs.rendering import Canvas
+        from impenv.envs.rendering import Viewer, draw_arm, draw_hand, draw_handle_scene
 
-            self._canvas = Canvas(
+        if self._viewer is None:
+            self._viewer = Viewer(
                 self.render_mode,
-                self._bounds(),
-                size=(500, 500),
-                fps=self.metadata["render_fps"],
-                title="impenv AdmittanceHandle (sub-env 0)",
+                self.single.render_view(),
+                self.metadata["render_fps"],
+                "impenv AdmittanceHandle (sub-env 0)",
             )
-        cv = self._canvas
-        cv.clear()
-        w = self._w
-        cv.polyline(np.array([[-w, -w], [w, -w], [w, w], [-w, w]]), (90, 90, 90), True, 2)
-        cv.polyline(self.path.outline(), (200, 200, 200), True, 2)
         pos, xd, force = self._last_draw
-        hand, _ = self._hand_state(slice(0, 1))
-        if self.human_name == "two_link":
-            sx, sy = (float(v) for v in self.config["shoulder"])
-            q1 = float(self._arm_state[0, 0, 0])
-            elbow = (sx + ARM_LENGTHS[0] * math.cos(q1), sy + ARM_LENGTHS[0] * math.sin(q1))
-            cv.line((sx, sy), elbow, (230, 150, 60), 6)
-            cv.line(elbow, tuple(hand[0]), (230, 150, 60), 5)
-            cv.circle((sx, sy), 0.012, (120, 80, 40))
-            cv.circle(elbow, 0.009, (120, 80, 40))
-        elif self.human_name == "impedance":
-            cv.circle(tuple(hand[0]), 0.006, (230, 150, 60))
-        cv.circle(xd, 0.005, (220, 40, 40))
-        cv.circle(pos, 0.01, (40, 90, 220))
-        cv.arrow(pos, force * 0.01, (200, 30, 160))
-        cv.arrow(pos, self._U[0] * 0.01, (30, 160, 60))
+        hand = tuple(self._hand_state(slice(0, 1))[0][0])
+
+        def human(cv: Any) -> None:
+            if self.human_name == "impedance":
+                draw_hand(cv, hand)
+            elif self.human_name == "two_link":
+                sx, sy = (float(v) for v in self.config["shoulder"])
+                q1 = float(self._arm_state[0, 0, 0])
+                l1 = ARM_LENGTHS[0]
+                draw_arm(cv, (sx, sy), (sx + l1 * math.cos(q1), sy + l1 * math.sin(q1)), hand)
+
+        cv = self._viewer.canvas()
+        draw_handle_scene(
+            cv,
+            half_width=self._w,
+            outline=self.path.outline(),
+            position=pos,
+            x_d=xd,
+            force=force,
+            assist=self._U[0],
+            draw_human=human,
+        )
         return cv.present()
 
-    def _bounds(self) -> tuple[float, float, float, float]:
-        w = self._w + 0.01
-        x0, x1, y0, y1 = -w, w, -w, w
-        if self.human_name == "two_link":
-            sx, sy = (float(v) for v in self.config["shoulder"])
-            q1, _ = self.human.inverse_kinematics(self.path.outline(200))
-            ex = sx + ARM_LENGTHS[0] * np.cos(q1)
-            ey = sy + ARM_LENGTHS[0] * np.sin(q1)
-            x0, x1 = min(x0, sx, ex.min()) - 0.02, max(x1, sx, ex.max()) + 0.02
-            y0, y1 = min(y0, sy, ey.min()) - 0.02, max(y1, ey.max()) + 0.02
-        span = max(x1 - x0, y1 - y0)
-        cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-        return (cx - span / 2, cx + span / 2, cy - span / 2, cy + span / 2)
-
     def close_extras(self, **kwargs: Any) -> None:
-        if self._canvas is not None:
-            self._canvas.close()
-            self._canvas = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
         self.single.close()
 
 
