@@ -533,7 +533,7 @@ class AdmittanceHandleEnv(EpisodeReplay, gym.Env):
         return self._viewer.view
 
     def render(self) -> np.ndarray | None:
-        """Draw workspace, path, human, desired point, handle and force arrows
+        """Draw workspace, path, human, handle, force arrows and, on top, the desired point
         (:func:`impenv.envs.rendering.draw_handle_scene`)."""
         if self.render_mode is None:
             gym.logger.warn(

@@ -248,19 +248,19 @@ def draw_handle_scene(
     draw_human: Callable[[Canvas], None] | None = None,
 ) -> None:
     """An AdmittanceHandle frame, bottom to top: the workspace square (``±half_width`` m), the
-    path ``outline`` (n, 2) m, the human (``draw_human``), the desired position ``x_d`` (m),
-    the handle at ``position`` (m), the interaction force ``force`` and the ``assist`` force
-    (N) as arrows from the handle (:data:`HANDLE_FORCE_SCALE` m per N)."""
+    path ``outline`` (n, 2) m, the human (``draw_human``), the handle at ``position`` (m), the
+    interaction force ``force`` and the ``assist`` force (N) as arrows from the handle
+    (:data:`HANDLE_FORCE_SCALE` m per N), and the desired position ``x_d`` (m) on top."""
     cv.clear()
     w = half_width
     cv.polyline(np.array([[-w, -w], [w, -w], [w, w], [-w, w]]), HANDLE_COLORS["workspace"], True, 2)
     cv.polyline(outline, HANDLE_COLORS["path"], True, 2)
     if draw_human is not None:
         draw_human(cv)
-    cv.circle(x_d, X_D_RADIUS, HANDLE_COLORS["x_d"])
     cv.circle(position, HANDLE_RADIUS, HANDLE_COLORS["handle"])
     cv.arrow(position, force * HANDLE_FORCE_SCALE, HANDLE_COLORS["u_int"])
     cv.arrow(position, assist * HANDLE_FORCE_SCALE, HANDLE_COLORS["u_assist"])
+    cv.circle(x_d, X_D_RADIUS, HANDLE_COLORS["x_d"])
 
 
 def draw_hand(cv: Canvas, hand: Sequence[float]) -> None:

@@ -4,13 +4,16 @@ import numpy as np
 import pytest
 
 from impenv.contracts import HandleTruth, SensorBatch
+from impenv.envs import humans
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
 from impenv.envs.humans import (
     ARM_K0,
     ARM_LENGTHS,
+    ARM_SHOULDER,
     MOMENT_ARMS,
     TABLE_I,
     TwoLinkArmHuman,
+    arm_model,
 )
 from impenv.envs.perturbation import perturbation_test
 
@@ -190,3 +193,57 @@ def test_arm_reach_validation():
     with pytest.raises(ValueError, match="shoulder"):
         AdmittanceHandleEnv(human="two_link", config={"shoulder": (0.0, -0.9)})
     assert isinstance(AdmittanceHandleEnv(human="two_link").human, TwoLinkArmHuman)
+
+
+def test_cartesian_stiffness_is_the_joint_stiffness_seen_at_the_hand():
+    """K_x = J⁻ᵀ K_q J⁻¹ against finite differences: a small hand displacement δx moves the
+    joints by δq = IK(x + δx) - IK(x); the restoring joint torque K_q δq appears at the hand as
+    F = J⁻ᵀ K_q δq."""
+    shoulder = np.array(ARM_SHOULDER)
+    x = np.array([0.03, -0.02])
+    q1, q2 = arm_model.inverse_kinematics(x, shoulder)
+    kq, dq_gain = arm_model.joint_impedance(ARM_K0["low"], 50.0)
+    mass, damping, stiffness = arm_model.cartesian_impedance(float(q1), float(q2), dq_gain, kq)
+    jinv_t = np.linalg.inv(arm_model.jacobian(q1, q2)).T
+    eps = 1e-7
+    for axis in range(2):
+        dx = np.zeros(2)
+        dx[axis] = eps
+        p1, p2 = arm_model.inverse_kinematics(x + dx, shoulder)
+        m1, m2 = arm_model.inverse_kinematics(x - dx, shoulder)
+        dq = np.array([p1 - m1, p2 - m2]) / 2
+        np.testing.assert_allclose(jinv_t @ kq @ dq / eps, stiffness[:, axis], rtol=1e-6)
+    np.testing.assert_allclose(damping, stiffness / 12.0, rtol=1e-12)
+    for m in (mass, damping, stiffness):
+        np.testing.assert_allclose(m, m.T, atol=1e-9 * np.abs(m).max())
+        assert np.all(np.linalg.eigvalsh(m) > 0)
+
+
+def test_posture_bounds_bound_every_posture_on_the_path():
+    env, arm = _arm("high")
+    outline = env.path.outline(2000)  # the postures the env's check_path uses
+    m_min, k_unit = arm_model.posture_bounds(outline[::10], arm.shoulder)
+    elbow = arm_model.elbow_position(arm.inverse_kinematics(outline)[0], arm.shoulder)
+    np.testing.assert_allclose(np.linalg.norm(elbow - arm.shoulder, axis=1), ARM_LENGTHS[0])
+    np.testing.assert_allclose(np.linalg.norm(outline - elbow, axis=1), ARM_LENGTHS[1])
+    m_hand, _, k_hand = arm.hand_bounds(None)
+    assert m_hand == m_min
+    for _ in range(50):  # along the path the actual impedance stays inside the bounds
+        *_, info = env.step(np.zeros(2))
+        assert np.linalg.eigvalsh(info["human_mass_matrix"])[0] >= 0.99 * m_min
+        assert np.linalg.eigvalsh(info["human_stiffness_matrix"])[-1] <= 1.01 * k_hand
+    assert k_unit > 0
+
+
+def test_public_names_stay_importable_from_the_package():
+    """What other modules import from impenv.envs.humans (batched env, perturbation test,
+    benchmarks, tests) is re-exported by the package."""
+    names = {
+        "ARM_COM", "ARM_LENGTHS", "ARM_U_CNS", "ARM_K0", "MOMENT_ARMS", "TABLE_I", "PRESETS",
+        "IMPEDANCE_HAND_MASS", "HUMANS", "Human", "TwoLinkArmHuman", "ImpedanceHuman",
+        "NoHuman", "coupled_rates", "check_param_keys", "SHARED_CONFIG",
+    }  # fmt: skip
+    assert names <= set(humans.__all__)
+    assert all(hasattr(humans, n) for n in humans.__all__)
+    assert humans.HUMANS["two_link"] is humans.TwoLinkArmHuman
+    assert humans.TwoLinkArmHuman.jacobian is arm_model.jacobian
