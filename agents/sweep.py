@@ -962,6 +962,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def check_address(address: str, timeout: float = 5.0) -> None:
+    """A ``host:port`` or ``ray://host:port`` cluster address must accept a TCP connection within
+    ``timeout`` seconds (Ray itself retries an unreachable address for minutes); ``auto`` is
+    left to Ray."""
+    import socket
+
+    if address == "auto":
+        return
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise SweepError(f"--address {address}: expected host:port, ray://host:port or auto")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        msg = f"--address {address}: cannot connect to {host}:{port} ({reason})"
+        raise SweepError(msg) from None
+
+
 def _check_out(out: Path) -> None:
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -990,6 +1010,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
         if not args.dry_run:
             _check_out(out)
+            if args.address is not None:
+                check_address(args.address)
     except SweepError as exc:
         print(f"impenv-sweep: error: {exc}", file=sys.stderr)
         return 2
@@ -1001,7 +1023,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     (out / "sweep.json").write_text(json.dumps(cfg.to_json(), indent=2))
     try:
         run = run_sweep(cfg, out, args.address, args.max_concurrent)
-    except ConnectionError as exc:
+    except ConnectionError as exc:  # reachable but not a Ray head (or it went away)
         print(f"impenv-sweep: error: --address {args.address}: {_one_line(exc)}", file=sys.stderr)
         return 2
     summary = summarize(run.rows, cfg)

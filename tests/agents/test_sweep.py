@@ -238,6 +238,8 @@ def write_yaml(path: Path, data) -> Path:
         (base_config(), ["--max-concurrent", "0"], "--max-concurrent must be >= 1"),
         (base_config(), ["--timesteps", "0"], "--timesteps must be >= 1"),
         (base_config(), ["--out", "FILE/sub"], "--out .*cannot create"),
+        (base_config(), ["--address", "127.0.0.1:1"], "--address 127.0.0.1:1: cannot connect"),
+        (base_config(), ["--address", "nohost"], "expected host:port"),
     ],
 )
 def test_main_bad_input_exits_2_with_one_line_before_ray(tmp_path, capsys, content, extra, message):
