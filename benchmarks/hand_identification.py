@@ -3,14 +3,19 @@
 Run: ``python benchmarks/hand_identification.py [--seeds N] [--rms 1 3] [--sections ...]``.
 
 Section ``identification`` (issue 9 item 7, part 1): for the impedance and two_link humans ×
-low/high presets, the env adds a 1 N rms multisine per axis (2–15 Hz, 12 lines,
-``config["excitation"]``) to a zero (passive) action; :class:`HandImpedanceIdentifier` is fed
-every 1 kHz sensor sample (``SensorBatch.excitation`` as the instrument). After 5, 10 and 20 s
+low/high presets, the env adds a 1 N rms multisine per axis (``config["excitation"]``) to a zero
+(passive) action; :class:`HandImpedanceIdentifier` is fed every 1 kHz sensor sample
+(``SensorBatch.excitation`` as the instrument). ``--design periodic`` (default): 2–8 Hz, 12
+lines per axis placed midway between the harmonics of the desired path's period
+(``excitation["period"]``), and the identifier differences over that period
+(``period=``), which cancels the human's periodic intention force. ``--design legacy``: the
+earlier setting (2–15 Hz, random lines, no differencing), for comparison. After 5, 10 and 20 s
 the table gives the relative Frobenius error of K, D, M against the env's ground-truth matrices
 (``human_*_matrix``, averaged over the elapsed steps) and whether every entry of the truth lies
 within 2 reported standard errors. Targets at 20 s, 1 N: K ≤ 10 %, D ≤ 15 %, M ≤ 20 %, the
-truth inside 2 SE in ≥ 3 of the 4 cases per matrix (acceptance on seed 0). Extra seeds give the
-per-entry 2-SE coverage rate (honesty of the errors); extra ``--rms`` values show how the error
+truth inside 2 SE in ≥ 3 of the 4 cases per matrix (acceptance on seed 0, and per seed: the
+median and worst case over ``--seeds`` seeds). The seeds also give the per-entry 2-SE
+coverage rate (honesty of the errors); extra ``--rms`` values show how the error
 scales with the excitation amplitude. A figure shows the estimates converging with their 2-SE
 bands (``--out``).
 
@@ -40,7 +45,9 @@ from impenv.contracts import SensorBatch
 from impenv.estimators.identification import HandImpedance, HandImpedanceIdentifier
 
 CASES = (("impedance", "low"), ("impedance", "high"), ("two_link", "low"), ("two_link", "high"))
-BAND = (2.0, 15.0)
+#: excitation band (Hz) and whether lines avoid the path's harmonics + period differencing
+DESIGNS = {"periodic": ((2.0, 8.0), True), "legacy": ((2.0, 15.0), False)}
+BAND = DESIGNS["periodic"][0]
 LINES = 12
 CHECKPOINTS = (5.0, 10.0, 20.0)  # s
 TARGETS = {"K": 0.10, "D": 0.15, "M": 0.20}  # relative Frobenius error at 20 s, 1 N rms
@@ -71,15 +78,25 @@ class Run:
 
 
 def run_episode(
-    human: str, preset: str, seed: int, rms: float, seconds: float = 20.0, trace_every: float = 0.5
+    human: str,
+    preset: str,
+    seed: int,
+    rms: float,
+    seconds: float = 20.0,
+    trace_every: float = 0.5,
+    design: str = "periodic",
 ) -> Run:
     """Passive episode with the excitation on; the identifier fed every sensor batch."""
-    excitation = {"kind": "multisine", "rms": rms, "band": BAND, "lines": LINES}
+    band, periodic = DESIGNS[design]
+    env = gym.make("impenv/AdmittanceHandle-v0", human=human, preset=preset)
+    period = env.unwrapped.path.duration if periodic else None  # the task's repetition period
+    excitation = {"kind": "multisine", "rms": rms, "band": band, "lines": LINES, "period": period}
+    env.close()
     env = gym.make(
         "impenv/AdmittanceHandle-v0", human=human, preset=preset, config={"excitation": excitation}
     )
     _, info = env.reset(seed=seed)
-    idf = HandImpedanceIdentifier(2, env.unwrapped.config["physics_dt"], band=BAND)
+    idf = HandImpedanceIdentifier(2, env.unwrapped.config["physics_dt"], band=band, period=period)
     steps_per_trace = round(trace_every / env.unwrapped.config["agent_dt"])
     sums = [np.zeros((2, 2)) for _ in range(3)]
     run = Run(human, preset, seed, rms)
@@ -122,11 +139,21 @@ def identification(args: argparse.Namespace) -> bool:
         seeds = range(args.seeds) if rms == 1.0 else range(1)
         for human, preset in CASES:
             for seed in seeds:
-                runs[(human, preset, seed, rms)] = run_episode(human, preset, seed, rms)
+                runs[(human, preset, seed, rms)] = run_episode(
+                    human, preset, seed, rms, design=args.design
+                )
     wall = time.perf_counter() - t0
+    band, periodic = DESIGNS[args.design]
     print(
-        f"Hand impedance identification, AdmittanceHandle, passive action, multisine "
-        f"{BAND[0]:g}–{BAND[1]:g} Hz × {LINES} lines per axis (env wall time {wall:.0f} s)"
+        f"Hand impedance identification, AdmittanceHandle, passive action, design "
+        f"{args.design!r}: multisine {band[0]:g}–{band[1]:g} Hz × {LINES} lines per axis"
+        + (
+            ", lines midway between the path's harmonics, identifier differencing over the path"
+            " period"
+            if periodic
+            else ", random lines, no differencing"
+        )
+        + f" (env wall time {wall:.0f} s)"
     )
     print("relative Frobenius error vs the time-averaged ground truth; '2SE': every entry of the")
     print("truth within 2 reported standard errors\n")
@@ -167,6 +194,41 @@ def identification(args: argparse.Namespace) -> bool:
             f"{n:>6} {100 * worst:9.1f}% {100 * TARGETS[n]:6.0f}% {_yes(ok_err):>6} "
             f"{cover:>5}/4 {_yes(ok):>4}"
         )
+    # every seed: median and worst error per case, 2-SE inclusion counts per seed
+    if args.seeds > 1:
+        print(
+            f"\nOver seeds 0..{args.seeds - 1} at 20 s, 1 N: per case median / worst error (%) and"
+            " valid count"
+        )
+        print(
+            f"{'human':>10} {'preset':>6} {'valid':>6} "
+            f"{'K med/worst':>12} {'D med/worst':>12} {'M med/worst':>12}"
+        )
+        per_seed = {
+            c: [_scores(*runs[(*c, s, 1.0)].at(20.0)) for s in range(args.seeds)] for c in CASES
+        }
+        for c in CASES:
+            nv = sum(runs[(*c, s, 1.0)].at(20.0)[0].valid for s in range(args.seeds))
+            cells = []
+            for n in ("K", "D", "M"):
+                errs = np.array([sc[n][0] for sc in per_seed[c]])
+                cells.append(f"{100 * np.median(errs):5.1f}/{100 * errs.max():5.1f}")
+            print(
+                f"{c[0]:>10} {c[1]:>6} {nv:>3}/{args.seeds} " + " ".join(f"{x:>12}" for x in cells)
+            )
+        print(
+            f"{'matrix':>6} {'worst err':>10} {'target':>7} {'ok':>4} "
+            f"{'seeds with ≥3/4 in 2SE':>24}"
+        )
+        for n in ("K", "D", "M"):
+            worst = max(sc[n][0] for c in CASES for sc in per_seed[c])
+            good = sum(
+                sum(per_seed[c][s][n][1] for c in CASES) >= MIN_COVERED for s in range(args.seeds)
+            )
+            print(
+                f"{n:>6} {100 * worst:9.1f}% {100 * TARGETS[n]:6.0f}% "
+                f"{_yes(worst <= TARGETS[n]):>4} {good:>18}/{args.seeds}"
+            )
     # honesty of the standard errors over all seeds (per entry, 20 s, 1 N)
     z = []
     for (_, _, _, rms), run in runs.items():
@@ -192,12 +254,12 @@ def identification(args: argparse.Namespace) -> bool:
                     f"{rms:g} N: " + "/".join(f"{100 * sc[n][0]:.0f}" for n in ("K", "D", "M"))
                 )
             print(f"{human:>10} {preset:>6}   " + "   ".join(cells) + "  (%)")
-    figure([runs[(*c, 0, 1.0)] for c in CASES], args.out)
+    figure([runs[(*c, 0, 1.0)] for c in CASES], args.out, band)
     print(f"\nfigure written to {args.out}")
     return verdict
 
 
-def figure(runs: list[Run], path: Path) -> None:
+def figure(runs: list[Run], path: Path, band: tuple[float, float]) -> None:
     """Estimates (xx, yy, xy entries) with 2-SE bands and the running truth, per case."""
     import matplotlib
 
@@ -234,7 +296,7 @@ def figure(runs: list[Run], path: Path) -> None:
             handles.setdefault(key, h)
     fig.suptitle(
         f"AdmittanceHandle hand identification, passive action, seed {runs[0].seed}, "
-        f"{runs[0].rms:g} N rms multisine {BAND[0]:g}–{BAND[1]:g} Hz: estimates (shown once "
+        f"{runs[0].rms:g} N rms multisine {band[0]:g}–{band[1]:g} Hz: estimates (shown once "
         "valid) with 2-SE bands against the time-averaged truth",
         fontsize=10,
     )
@@ -261,9 +323,18 @@ def _interleaved(candidate: Callable[[], float], reference: Callable[[], float],
 
 def timing(args: argparse.Namespace) -> bool:
     """Per-sample costs against numpy lstsq of the plain regression on the same window."""
+    period = 8.0 * np.pi / 2.618  # the paper path's period (s)
     env = gym.make(
         "impenv/AdmittanceHandle-v0",
-        config={"excitation": {"kind": "multisine", "rms": 1.0, "band": BAND, "lines": LINES}},
+        config={
+            "excitation": {
+                "kind": "multisine",
+                "rms": 1.0,
+                "band": BAND,
+                "lines": LINES,
+                "period": period,
+            }
+        },
     )
     _, info = env.reset(seed=0)
     batches = []
@@ -277,7 +348,7 @@ def timing(args: argparse.Namespace) -> bool:
     ]
     n = len(cols[0])
     phi = np.hstack([-cols[2], -cols[1], -cols[0], np.ones((n, 1))])
-    idf = HandImpedanceIdentifier()
+    idf = HandImpedanceIdentifier(band=BAND, period=period)
     rows = [tuple(c[i] for c in cols) for i in range(n // 4)]
     steps = [tuple(c[i : i + 10] for c in cols) for i in range(0, n, 10)]
 
@@ -356,6 +427,12 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=5, help="timing repeats (default 5)")
     parser.add_argument("--out", type=Path, default=Path("out/hand_identification.png"))
+    parser.add_argument(
+        "--design",
+        choices=sorted(DESIGNS),
+        default="periodic",
+        help="excitation/identifier design (default periodic; legacy: the earlier setting)",
+    )
     parser.add_argument(
         "--sections",
         nargs="+",

@@ -6,13 +6,27 @@ identified from the response (the excitation is the only signal independent of t
 motor noise). It is configured by the AdmittanceHandle config key ``excitation``:
 
 ``{"kind": "multisine" | "noise", "rms": N, "band": (f_lo, f_hi) Hz, "lines": int,
-"start": s, "stop": s | None}`` (missing keys take :data:`EXCITATION_DEFAULTS`).
+"start": s, "stop": s | None, "period": s | None, "spectrum": "flat" | "falling"}`` (missing
+keys take :data:`EXCITATION_DEFAULTS`).
 
-- ``multisine``: ``e_i(t) = a Σ_l sin(2π f_il t + φ_il)`` with ``a = rms √(2 / lines)``, so the
+- ``multisine``: ``e_i(t) = Σ_l a_l sin(2π f_il t + φ_il)`` with ``Σ_l a_l² = 2 rms²``, so the
   long-time RMS per axis is ``rms``. The band is cut into ``2·lines`` log-spaced slots; axis x
   takes the even slots and axis y the odd ones (disjoint lines, so the axes are uncorrelated),
   each line's frequency is drawn log-uniformly inside its slot and each phase uniformly in
   [0, 2π), all from the env's ``np_random`` at reset.
+
+  ``spectrum``: ``"flat"`` (default) gives every line the same amplitude ``rms √(2 / lines)``;
+  ``"falling"`` gives line ``l`` an amplitude ``∝ 1 / f_l`` (the line's slot centre), which puts
+  more of the same RMS at the low lines, where the hand's stiffness shows in the response
+  (the handle's displacement per newton falls as ``1 / f²`` above the closed-loop resonance).
+
+  ``period`` (s, ``None``: off): the period of a repeated task (e.g. the human's desired path,
+  ``info["path_duration"]``). Every line is then moved to the frequency ``(k + ½) / period``
+  nearest to its draw inside its slot: midway between the task's harmonics ``k / period``, so
+  that the excitation is anti-periodic, ``e(t + period) = −e(t)``, and a periodic intention
+  force never shares a line with it (differencing over one period, as
+  ``HandImpedanceIdentifier(period=...)`` does, cancels the periodic force and doubles the
+  excitation). Every slot must be wider than ``1 / period`` (checked).
 - ``noise``: white Gaussian noise through a 2nd-order Butterworth band-pass (``band``), scaled to
   the stationary RMS ``rms`` and started in its stationary regime; ``lines`` is unused.
 
@@ -41,8 +55,11 @@ EXCITATION_DEFAULTS: dict[str, Any] = {
     "lines": 12,
     "start": 0.0,
     "stop": None,
+    "period": None,
+    "spectrum": "flat",
 }
 EXCITATION_KINDS = ("multisine", "noise")
+EXCITATION_SPECTRA = ("flat", "falling")
 MIN_BAND_HZ = 0.05  # lowest band edge: bounds the noise filter's burn-in and impulse response
 MAX_LINES = 500  # multisine lines per axis (the per-step cost is O(lines))
 
@@ -57,6 +74,8 @@ class ExcitationConfig:
     lines: int
     start: float  # s
     stop: float | None  # s
+    period: float | None = None  # s, task period whose harmonics the lines avoid
+    spectrum: str = "flat"  # line amplitude law
 
     @classmethod
     def parse(
@@ -109,7 +128,29 @@ class ExcitationConfig:
                 raise ValueError(
                     f"excitation['stop'] must be None or > start ({start} s), got {stop!r}"
                 )
-        return cls(str(v["kind"]), rms, (lo, hi), int(lines), start, stop)
+        require_choice("excitation['spectrum']", v["spectrum"], EXCITATION_SPECTRA)
+        period = v["period"]
+        if period is not None:
+            period = _finite("excitation['period']", period)
+            if period <= 0.0:
+                raise ValueError(f"excitation['period'] must be None or > 0 s, got {period!r}")
+            # the narrowest (lowest) slot must hold a grid point (k + ½) / period
+            narrowest = lo * ((hi / lo) ** (1.0 / (2 * lines)) - 1.0)
+            if narrowest * period <= 1.0:
+                raise ValueError(
+                    f"excitation['period'] must exceed 1 / (narrowest line slot) = "
+                    f"{1.0 / narrowest:.4g} s for this band and number of lines, got {period!r}"
+                )
+        return cls(
+            str(v["kind"]), rms, (lo, hi), int(lines), start, stop, period, str(v["spectrum"])
+        )
+
+
+def _midway(freqs: np.ndarray, lo: np.ndarray, hi: np.ndarray, period: float) -> np.ndarray:
+    """Each frequency moved to the nearest ``(k + ½) / period`` inside its slot [lo, hi) (Hz)."""
+    k = np.round(freqs * period - 0.5)
+    first, last = np.ceil(lo * period - 0.5), np.ceil(hi * period - 0.5) - 1.0
+    return (np.clip(k, first, last) + 0.5) / period
 
 
 def _finite(name: str, value: Any) -> float:
@@ -151,7 +192,14 @@ class Excitation:
             hi = edges[1:].reshape(cfg.lines, 2).T
             self.frequencies = np.exp(rng.uniform(lo, hi))  # Hz, (2, lines)
             self.phases = rng.uniform(0.0, 2.0 * math.pi, size=(2, cfg.lines))  # rad
-            self.amplitude = cfg.rms * math.sqrt(2.0 / cfg.lines)  # N per line
+            if cfg.period is not None:
+                self.frequencies = _midway(self.frequencies, np.exp(lo), np.exp(hi), cfg.period)
+            if cfg.spectrum == "flat":
+                self.amplitude = cfg.rms * math.sqrt(2.0 / cfg.lines)  # N, every line
+            else:  # ∝ 1 / slot centre (deterministic), normalised per axis to the rms
+                shape = np.exp(-0.5 * (lo + hi))
+                norm = np.sqrt((shape**2).sum(axis=1, keepdims=True))
+                self.amplitude = cfg.rms * math.sqrt(2.0) * shape / norm  # N, (2, lines)
             self._omega = 2.0 * math.pi * self.frequencies
             return self._window(self._multisine(np.zeros(1)), np.zeros(1))
         self.frequencies = np.empty((2, 0))
@@ -174,7 +222,9 @@ class Excitation:
 
     def _multisine(self, t: np.ndarray) -> np.ndarray:
         arg = self._omega[None] * t[:, None, None] + self.phases[None]
-        return self.amplitude * np.sin(arg).sum(axis=2)
+        if np.ndim(self.amplitude) == 0:
+            return self.amplitude * np.sin(arg).sum(axis=2)
+        return (self.amplitude[None] * np.sin(arg)).sum(axis=2)
 
     def _filter(self, n: int, rng: np.random.Generator) -> np.ndarray:
         if self.cfg.rms == 0.0:

@@ -70,6 +70,7 @@ _CHUNK = 256  # single-sample updates buffered before they are processed togethe
 _LOOP_ROWS = 48  # fewer rows are filtered by a state-space loop, more by scipy's sosfilt
 _HP_ORDER = 4  # high-pass order: suppresses the slow intention terms (K x_d, ...) in the band
 _HP_RATIO = 0.75  # high-pass corner / band[0]
+MAX_PERIOD = 120.0  # s, longest task period (bounds the ring buffer of the comb)
 
 
 def vech_indices(dim: int) -> list[tuple[int, int]]:
@@ -163,6 +164,13 @@ class HandImpedanceIdentifier:
         prior_relative_se: standard error of the prior relative to its diagonal entries
             (off-diagonal (i, j): relative to ``sqrt(p_ii p_jj)``), finite > 0.
         limits: screening thresholds (x, ẋ, ẍ, u, e), see :data:`DEFAULT_LIMITS`.
+        period: period (s) of a repeated task (the human's desired path), ``None``: not
+            periodic. Every signal is then differenced over one period (rounded to whole
+            samples, ``4 block_time <= period <= MAX_PERIOD``) before the band-pass, which
+            cancels the periodic intention force; the settling periods grow by one period.
+        misfit_scale: multiply the covariance by ``max(1, R)``, ``R`` the over-identification
+            misfit ratio (module doc): errors that grow when the moments disagree, i.e. when
+            the constant M, D, K model does not explain the data.
     """
 
     def __init__(
@@ -181,6 +189,8 @@ class HandImpedanceIdentifier:
         prior: tuple[Any, Any, Any] = (1.5, 30.0, 400.0),
         prior_relative_se: float = 1.0,
         limits: Sequence[float] = DEFAULT_LIMITS,
+        period: float | None = None,
+        misfit_scale: bool = True,
     ) -> None:
         self.dim = _count("dim", dim, 1)
         if self.dim > 6:
@@ -226,6 +236,18 @@ class HandImpedanceIdentifier:
         if lim.shape != (5,) or not np.all(lim > 0) or not np.all(np.isfinite(lim)):
             raise ValueError(f"limits must be 5 finite numbers > 0 (x, ẋ, ẍ, u, e), got {limits!r}")
         self.limits = tuple(float(v) for v in lim)
+        self.misfit_scale = bool(misfit_scale)
+        self._n_period = 0
+        self.period = None
+        if period is not None:
+            per = _positive("period", period)
+            if not 4.0 * self.block_time <= per <= MAX_PERIOD:
+                raise ValueError(
+                    f"period must be None or in [4 block_time, {MAX_PERIOD:g}] = "
+                    f"[{4 * self.block_time:g}, {MAX_PERIOD:g}] s, got {period!r}"
+                )
+            self._n_period = round(per / self.dt)
+            self.period = self._n_period * self.dt
         d = self.dim
         # input row order: ẍ, ẋ, x, u, e (so that the filtered y = [ẍ, ẋ, x, u] is a prefix)
         self._lim_row = np.repeat(lim[[2, 1, 0, 3, 4]], d)
@@ -254,7 +276,8 @@ class HandImpedanceIdentifier:
             raise ValueError(f"bridge_time must be a finite number >= 0, got {bridge_time!r}")
         self._n_bridge = round(bt / self.dt)
         self.bridge_time = self._n_bridge * self.dt
-        self._n_settle = int(n_settle)
+        self._n_settle = int(n_settle) + self._n_period
+        self.settle_time = self._n_settle * self.dt
         self._block = max(1, round(self.block_time / self.dt))
         self._decay = (
             1.0
@@ -295,6 +318,8 @@ class HandImpedanceIdentifier:
         self._filter_on = False
         self._zi = np.zeros((len(self._bp), 2, 5 * d))
         self._zi_lp = np.zeros((self.n_instruments - 1, 1, 2, d))
+        self._hist = np.zeros((self._n_period, 5 * d))  # ring buffer of the last period
+        self._hist_pos = 0
         self._last_valid = np.zeros(5 * d)
         self._k = 0  # samples fed to the filters
         self._cur_y = np.zeros((ny, nz))
@@ -430,7 +455,11 @@ class HandImpedanceIdentifier:
                 return
             s = int(good[0])
             v, ok, used = v[s:], ok[s:], used[s:]
-            self._zi = self._bp_zi[:, :, None] * v[0][None, None, :]
+            if self._n_period:
+                self._hist[:] = v[0]  # steady state: the comb output starts at 0
+                self._zi = np.zeros_like(self._zi)
+            else:
+                self._zi = self._bp_zi[:, :, None] * v[0][None, None, :]
             self._last_valid = v[0].copy()
             self._filter_on = True
         m = v.shape[0]
@@ -438,6 +467,8 @@ class HandImpedanceIdentifier:
             src = np.maximum.accumulate(np.where(ok, np.arange(m), -1))
             v = np.where((src >= 0)[:, None], v[np.maximum(src, 0)], self._last_valid)
         self._last_valid = v[-1].copy()
+        if self._n_period:
+            v = self._comb(v)
         if m < _LOOP_ROWS:
             y, z = self._filter_loop(v)
         else:
@@ -455,6 +486,17 @@ class HandImpedanceIdentifier:
                 self._close_block()
             start = end
         self._k += m
+
+    def _comb(self, v: np.ndarray) -> np.ndarray:
+        """``v(k) − v(k − period)`` through the ring buffer of the last period's rows."""
+        P, out = self._n_period, np.empty_like(v)
+        for s in range(0, v.shape[0], P):  # chunks of at most one period
+            rows = v[s : s + P]
+            idx = (self._hist_pos + np.arange(rows.shape[0])) % P
+            out[s : s + P] = rows - self._hist[idx]
+            self._hist[idx] = rows
+            self._hist_pos = int((self._hist_pos + rows.shape[0]) % P)
+        return out
 
     def _filter_sos(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Band-pass all channels and build the instruments (scipy's sosfilt, state kept)."""
@@ -595,12 +637,28 @@ class HandImpedanceIdentifier:
         gamma = (self._P @ theta + self._c).reshape(4 * d, d).T  # Γ = [M, D, K, I] (d × 4d)
         q4 = Q.reshape(nz, 4 * d, nz, 4 * d)  # vec(Y_b) index j ny + i -> [j, i]
         S = np.einsum("ai,jilb->jalb", gamma, np.tensordot(q4, gamma, ([3], [1])))
-        S = S.reshape(nz * d, nz * d)
-        cov = J @ S @ J.T * (n_blocks / (n_blocks - 1.0))
+        S = S.reshape(nz * d, nz * d) * (n_blocks / (n_blocks - 1.0))
+        cov = J @ S @ J.T
+        if self.misfit_scale:
+            cov = cov * self._misfit(Aw @ theta + bw, u_, S, Linv)
         cov = 0.5 * (cov + cov.T)
         if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(cov))):
             return None
         return theta, cov
+
+    def _misfit(
+        self, resid: np.ndarray, basis: np.ndarray, S: np.ndarray, Linv: np.ndarray
+    ) -> float:
+        """Scale factor ``max(1, R)`` of the covariance, ``R`` the over-identification misfit:
+        the whitened moment residual's squared norm over its expectation under the model,
+        ``tr(M Sw)``, with ``M`` the projector off the fitted directions (``basis``)."""
+        d, nz = self.dim, self._nz
+        sw = np.einsum("jl,lamb,km->jakb", Linv, S.reshape(nz, d, nz, d), Linv)
+        sw = sw.reshape(nz * d, nz * d)
+        expected = float(np.trace(sw) - np.einsum("ip,ij,jp->", basis, sw, basis))
+        if not expected > 0.0:
+            return 1.0
+        return max(1.0, float(resid @ resid) / expected)
 
     def _unpack(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         idx = vech_indices(self.dim)
