@@ -158,6 +158,10 @@ class AdmittanceHandleEnv(EpisodeReplay, gym.Env):
     ``force_true`` (2,); ``u_assist`` (2,) N; ``path_phase``; ``path_duration`` s;
     ``hand_position`` (2,) m; ``human_params`` (this episode's draws).
 
+    **Rendering**: ``render_mode`` "rgb_array" (a 500 × 500 frame) or "human": workspace, path,
+    human, handle, interaction (magenta) and assist (green) force arrows, x_d (red) on top
+    (:mod:`impenv.envs.rendering`); :meth:`render_view` is the frames' world-to-pixel map.
+
     **Copies**: ``pickle`` and ``copy.deepcopy`` mid-episode continue bit-identically (the copy
     replays the episode, :mod:`impenv.envs.replay`).
 

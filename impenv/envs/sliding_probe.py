@@ -6,7 +6,7 @@ surface with Coulomb friction. Physics runs in pymunk with the contact model of
 :mod:`impenv.envs.contact`; the surface placement is :mod:`impenv.envs.placement`; sensors sample
 at 2 ms through a 50 Hz 4th-order Butterworth low-pass (:mod:`impenv.envs.sensors`), the agent
 acts every 10 ms. The polishing task :class:`impenv.envs.surface_force.SurfaceForceEnv`
-subclasses this env.
+subclasses this env. Drawing is :func:`impenv.envs.rendering.draw_probe_scene`.
 """
 
 from __future__ import annotations
@@ -133,6 +133,11 @@ class SlidingProbeEnv(EpisodeReplay, gym.Env):
     ``-tracking_weight * |p - x_T|`` (``tracking_weight`` in 1/m; for completeness only): per
     step, 1 mm of tracking error costs 0.1 with the default weight. The perception task has no
     controller to score, so no ``reward_threshold`` is registered.
+
+    ## Rendering
+    ``render_mode`` "rgb_array" (a 500 × 500 frame of a 0.2 m square) or "human": surface,
+    target path, PD target, probe and measured force (:mod:`impenv.envs.rendering`);
+    :meth:`render_view` is the frames' world-to-pixel map.
 
     ## Copies and validity
     ``pickle``/``copy.deepcopy`` mid-episode continue bit-identically (replay,
