@@ -10,6 +10,8 @@ dictionary keys and index numbers written in prose.
 - :class:`HandleTruth`: the AdmittanceHandle's ground truth aligned with its sensor samples
   (``info["truth"]``), for evaluation only.
 - :class:`ProbeTruth`: the SlidingProbe's noise-free per-sample truth (``info["truth"]``).
+- :class:`RecordBatch`: the records of the N sub-envs of a vector env stacked (NaN-padded),
+  in a batched env's ``info["sensor"]``/``info["truth"]``; ``batch[i]`` is sub-env i's record.
 - :class:`FeatureLayout`: named, ordered blocks of a flat observation vector. Envs and wrappers
   publish theirs as ``observation_layout``; controllers look blocks up by name, never by index.
 
@@ -20,6 +22,7 @@ are stated in its class docstring.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -30,6 +33,7 @@ __all__ = [
     "FeatureLayout",
     "HandleTruth",
     "ProbeTruth",
+    "RecordBatch",
     "SensorBatch",
     "concatenate",
     "observation_layout",
@@ -238,6 +242,58 @@ class ProbeTruth(_Record):
                 f"info['truth'] must hold a {cls.__name__}, got {type(truth).__name__}"
             )
         return truth
+
+
+@functools.cache
+def _field_names(kind: type) -> frozenset[str]:
+    return frozenset(f.name for f in dataclasses.fields(kind))
+
+
+class RecordBatch:
+    """Per-sub-env records of one vector step (``SensorBatch`` or ``HandleTruth``), stacked.
+
+    Each field is an array (N, n, ...) (``t``: (N, n)) or ``None``; sub-env ``i`` has
+    ``count[i]`` valid samples (its first rows; the rest is NaN padding, e.g. after a reset
+    in the same step). ``batch[i]`` is sub-env ``i``'s record, ``batch.position`` the stacked
+    array.
+    """
+
+    def __init__(self, kind: type, count: np.ndarray, **arrays: np.ndarray | None) -> None:
+        names = _field_names(kind)
+        unknown = sorted(set(arrays) - names)
+        if unknown:
+            raise ValueError(f"unknown {kind.__name__} field(s) {unknown}")
+        self.kind = kind
+        self.count = np.asarray(count, dtype=np.intp)
+        self.arrays = {k: v for k, v in arrays.items() if v is not None}
+
+    def __len__(self) -> int:
+        return int(self.count.shape[0])
+
+    def __getattr__(self, name: str) -> np.ndarray | None:
+        arrays = self.__dict__.get("arrays")
+        if arrays is None or name.startswith("_"):
+            raise AttributeError(name)
+        if name in arrays:
+            return arrays[name]
+        if name in _field_names(self.__dict__["kind"]):
+            return None
+        raise AttributeError(f"{type(self).__name__} of {self.kind.__name__} has no {name!r}")
+
+    def __getitem__(self, i: int):
+        c = int(self.count[i])
+        return self.kind(**{k: v[i, :c].copy() for k, v in self.arrays.items()})
+
+    @classmethod
+    def of(cls, info: dict[str, Any], key: str = "sensor") -> RecordBatch:
+        """The batch in ``info[key]``; ``ValueError`` if absent or of another type."""
+        value = info.get(key) if isinstance(info, dict) else None
+        if not isinstance(value, cls):
+            raise ValueError(
+                f"info[{key!r}] must hold an impenv RecordBatch (batched sensor contract), got "
+                f"{type(value).__name__}"
+            )
+        return value
 
 
 @dataclass(frozen=True)

@@ -43,7 +43,12 @@ def test_estimators_import_neither_gymnasium_nor_pymunk(module):
 
 @pytest.mark.parametrize(
     "module",
-    ["impenv.envs.admittance_handle", "impenv.envs.sliding_probe", "impenv.envs.surface_force"],
+    [
+        "impenv.envs.admittance_handle",
+        "impenv.envs.sliding_probe",
+        "impenv.envs.surface_force",
+        "impenv.envs.batched_handle",
+    ],
 )
 def test_envs_do_not_import_estimators(module):
     loaded = _modules_after_import(module)

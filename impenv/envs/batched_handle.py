@@ -39,10 +39,8 @@ the stacked arrays (``.position`` (N, n, 2) …, padded where sub-envs took fewe
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Sequence
-from dataclasses import fields
 from typing import Any, ClassVar
 
 import numpy as np
@@ -52,12 +50,12 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from impenv.contracts import HandleTruth, SensorBatch
+from impenv.contracts import HandleTruth, RecordBatch, SensorBatch
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
 from impenv.envs.config import NonFiniteStateError, check_action, require_choice
 from impenv.envs.humans import ARM_COM, ARM_LENGTHS
 
-__all__ = ["BatchedAdmittanceHandleEnv", "RecordBatch"]
+__all__ = ["BatchedAdmittanceHandleEnv", "RecordBatch"]  # RecordBatch re-exported from contracts
 
 _PATH_CHUNK = 20000  # physics samples of the desired path tabulated at once
 _NOISE_CHUNK = 64  # agent steps of step noise drawn at once per sub-env
@@ -68,58 +66,6 @@ _ARM_FIELDS = (
     | pb.BodyFields.ANGULAR_VELOCITY
 )
 _ARM_FORCES = pb.BodyFields.FORCE | pb.BodyFields.TORQUE
-
-
-@functools.cache
-def _field_names(kind: type) -> frozenset[str]:
-    return frozenset(f.name for f in fields(kind))
-
-
-class RecordBatch:
-    """Per-sub-env records of one vector step (``SensorBatch`` or ``HandleTruth``), stacked.
-
-    Each field is an array (N, n, ...) (``t``: (N, n)) or ``None``; sub-env ``i`` has
-    ``count[i]`` valid samples (its first rows; the rest is NaN padding, e.g. after a reset
-    in the same step). ``batch[i]`` is sub-env ``i``'s record, ``batch.position`` the stacked
-    array.
-    """
-
-    def __init__(self, kind: type, count: np.ndarray, **arrays: np.ndarray | None) -> None:
-        names = _field_names(kind)
-        unknown = sorted(set(arrays) - names)
-        if unknown:
-            raise ValueError(f"unknown {kind.__name__} field(s) {unknown}")
-        self.kind = kind
-        self.count = np.asarray(count, dtype=np.intp)
-        self.arrays = {k: v for k, v in arrays.items() if v is not None}
-
-    def __len__(self) -> int:
-        return int(self.count.shape[0])
-
-    def __getattr__(self, name: str) -> np.ndarray | None:
-        arrays = self.__dict__.get("arrays")
-        if arrays is None or name.startswith("_"):
-            raise AttributeError(name)
-        if name in arrays:
-            return arrays[name]
-        if name in _field_names(self.__dict__["kind"]):
-            return None
-        raise AttributeError(f"{type(self).__name__} of {self.kind.__name__} has no {name!r}")
-
-    def __getitem__(self, i: int):
-        c = int(self.count[i])
-        return self.kind(**{k: v[i, :c].copy() for k, v in self.arrays.items()})
-
-    @classmethod
-    def of(cls, info: dict[str, Any], key: str = "sensor") -> RecordBatch:
-        """The batch in ``info[key]``; ``ValueError`` if absent or of another type."""
-        value = info.get(key) if isinstance(info, dict) else None
-        if not isinstance(value, cls):
-            raise ValueError(
-                f"info[{key!r}] must hold an impenv RecordBatch (batched sensor contract), got "
-                f"{type(value).__name__}"
-            )
-        return value
 
 
 def _autoreset_mode(mode: AutoresetMode | str) -> AutoresetMode:

@@ -3,7 +3,7 @@
 :class:`BatchedHumanIntention` is :class:`~impenv.wrappers.human_intention.HumanIntention` for a
 vector env: sub-env ``i``'s observation gains the same features, to float rounding, as a single
 env wrapped in ``HumanIntention`` with the same arguments. It reads the batched sensor contract
-(``info["sensor"]``, a :class:`~impenv.envs.batched_handle.RecordBatch`).
+(``info["sensor"]``, a :class:`~impenv.contracts.RecordBatch`).
 
 Two engines give the features:
 
@@ -30,8 +30,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 from scipy.linalg.blas import dger
 
-from impenv.contracts import observation_layout
-from impenv.envs.batched_handle import RecordBatch
+from impenv.contracts import RecordBatch, observation_layout
 from impenv.estimators.gp.estimator import IntentionEstimator
 from impenv.wrappers.human_intention import HumanIntention
 

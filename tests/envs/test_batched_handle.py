@@ -6,8 +6,8 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import impenv  # noqa: F401
-from impenv.contracts import HandleTruth, SensorBatch
-from impenv.envs.batched_handle import BatchedAdmittanceHandleEnv, RecordBatch
+from impenv.contracts import HandleTruth, RecordBatch, SensorBatch
+from impenv.envs.batched_handle import BatchedAdmittanceHandleEnv
 
 ID = "impenv/AdmittanceHandle-v0"
 # differences between the two come from numpy's SIMD transcendental functions on arrays of
