@@ -28,6 +28,22 @@ Method: instrumental variables (two-stage least squares / GMM) on band-passed si
    blocks. The per-block moment is linear in the block's sums ``Y_b = Σ y zᵀ``, so ``S`` is
    evaluated for any ``θ`` from ``Σ vec(Y_b) vec(Y_b)ᵀ``: it needs no stored history.
 
+Periodic task (``period``): a desired path repeated with a known period P makes the intention
+force periodic, with harmonics inside the band that no finite record averages out. Every
+signal is then differenced over P, ``s(t) − s(t − P)`` (step 0, before ``F``): linear and
+time-invariant, so the hand equation still holds (also with a P-periodic impedance), the
+periodic force cancels, and an excitation whose lines lie midway between the harmonics
+(``excitation["period"]`` of the env) doubles. The differenced noise is correlated at lag P,
+so the batch means use blocks that tile P and add the cross products of blocks one period
+apart to ``S``.
+
+Misspecification (``misfit_scale``): with more moments than parameters, the 2SLS residual of
+the whitened moments has, under the model, the expected squared norm ``tr(M S_w)`` (``M`` the
+projector off the fitted directions, ``S_w`` the whitened ``S``). Its ratio ``R`` to that value
+measures how much the moments disagree; the covariance is multiplied by ``max(1, R)``, so that
+a model that does not explain the data (e.g. a frequency-dependent apparent impedance) reports
+wider errors rather than confident ones.
+
 Forgetting (``forgetting_time``): the block sums decay by ``exp(−block_time /
 forgetting_time)`` per closed block (their squares for ``S``), giving a slowly forgetting
 average of a time-varying impedance; ``None`` gives the time average of the whole stream.
@@ -71,6 +87,13 @@ _LOOP_ROWS = 48  # fewer rows are filtered by a state-space loop, more by scipy'
 _HP_ORDER = 4  # high-pass order: suppresses the slow intention terms (K x_d, ...) in the band
 _HP_RATIO = 0.75  # high-pass corner / band[0]
 MAX_PERIOD = 120.0  # s, longest task period (bounds the ring buffer of the comb)
+
+
+def _divisor_near(n: int, target: int, least: int) -> int:
+    """The divisor of ``n`` (samples per period) nearest to ``target`` in ratio, at least
+    ``least`` (so that whole blocks tile a period)."""
+    divs = [k for k in range(max(1, least), n + 1) if n % k == 0]
+    return min(divs, key=lambda k: abs(math.log(k / target)))
 
 
 def vech_indices(dim: int) -> list[tuple[int, int]]:
@@ -167,7 +190,9 @@ class HandImpedanceIdentifier:
         period: period (s) of a repeated task (the human's desired path), ``None``: not
             periodic. Every signal is then differenced over one period (rounded to whole
             samples, ``4 block_time <= period <= MAX_PERIOD``) before the band-pass, which
-            cancels the periodic intention force; the settling periods grow by one period.
+            cancels the periodic intention force; the settling periods grow by one period,
+            ``block_time`` becomes the nearest block that tiles the period, and the batch
+            means include the covariance of blocks one period apart.
         misfit_scale: multiply the covariance by ``max(1, R)``, ``R`` the over-identification
             misfit ratio (module doc): errors that grow when the moments disagree, i.e. when
             the constant M, D, K model does not explain the data.
@@ -279,6 +304,11 @@ class HandImpedanceIdentifier:
         self._n_settle = int(n_settle) + self._n_period
         self.settle_time = self._n_settle * self.dt
         self._block = max(1, round(self.block_time / self.dt))
+        self._lag = 0  # blocks per period: differenced moments are correlated at this lag
+        if self._n_period:
+            self._block = _divisor_near(self._n_period, self._block, round(least / self.dt))
+            self.block_time = self._block * self.dt
+            self._lag = self._n_period // self._block
         self._decay = (
             1.0
             if self.forgetting_time is None
@@ -328,6 +358,9 @@ class HandImpedanceIdentifier:
         self._tot_y = np.zeros((ny, nz))
         self._tot_z = np.zeros((nz, nz))
         self._q = np.zeros((ny * nz, ny * nz))
+        self._q_lag = np.zeros((ny * nz, ny * nz))  # Σ vec(Y_b) vec(Y_{b−lag})ᵀ
+        self._recent = np.zeros((self._lag, ny * nz))  # ring of the last `lag` block vecs
+        self._n_closed = 0
         self._w1 = 0.0  # Σ decayed block weights (used fraction of a block)
         self._w2 = 0.0  # Σ squared
         self._cache: tuple[tuple[int, int, int], HandImpedance] | None = None
@@ -549,6 +582,11 @@ class HandImpedanceIdentifier:
         self._tot_y = lam * self._tot_y + self._cur_y
         self._tot_z = lam * self._tot_z + self._cur_z
         self._q = (lam * lam) * self._q + np.outer(vec, vec)
+        if self._lag:
+            slot = self._n_closed % self._lag
+            self._q_lag = (lam * lam) * self._q_lag + np.outer(vec, self._recent[slot])
+            self._recent[slot] = vec
+        self._n_closed += 1
         self._w1 = lam * self._w1 + frac
         self._w2 = lam * lam * self._w2 + frac * frac
         self._cur_y = np.zeros_like(self._cur_y)
@@ -571,6 +609,9 @@ class HandImpedanceIdentifier:
         Z = self._tot_z + self._cur_z
         vec = self._cur_y.ravel(order="F")
         Q = self._q + np.outer(vec, vec)
+        if self._lag:  # differencing over a period correlates blocks one period apart
+            lagged = self._q_lag + np.outer(vec, self._recent[self._n_closed % self._lag])
+            Q = Q + lagged + lagged.T
         frac = self._cur_n / self._block
         w1, w2 = self._w1 + frac, self._w2 + frac * frac
         n_blocks = w1 * w1 / w2 if w2 > 0 else 0.0
@@ -643,6 +684,8 @@ class HandImpedanceIdentifier:
             cov = cov * self._misfit(Aw @ theta + bw, u_, S, Linv)
         cov = 0.5 * (cov + cov.T)
         if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(cov))):
+            return None
+        if not np.all(np.diag(cov) > 0):  # the lagged terms can break positivity on few blocks
             return None
         return theta, cov
 

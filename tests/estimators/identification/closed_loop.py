@@ -2,8 +2,9 @@
 
 Independent of the env (no pymunk). Handle ``M_r ẍ + D_r ẋ = u + f_slow + e``; hand
 ``u = M (ẍ_d − ẍ) + D (ẋ_d − ẋ) + K (x_d − x) + n`` with (dim, dim) matrices (off-diagonals
-allowed), a slow Lissajous x_d (< 0.5 Hz), ``n`` first-order low-pass Gaussian motor noise and
-white force-sensor noise on the measured u. The recorded ``ẍ`` is the acceleration the
+allowed), a slow Lissajous x_d (< 0.5 Hz) or a periodic x_d with harmonics inside the
+excitation band (``path_period``), ``n`` first-order low-pass Gaussian motor noise and white
+force-sensor noise on the measured u. The recorded ``ẍ`` is the acceleration the
 semi-implicit Euler step applies, so the hand equation holds exactly at every sample. Many
 seeds are simulated at once (leading axis).
 """
@@ -46,10 +47,14 @@ def multisine(
     rms: float = 1.0,
     band: tuple[float, float] = (2.0, 15.0),
     lines: int = 12,
+    midway: float | None = None,
 ) -> np.ndarray:
-    """(seeds, n, dim) zero-mean multisine: ``lines`` log-spaced frequencies (on a 0.1 Hz grid)
-    in ``band``, random phases per seed and axis, ``rms`` N per axis."""
+    """(seeds, n, dim) zero-mean multisine: ``lines`` log-spaced frequencies (on a 0.1 Hz grid,
+    or, with ``midway`` = P s, on the grid (k + ½) / P) in ``band``, random phases per seed and
+    axis, ``rms`` N per axis."""
     freqs = np.unique(np.round(np.geomspace(band[0], band[1], lines) * 10.0) / 10.0)
+    if midway is not None:
+        freqs = np.unique((np.floor(np.geomspace(band[0], band[1], lines) * midway) + 0.5) / midway)
     t = np.arange(n) * dt
     phase = rng.uniform(0.0, 2.0 * np.pi, size=(seeds, dim, len(freqs)))
     amp = rms * np.sqrt(2.0 / len(freqs))
@@ -75,16 +80,21 @@ def simulate(
     band: tuple[float, float] = (2.0, 15.0),
     path_amplitude: float = 0.05,
     slow_force: float = 1.5,
+    path_period: float | None = None,
 ) -> Record:
     """Simulate ``seeds`` independent closed-loop runs of ``seconds`` s at ``dt`` (``slow_force``:
-    amplitude (N) of a slow 0.13 Hz robot assist force)."""
+    amplitude (N) of a slow 0.13 Hz robot assist force). ``path_period`` (s): x_d is then
+    periodic, harmonics k = 1..60 of amplitude ``path_amplitude / k²`` (a path with corners:
+    in-band intention force), and the excitation lines lie midway between the harmonics."""
     rng = np.random.default_rng(seed)
     m, dmp, k = (np.asarray(a, dtype=float) for a in (mass, damping, stiffness))
     dim = m.shape[0]
     n = round(seconds / dt)
     t = np.arange(n) * dt
     e = (
-        multisine(rng, n, dt, seeds=seeds, dim=dim, rms=excitation_rms, band=band)
+        multisine(
+            rng, n, dt, seeds=seeds, dim=dim, rms=excitation_rms, band=band, midway=path_period
+        )
         if excitation_rms > 0
         else np.zeros((seeds, n, dim))
     )
@@ -94,6 +104,15 @@ def simulate(
     arg = w * t[None, :, None] + ph
     amp = path_amplitude
     xd, vd, ad = amp * np.sin(arg), amp * w * np.cos(arg), -amp * w**2 * np.sin(arg)
+    if path_period is not None:
+        harmonic = np.arange(1, 61)
+        wk = 2.0 * np.pi * harmonic / path_period
+        phk = rng.uniform(0.0, 2.0 * np.pi, size=(dim, harmonic.size))  # same path for every seed
+        argk = wk[None, None, :] * t[:, None, None] + phk[None]  # (n, dim, K)
+        ak = amp / harmonic**2
+        xd = np.broadcast_to((ak * np.sin(argk)).sum(-1)[None], (seeds, n, dim))
+        vd = np.broadcast_to((ak * wk * np.cos(argk)).sum(-1)[None], (seeds, n, dim))
+        ad = np.broadcast_to((-ak * wk**2 * np.sin(argk)).sum(-1)[None], (seeds, n, dim))
     slow = slow_force * np.sin(2.0 * np.pi * 0.13 * t)[None, :, None] * np.ones((seeds, 1, dim))
     a_n = np.exp(-dt / noise_tau)
     b_n = noise_std * np.sqrt(1.0 - a_n * a_n)
