@@ -66,11 +66,11 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from impenv.estimators.gp import validation as check
+from impenv.estimators.gp.calibration import LongRunVariance, doubling_horizons
 from impenv.estimators.gp.excited import (
     IMPEDANCE_MODES,
     ExcitationSplit,
     ImpedanceSource,
-    scale_mixture_variance,
 )
 from impenv.estimators.gp.learning import (
     DEFAULT_HYPERPRIOR_STD,
@@ -123,6 +123,12 @@ class IntentionEstimator(StreamMixin):
         rebuild_tolerance: ``"identify"``: relative change of the identified M, D or K after
             which the model is rebuilt on the kept samples (at most once per ``check_time``).
         check_time: ``"identify"``: seconds of samples between reads of the identifier.
+        calibrate: impedance model: multiply the x_d posterior variance by the model-error
+            scale ρ learned from the GP's own standardised force innovations
+            (:attr:`model_error_scale`, :mod:`~impenv.estimators.gp.calibration`); False: the
+            GP's variance as the model states it.
+        calibration_blocks: longest batch-means block (GP samples, >= 1) of ρ; blocks of 1, 2,
+            4, … up to it are used.
         xd_prior: ``"equilibrium"`` (eq. 18, μ_xd = x) or a constant μ_xd (m); ``None``: the
             equilibrium for state/position, 0 m for time.
         xd_variance: k_xd signal variance (m²); ``None``: ``(force_scale / μ_k)²`` per axis under
@@ -176,6 +182,8 @@ class IntentionEstimator(StreamMixin):
         identifier_kwargs: dict[str, Any] | None = None,
         rebuild_tolerance: float = 0.1,
         check_time: float = 0.5,
+        calibrate: bool = True,
+        calibration_blocks: int = 32,
         xd_prior: str | float | None = None,
         xd_variance: float | None = None,
         force_scale: float = 0.8,
@@ -233,6 +241,9 @@ class IntentionEstimator(StreamMixin):
             impedance, prior, rel, d, self.dt, identifier_kwargs, self.rebuild_tolerance
         )
         self._split = ExcitationSplit(d, self.dt, rm, rd) if split else None
+        self.calibrate = bool(calibrate) and model == "impedance"
+        blocks = check.integer("calibration_blocks", calibration_blocks, 1)
+        self._cal = LongRunVariance(d, doubling_horizons(blocks)) if self.calibrate else None
         dvar, dls = _DEFAULT_XD[theta]
         if xd_prior is None:
             xd_prior = 0.0 if theta == "time" else "equilibrium"
@@ -324,6 +335,7 @@ class IntentionEstimator(StreamMixin):
             self._split.set_impedance(mass, damping, stiffness)
         self._matrices = (mass, damping, stiffness)
         self._s2 = self._source.stiffness_rel_var(self.rotation)
+        self._mixture = self._source.mixture()
         self._set_models(self._default_models())
 
     def reset(self) -> None:
@@ -333,6 +345,8 @@ class IntentionEstimator(StreamMixin):
             self._set_impedance(*self._source.matrices)
         self._source.reset()
         self._set.reset()
+        if self._cal is not None:
+            self._cal.reset()
         if self._split is not None:
             self._split.reset()
         self._hist = (
@@ -446,9 +460,18 @@ class IntentionEstimator(StreamMixin):
         Z, ok, _ = self._query(x, xdot, None, t)
         mean = np.full((Z.shape[0], self.dim), np.nan)
         var = mean.copy()
-        if ok.any():
-            m, v = self._set.predict(Z[ok], True, self.n_samples)
-            if np.any(self._s2 > 0):
-                v = scale_mixture_variance(v, m - Z[ok, : self.dim], self._s2)
-            mean[ok], var[ok] = m, v
-        return self._to_cartesian(mean, var)
+        if not ok.any():
+            return self._to_cartesian(mean, var)
+        m, v = self._set.predict(Z[ok], True, self.n_samples)
+        if self._cal is not None:
+            v = v * self.model_error_scale
+        mean[ok] = m
+        if self._mixture.moments is None:
+            var[ok] = v
+            return self._to_cartesian(mean, var)
+        R = self.rotation  # model frame -> Cartesian (rows of R are the model axes)
+        cov = np.einsum("ai,na,aj->nij", R, v, R)
+        dev = (m - Z[ok, : self.dim]) @ R
+        var_c = np.full_like(var, np.nan)
+        var_c[ok] = self._mixture.variance(cov, dev)
+        return mean @ R, var_c

@@ -26,7 +26,9 @@ their relative uncertainty: given matrices with a declared relative standard dev
 running estimate of a :class:`~impenv.estimators.identification.HandImpedanceIdentifier` fed
 the same stream (its vague prior, with its wide errors, while it is not ``valid``).
 
-Uncertainty. Under the equilibrium prior with the default k_xd variance ``(force_scale /
+Uncertainty. :meth:`ImpedanceSource.mixture` gives the matrix-valued stiffness mixture of
+:mod:`~impenv.estimators.gp.calibration`; for a pure scale uncertainty it reduces to the
+closed form below. Under the equilibrium prior with the default k_xd variance ``(force_scale /
 μ_k)²`` the x_d posterior is exactly covariant with the impedance scale: scaling M, D, K by c
 scales the posterior deviation ``x̂_d − x`` by 1/c and its variance by 1/c². With the compliance
 scale 1/c log-normal of mean 1 and log-standard deviation ``s`` per model axis (``s`` the
@@ -41,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from impenv.estimators.gp.calibration import StiffnessMixture
 from impenv.estimators.identification import HandImpedance, HandImpedanceIdentifier, vech_indices
 
 __all__ = ["IMPEDANCE_MODES", "ExcitationSplit", "ImpedanceSource", "scale_mixture_variance"]
@@ -178,6 +181,17 @@ class ImpedanceSource:
             self.matrices, self._valid = mats, bool(est.valid)
             return True
         return False
+
+    def mixture(self) -> StiffnessMixture:
+        """The stiffness mixture of the x_d band (:mod:`~impenv.estimators.gp.calibration`):
+        the declared scale uncertainty when given; the identifier's full covariance of vech K
+        around the stiffness in use otherwise (its vague prior's while it is not valid)."""
+        if self.identifier is None:
+            return StiffnessMixture.scale(self.rel_std**2, self.prior[2].shape[0])
+        est = self.estimate if self.estimate is not None else self.identifier.estimate()
+        self.estimate = est
+        q = len(vech_indices(est.stiffness.shape[0]))
+        return StiffnessMixture.matrix(self.matrices[2], est.covariance[2 * q :, 2 * q :])
 
     def stiffness_rel_var(self, rotation: np.ndarray) -> np.ndarray:
         """Relative variance s² (dim,) of the stiffness along each model axis (rows of

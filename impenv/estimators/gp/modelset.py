@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from impenv.estimators.gp.impedance import ImpedanceModel
 from impenv.estimators.gp.kernels import SquaredExponential
@@ -73,6 +74,7 @@ class ModelSet:
         uses_acceleration: bool,
         sparse_kwargs: dict[str, float],
         max_points: int,
+        record_innovations: bool = False,
     ) -> None:
         self.models = models
         self.dim = len(models)
@@ -98,8 +100,11 @@ class ModelSet:
                     to_inputs=to_inputs,
                     **sparse_kwargs,
                 )
+            if sp is not None:
+                sp.record_innovations = bool(record_innovations)
             self.groups.append(_Group(np.array(axes), sp))
         self.sparse = grid is not None
+        self.record_innovations = bool(record_innovations)
         self.reset()
 
     def reset(self) -> None:
@@ -110,6 +115,7 @@ class ModelSet:
         self.Z = np.empty((0, self._ncols))
         self.U = np.empty((0, self.dim))
         self._exact: list[ExactGP] | None = None
+        self._innov_done = False
 
     def absorb(self, Z: np.ndarray, U: np.ndarray) -> None:
         """Rows Z (n, ncols), forces U (n, dim) N, model frame, in order."""
@@ -126,12 +132,37 @@ class ModelSet:
             self.Z = np.vstack([self.Z, Z])[-self.max_points :]
             self.U = np.vstack([self.U, U])[-self.max_points :]
             self._exact = None
+            self._innov_done = False
 
     def _exact_gps(self) -> list[ExactGP]:
         if self._exact is None:
             A = self.to_inputs(self.Z)
             self._exact = [ExactGP(m).fit(A, self.U[:, i]) for i, m in enumerate(self.models)]
         return self._exact
+
+    def innovations(self) -> tuple[np.ndarray, bool]:
+        """Standardised one-step-ahead force innovations (n, dim) in stream order, and whether
+        they replace (exact GPs: the whole window, ``L⁻¹ (u − m)`` of the refitted Cholesky,
+        once per new data) or extend (sparse: the observations since the last call) the
+        previous ones."""
+        if self.sparse:
+            cols = [g.sparse.pop_innovations() for g in self.groups]
+            n = min(c.shape[0] for c in cols)
+            out = np.empty((n, self.dim))
+            for g, c in zip(self.groups, cols, strict=True):
+                out[:, g.axes] = c[:n]
+            return out, False
+        if self._innov_done:
+            return np.empty((0, self.dim)), False
+        self._innov_done = True
+        if self.Z.shape[0] == 0:
+            return np.empty((0, self.dim)), True
+        gps = self._exact_gps()
+        out = np.empty((gps[0].y_train_.shape[0], self.dim))
+        for i, gp in enumerate(gps):
+            resid = gp.y_train_ - gp.model.mean(gp.X_train_)
+            out[:, i] = solve_triangular(gp.L_, resid, lower=True, check_finite=False)
+        return out, True
 
     def predict(self, Z: np.ndarray, desired: bool, n_data: int) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean, variance (n, dim) at finite rows Z of the force (N, N², latent) or of

@@ -50,8 +50,9 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
-from impenv.estimators._linalg import jittered_inverse
+from impenv.estimators._linalg import cholesky_jitter, jittered_inverse
 from impenv.estimators.gp.inputs import GPInputs
 
 __all__ = [
@@ -257,6 +258,7 @@ class LocalSparseGP:
         self._prior_matrices()
         self.n_updates = np.zeros(L, dtype=np.int64)
         self._cache: tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.record_innovations = False
         self.reset()
 
     def _prior_matrices(self) -> None:
@@ -305,6 +307,15 @@ class LocalSparseGP:
         self.C[...] = 0.0
         self.n_updates[:] = 0
         self._cache = None
+        self._innov: list[np.ndarray] = []
+
+    def pop_innovations(self) -> np.ndarray:
+        """Standardised one-step-ahead innovations (n, P) of the observations since the last
+        call (with ``record_innovations``): ``(y − E[y | past]) / sd[y | past]`` of each
+        observation's nearest local model (weight 1), in order."""
+        out = np.concatenate(self._innov) if self._innov else np.empty((0, self.n_outputs))
+        self._innov = []
+        return out.reshape(-1, self.n_outputs)
 
     @property
     def a(self) -> np.ndarray:
@@ -371,6 +382,7 @@ class LocalSparseGP:
             r0 = y
         lam = self.forgetting
         B = k.shape[1]
+        record = self.record_innovations
         for j, l_ in enumerate(idx):
             C = self.C[l_]
             al = self.alpha[l_]
@@ -382,7 +394,11 @@ class LocalSparseGP:
             ck = qc[B:]
             v = qc[:B] - ck
             s = self.noise_var + max(kzz - kj @ ck, 0.0)
-            al += v[:, None] * ((r0 - kj @ al) / s)
+            e = r0 - kj @ al  # innovation: y − E[y | past] of this model
+            if record and w[j] == 1.0:
+                self._innov.append((e / np.sqrt(s))[None])
+                record = False
+            al += v[:, None] * (e / s)
             C += v[:, None] * (v / s)
         self.n_updates[idx] += 1
 
@@ -403,6 +419,10 @@ class LocalSparseGP:
             return
         W = self.weights(Z)
         model = self.models[0]
+        record = self.record_innovations
+        if record:  # each row's innovation comes from its nearest model (weight 1)
+            innov = np.full(Y.shape, np.nan)
+            nearest = np.argmax(W, axis=1)
         for l_ in range(self.n_models):
             rows = np.flatnonzero(W[:, l_])
             Ul = self.to_inputs(self.inducing[l_])
@@ -419,10 +439,18 @@ class LocalSparseGP:
                 inn[np.diag_indices_from(inn)] += self.noise_var + gamma2
                 M = np.stack([m.mean(Zi) for m in self.models], axis=-1)
                 G = V @ jittered_inverse(inn, 1e-12)  # (B, c) gain
-                self.alpha[l_] += G @ (Y[sel] - M - Kxu @ self.alpha[l_])
+                resid = Y[sel] - M - Kxu @ self.alpha[l_]
+                if record:  # whitened in order = the per-row (sequential) innovations
+                    Li, _ = cholesky_jitter(inn, initial=1e-12)
+                    zs = solve_triangular(Li, resid, lower=True, check_finite=False)
+                    mine = nearest[sel] == l_
+                    innov[sel[mine]] = zs[mine]
+                self.alpha[l_] += G @ resid
                 Cn = C + G @ V.T
                 self.C[l_] = 0.5 * (Cn + Cn.T)
             self.n_updates[l_] += rows.size
+        if record:
+            self._innov.append(innov)
 
     # ---------------------------------------------------------------- predict
     def _combine_one(self, z: np.ndarray, cross: bool) -> tuple[np.ndarray, np.ndarray]:

@@ -60,8 +60,10 @@ class StreamMixin:
         }
         self._set = ModelSet(
             models, self._grid, self._to_inputs, self._ncols, self.uses_acceleration, kw,
-            self.max_points,
+            self.max_points, record_innovations=self._cal is not None,
         )  # fmt: skip
+        if self._cal is not None:
+            self._cal.reset()
 
     # ------------------------------------------------------------------ state
     @property
@@ -83,6 +85,19 @@ class StreamMixin:
     def impedance_estimate(self):
         """The identifier's latest :class:`HandImpedance` (``"identify"``), else None."""
         return self._source.estimate
+
+    @property
+    def model_error_scale(self) -> np.ndarray:
+        """ρ (dim,) per model axis: the long-run variance of the GP's standardised force
+        innovations (1 under the model; ones without ``calibrate``), the factor on the x_d
+        posterior variance (:mod:`~impenv.estimators.gp.calibration`)."""
+        if self._cal is None:
+            return np.ones(self.dim)
+        z, replace = self._set.innovations()
+        if replace:
+            self._cal.reset()
+        self._cal.add(z)
+        return self._cal.ratio()
 
     @property
     def impedance_rel_var(self) -> np.ndarray:
@@ -199,6 +214,7 @@ class StreamMixin:
                 self._rebuild()
             elif self._calls % self._check_every == 0:
                 self._s2 = self._source.stiffness_rel_var(self.rotation)
+                self._mixture = self._source.mixture()
             start = end
         return int(ok.sum())
 

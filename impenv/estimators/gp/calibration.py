@@ -1,0 +1,187 @@
+"""Honest x_d bands: a model-error scale learned from the innovations, and a matrix-valued
+stiffness mixture.
+
+Model-error scale (:class:`LongRunVariance`). The GP's posterior variance assumes white force
+noise of variance σ_τ² and an exact impedance model. A simulated or real human breaks both: the
+neural noise is low-pass (coloured), the impedance varies with posture and activation, an
+identified impedance leaves excitation-band force in the slow stream. All of these show in the
+GP's own one-step-ahead (prequential) force innovations ``z_i = (u_i − E[u_i | past]) /
+sd[u_i | past]``: under the model they are i.i.d. N(0, 1), so the long-run variance of their
+partial sums, ``lim Var(Σ_{i≤h} z_i) / h``, is 1. A posterior mean is a linear functional of the
+data; when the residuals have long-run variance ``ρ`` instead of 1 (stationary, short memory)
+its variance is ``ρ`` times the model's (the heteroscedasticity-and-autocorrelation-consistent,
+HAC, correction of a regression with correlated errors), so the x_d posterior variance is
+multiplied by ``ρ``. ``ρ`` is estimated per model axis by non-overlapping batch means at block
+lengths ``h`` = 1, 2, 4, … samples up to a horizon, ``ρ_h = (n_0 + Σ_b S_b² / h) / (n_0 +
+n_b)`` (``S_b`` the block sums; ``n_0`` prior blocks at 1, a conjugate-style shrinkage so that
+few blocks stay near the model's value), and the largest ``ρ_h`` is used: correlation at any
+lag up to the horizon widens the band, none narrows it beyond what the shortest blocks show.
+
+Matrix-valued stiffness uncertainty (:class:`StiffnessMixture`). Quasi-statically the GP's
+deviation is ``x̂_d − x ≈ K̂⁻¹ u``; with the true stiffness K it is ``K⁻¹ u = T (x̂_d − x)``,
+``T = K⁻¹ K̂``. With ``K = K̂^{1/2} exp(S) K̂^{1/2}`` and ``S`` a symmetric Gaussian matrix
+(first order: ``S ≈ K̂^{-1/2} δK K̂^{-1/2}``, ``δK`` with the identifier's covariance of
+vech K), ``T = K̂^{-1/2} exp(−S) K̂^{1/2}`` widens the band along every direction of uncertainty,
+including the rotations an isotropic scale cannot represent. ``T`` is normalised to mean I over
+a fixed, antithetic sample of ``S`` (the compliance is unbiased: the point estimate stays the
+GP's mean), and the mixture variance of axis ``i`` is ``Σ_ab E[T_ia T_ib] (V_ab + δ_a δ_b) −
+δ_i²`` for the GP's posterior covariance ``V`` and deviation ``δ``; the moment tensor
+``E[T_ia T_ib]`` is computed once per impedance update, so a prediction costs O(dim³) per row.
+For a pure scale uncertainty (``S = s ξ I``) this is the closed form ``e^{s²} V_ii + (e^{s²} −
+1) δ_i²`` of :func:`~impenv.estimators.gp.excited.scale_mixture_variance`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["LongRunVariance", "StiffnessMixture", "doubling_horizons"]
+
+#: samples of S in the stiffness mixture (antithetic pairs)
+MIXTURE_SAMPLES = 512
+#: largest |entry| of the whitened log-stiffness S kept in the mixture (exp(±8) ~ 3e3)
+MAX_LOG_STIFFNESS = 8.0
+
+
+def doubling_horizons(longest: int) -> tuple[int, ...]:
+    """Block lengths 1, 2, 4, … up to ``longest`` samples (``longest`` itself included)."""
+    longest = max(1, int(longest))
+    out = [1]
+    while out[-1] * 2 < longest:
+        out.append(out[-1] * 2)
+    if out[-1] != longest:
+        out.append(longest)
+    return tuple(out)
+
+
+class LongRunVariance:
+    """Batch-means long-run variance of standardised innovations, per channel (module doc).
+
+    ``dim`` channels, block lengths ``horizons`` (samples, >= 1), ``prior_blocks`` the weight
+    ``n_0`` of the model's value 1. :meth:`add` buffers rows; :meth:`ratio` returns ρ (dim,).
+    Non-finite rows are ignored.
+    """
+
+    def __init__(self, dim: int, horizons: Sequence[int], prior_blocks: float = 4.0) -> None:
+        self.dim = int(dim)
+        self.horizons = tuple(max(1, int(h)) for h in horizons)
+        if not self.horizons:
+            raise ValueError("horizons must contain at least one block length")
+        self.prior_blocks = float(prior_blocks)
+        if not (np.isfinite(self.prior_blocks) and self.prior_blocks > 0):
+            raise ValueError(f"prior_blocks must be finite > 0, got {prior_blocks!r}")
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every innovation."""
+        nh = len(self.horizons)
+        self._buf: list[np.ndarray] = []
+        self._ss = np.zeros((nh, self.dim))
+        self._nb = np.zeros(nh)
+        self._part = [np.empty((0, self.dim)) for _ in self.horizons]
+        self.n = 0
+        self._ratio = np.ones(self.dim)
+        self._fresh = True
+
+    def add(self, z: np.ndarray) -> None:
+        """Standardised innovations ``z`` (n, dim) (or (dim,)), in stream order."""
+        z = np.asarray(z, dtype=float).reshape(-1, self.dim)
+        if z.shape[0]:
+            self._buf.append(z)
+            self._fresh = False
+
+    def _flush(self) -> None:
+        if not self._buf:
+            return
+        Z = np.concatenate(self._buf) if len(self._buf) > 1 else self._buf[0]
+        self._buf = []
+        Z = Z[np.all(np.isfinite(Z), axis=1)]
+        self.n += Z.shape[0]
+        for k, h in enumerate(self.horizons):
+            data = np.concatenate([self._part[k], Z]) if self._part[k].shape[0] else Z
+            nb = data.shape[0] // h
+            if nb:
+                s = data[: nb * h].reshape(nb, h, self.dim).sum(axis=1)
+                self._ss[k] += np.sum(s * s, axis=0) / h
+                self._nb[k] += nb
+            self._part[k] = data[nb * h :]
+        n0 = self.prior_blocks
+        self._ratio = np.max((n0 + self._ss) / (n0 + self._nb[:, None]), axis=0)
+
+    def ratio(self) -> np.ndarray:
+        """ρ per channel (1 before any innovation): the largest shrunk batch-means estimate."""
+        if not self._fresh:
+            self._flush()
+            self._fresh = True
+        return self._ratio.copy()
+
+
+def _unvech(v: np.ndarray, dim: int) -> np.ndarray:
+    """(n, q) upper-triangle vectors (row by row) -> (n, dim, dim) symmetric matrices."""
+    iu = np.triu_indices(dim)
+    out = np.zeros((v.shape[0], dim, dim))
+    out[:, iu[0], iu[1]] = v
+    out[:, iu[1], iu[0]] = v
+    return out
+
+
+def _sym_fn(mats: np.ndarray, fn) -> np.ndarray:
+    """``fn`` applied to the eigenvalues of symmetric matrices (..., d, d)."""
+    w, v = np.linalg.eigh(mats)
+    return (v * fn(w)[..., None, :]) @ np.swapaxes(v, -1, -2)
+
+
+class StiffnessMixture:
+    """Moment tensor ``E[T_ia T_ib]`` of the compliance map ``T = K⁻¹ K̂`` (module doc).
+
+    Build with :meth:`scale` (a relative log-standard deviation ``s`` of the whole matrix) or
+    :meth:`matrix` (a covariance of vech K around a symmetric positive definite K̂, N²/m²).
+    :meth:`variance` applies it to Cartesian posterior covariances and deviations.
+    """
+
+    def __init__(self, moments: np.ndarray | None, dim: int) -> None:
+        self.dim = int(dim)
+        self.moments = moments  # (dim, dim, dim) E[T_ia T_ib], None = exact impedance
+
+    @classmethod
+    def scale(cls, s2: float, dim: int) -> StiffnessMixture:
+        """Pure scale uncertainty: compliance log-normal, mean 1, log-variance ``s2``."""
+        if not s2 > 0:
+            return cls(None, dim)
+        eye = np.eye(dim)
+        return cls(np.exp(s2) * np.einsum("ia,ib->iab", eye, eye), dim)
+
+    @classmethod
+    def matrix(cls, stiffness: np.ndarray, cov_vech: np.ndarray, seed: int = 0) -> StiffnessMixture:
+        """Stiffness K̂ (dim, dim) SPD with covariance ``cov_vech`` (q, q) of its upper triangle
+        (row by row, :func:`~impenv.estimators.identification.vech_indices` order)."""
+        dim = stiffness.shape[0]
+        q = dim * (dim + 1) // 2
+        cov = 0.5 * (cov_vech + cov_vech.T)
+        if not np.any(np.abs(cov) > 0):
+            return cls(None, dim)
+        w, v = np.linalg.eigh(cov)
+        half = v * np.sqrt(np.maximum(w, 0.0))
+        xi = np.random.default_rng(seed).standard_normal((MIXTURE_SAMPLES // 2, q))
+        xi = np.concatenate([xi, -xi])  # antithetic: E[δK] = 0 exactly
+        dk = _unvech(xi @ half.T, dim)
+        kh = 0.5 * (stiffness + stiffness.T)
+        r = _sym_fn(kh, lambda e: 1.0 / np.sqrt(e))  # K̂^{-1/2}
+        rh = _sym_fn(kh, np.sqrt)  # K̂^{1/2}
+        S = np.clip(r @ dk @ r, -MAX_LOG_STIFFNESS, MAX_LOG_STIFFNESS)
+        T = r @ _sym_fn(S, lambda e: np.exp(-e)) @ rh  # K⁻¹ K̂, K = K̂^½ e^S K̂^½
+        T = T @ np.linalg.inv(T.mean(axis=0))  # E[T] = I: the compliance is unbiased
+        return cls(np.einsum("nia,nib->iab", T, T) / T.shape[0], dim)
+
+    def variance(self, cov: np.ndarray, dev: np.ndarray) -> np.ndarray:
+        """Mixture variance (n, dim) for posterior covariances ``cov`` (n, dim, dim) (m²) and
+        deviations ``dev = x̂_d − x`` (n, dim) (m); the diagonal of ``cov`` without
+        uncertainty."""
+        diag = np.einsum("nii->ni", cov)
+        if self.moments is None:
+            return diag.copy()
+        second = cov + dev[:, :, None] * dev[:, None, :]
+        out = np.einsum("iab,nab->ni", self.moments, second) - dev * dev
+        return np.maximum(out, diag)
