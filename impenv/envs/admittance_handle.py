@@ -21,6 +21,8 @@ accelerates the handle in +x. The impedance human pushes the handle toward ``x_d
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -174,7 +176,15 @@ class AdmittanceHandleEnv(EpisodeReplay, gym.Env):
     **Reset options**: ``{"human_params": {...}}`` fixes any of the human's parameters
     (impedance: mass, damping, stiffness (2,), ff_error (2,), noise; two_link: u_cns,
     ff_error (2,), noise).
+
+    **Switching the excitation**: :meth:`set_excitation` turns the probing force on (a spec as
+    for the config key ``excitation``) or off (``None``) from the next reset; the running
+    episode keeps its own.
     """
+
+    #: constructor arguments of the running episode (differ from ``_ezpickle_args`` after a
+    #: mid-episode :meth:`set_excitation`); None before the first reset
+    _episode_args: tuple | None = None
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
 
@@ -256,6 +266,43 @@ class AdmittanceHandleEnv(EpisodeReplay, gym.Env):
         i = k - c0
         return tab[0][i : i + m], tab[1][i : i + m], tab[2][i : i + m]
 
+    # --- excitation switch ----------------------------------------------------------------
+    def set_excitation(self, excitation: Mapping[str, Any] | None) -> None:
+        """Use the probing excitation ``excitation`` from the next :meth:`reset` on.
+
+        ``excitation``: a dict of the config key ``excitation`` (:mod:`impenv.envs.excitation`:
+        kind, rms N, band Hz, lines, start s, stop s, period s, spectrum; missing keys take
+        their defaults) or ``None`` (off). It is validated now by
+        :meth:`ExcitationConfig.parse` (``ValueError`` naming the field, e.g. an ``rms`` above
+        ``max_assist_force``) and written to ``config["excitation"]``; the running episode
+        keeps the excitation it was reset with. Copies (``pickle``, ``deepcopy``) keep both:
+        the running episode continues as it was, the next reset uses the new setting.
+        """
+        parsed = ExcitationConfig.parse(
+            excitation, self._dt, float(self.config["max_assist_force"])
+        )
+        spec = None if excitation is None else copy.deepcopy(dict(excitation))
+        self.config["excitation"] = spec
+        self._excitation_cfg = parsed
+        args = list(self._ezpickle_args)
+        args[4] = {**(args[4] or {}), "excitation": copy.deepcopy(spec)}
+        self._ezpickle_args = tuple(args)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = super().__getstate__()
+        if self._episode_args is not None and self._episode_args is not self._ezpickle_args:
+            state["_ezpickle_args"] = self._episode_args  # rebuild and replay the running episode
+            state["_next_excitation"] = (copy.deepcopy(self.config["excitation"]),)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        pending = state.pop("_next_excitation", None)
+        super().__setstate__(state)
+        self._episode_args = self._ezpickle_args
+        if pending is not None:
+            self.set_excitation(pending[0])
+
     # --- physics validity -----------------------------------------------------------------
     def _check_stability(self, hand: tuple[float, float, float] | None, source: str) -> None:
         """Reject parameters beyond the explicit integrator's limits, per axis: the largest
@@ -304,6 +351,7 @@ class AdmittanceHandleEnv(EpisodeReplay, gym.Env):
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; allowed: ['human_params']")
         self._record_reset(options)
+        self._episode_args = self._ezpickle_args
         obs, info = self._start_episode(options)
         if self.render_mode == "human":
             self.render()
