@@ -76,6 +76,20 @@ from typing import Any
 import numpy as np
 from scipy.signal import butter, sosfilt, sosfilt_zi
 
+from impenv.estimators._validation import (
+    as_batch,
+    as_vector,
+    check_int,
+    check_interval,
+    check_limits,
+    check_matrix,
+    check_nonnegative,
+    check_optional_range,
+    check_positive,
+    check_range,
+    within_limits,
+)
+
 __all__ = ["DEFAULT_LIMITS", "HandImpedance", "HandImpedanceIdentifier", "vech_indices"]
 
 #: Screening thresholds (absolute value per entry): x m, ẋ m/s, ẍ m/s², u N, excitation N.
@@ -134,35 +148,6 @@ class HandImpedance:
         return np.array([m[i, j] for m in mats for i, j in idx])
 
 
-def _positive(name: str, value: Any, *, allow_inf: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number > 0, got {value!r}") from None
-    if not (v > 0 and (allow_inf or math.isfinite(v))) or math.isnan(v):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    return v
-
-
-def _count(name: str, value: Any, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    return int(value)
-
-
-def _prior_matrix(name: str, value: Any, dim: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = arr * np.eye(dim)
-    elif arr.ndim == 1 and arr.shape == (dim,):
-        arr = np.diag(arr)
-    if arr.shape != (dim, dim) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"prior {name} must be a finite scalar, ({dim},) or ({dim}, {dim})")
-    if not np.allclose(arr, arr.T) or np.any(np.diag(arr) <= 0):
-        raise ValueError(f"prior {name} must be symmetric with a positive diagonal")
-    return 0.5 * (arr + arr.T)
-
-
 class HandImpedanceIdentifier:
     """Recursive instrumental-variable identifier of the hand's M, D, K (see the module doc).
 
@@ -217,62 +202,37 @@ class HandImpedanceIdentifier:
         period: float | None = None,
         misfit_scale: bool = True,
     ) -> None:
-        self.dim = _count("dim", dim, 1)
-        if self.dim > 6:
-            raise ValueError(f"dim must be an integer in [1, 6], got {dim!r}")
-        self.dt = _positive("dt", dt)
+        self.dim = check_int("dim", dim, 1, 6)
+        self.dt = check_positive("dt", dt, unit="s")
         nyquist = 0.5 / self.dt
-        try:
-            lo, hi = (float(b) for b in band)
-        except (TypeError, ValueError):
-            raise ValueError(f"band must be (low, high) in Hz, got {band!r}") from None
-        if not (0.0 < lo < hi < nyquist):
-            raise ValueError(
-                f"band must satisfy 0 < band[0] < band[1] < Nyquist = {nyquist:g} Hz, got {band!r}"
-            )
-        self.band = (lo, hi)
-        self.block_time = _positive("block_time", block_time)
+        lo, hi = self.band = check_interval(
+            "band", band, 0.0, nyquist, unit="Hz", note="the Nyquist frequency 0.5 / dt"
+        )
         least = max(0.5 / lo, 4.0 * self.dt)
-        if self.block_time < least:
-            raise ValueError(
-                f"block_time must be >= max(0.5 / band[0], 4 dt) = {least:g} s, got {block_time!r}"
-            )
-        self.forgetting_time = None
-        if forgetting_time is not None:
-            self.forgetting_time = _positive("forgetting_time", forgetting_time)
-            if self.forgetting_time < 4.0 * self.block_time:
-                raise ValueError(
-                    f"forgetting_time must be None or >= 4 block_time = {4 * self.block_time:g}"
-                    f" s, got {forgetting_time!r}"
-                )
-        self.n_instruments = _count("n_instruments", n_instruments, 3)
-        if self.n_instruments > 8:
-            raise ValueError(f"n_instruments must be an integer in [3, 8], got {n_instruments!r}")
-        self.min_blocks = _count("min_blocks", min_blocks, 2)
-        self.max_relative_se = _positive("max_relative_se", max_relative_se)
-        self.prior_relative_se = _positive("prior_relative_se", prior_relative_se)
+        self.block_time = check_range(
+            "block_time", block_time, least, unit="s", note="max(0.5 / band[0], 4 dt)"
+        )
+        self.forgetting_time = check_optional_range(
+            "forgetting_time", forgetting_time, 4.0 * self.block_time, unit="s", note="4 block_time"
+        )
+        self.n_instruments = check_int("n_instruments", n_instruments, 3, 8)
+        self.min_blocks = check_int("min_blocks", min_blocks, 2)
+        self.max_relative_se = check_positive("max_relative_se", max_relative_se)
+        self.prior_relative_se = check_positive("prior_relative_se", prior_relative_se)
         if len(prior) != 3:
             raise ValueError("prior must be (mass, damping, stiffness)")
         self.prior = tuple(
-            _prior_matrix(n, v, self.dim)
+            check_matrix(f"prior {n}", v, self.dim)
             for n, v in zip(("mass", "damping", "stiffness"), prior, strict=True)
         )
-        lim = np.asarray(limits, dtype=float)
-        if lim.shape != (5,) or not np.all(lim > 0) or not np.all(np.isfinite(lim)):
-            raise ValueError(f"limits must be 5 finite numbers > 0 (x, ẋ, ẍ, u, e), got {limits!r}")
+        lim = check_limits("limits", limits, ("x", "ẋ", "ẍ", "u", "e"))
         self.limits = tuple(float(v) for v in lim)
         self.misfit_scale = bool(misfit_scale)
-        self._n_period = 0
-        self.period = None
-        if period is not None:
-            per = _positive("period", period)
-            if not 4.0 * self.block_time <= per <= MAX_PERIOD:
-                raise ValueError(
-                    f"period must be None or in [4 block_time, {MAX_PERIOD:g}] = "
-                    f"[{4 * self.block_time:g}, {MAX_PERIOD:g}] s, got {period!r}"
-                )
-            self._n_period = round(per / self.dt)
-            self.period = self._n_period * self.dt
+        per = check_optional_range(
+            "period", period, 4.0 * self.block_time, MAX_PERIOD, unit="s", note="4 block_time"
+        )
+        self._n_period = 0 if per is None else round(per / self.dt)
+        self.period = None if per is None else self._n_period * self.dt
         d = self.dim
         # input row order: ẍ, ẋ, x, u, e (so that the filtered y = [ẍ, ẋ, x, u] is a prefix)
         self._lim_row = np.repeat(lim[[2, 1, 0, 3, 4]], d)
@@ -285,21 +245,15 @@ class HandImpedanceIdentifier:
         self._bp = np.vstack(sections)
         self._bp_zi = sosfilt_zi(self._bp)  # (sections, 2) unit-step steady state
         self._lp = butter(1, lo, "lowpass", fs=fs, output="sos")
-        if settle_time is None:
+        settle = check_optional_range("settle_time", settle_time, 0.0, unit="s")
+        if settle is None:
             radius = max(
                 float(np.max(np.abs(np.roots(s[3:])))) for s in np.vstack([self._bp, self._lp])
             )
             n_settle = math.ceil(math.log(_SETTLE_TOLERANCE) / math.log(radius))
         else:
-            st = float(settle_time)
-            if not (math.isfinite(st) and st >= 0):
-                raise ValueError(f"settle_time must be None or a finite number >= 0, got {st!r}")
-            n_settle = round(st / self.dt)
-        self.settle_time = n_settle * self.dt
-        bt = float(bridge_time)
-        if not (math.isfinite(bt) and bt >= 0):
-            raise ValueError(f"bridge_time must be a finite number >= 0, got {bridge_time!r}")
-        self._n_bridge = round(bt / self.dt)
+            n_settle = round(settle / self.dt)
+        self._n_bridge = round(check_nonnegative("bridge_time", bridge_time, unit="s") / self.dt)
         self.bridge_time = self._n_bridge * self.dt
         self._n_settle = int(n_settle) + self._n_period
         self.settle_time = self._n_settle * self.dt
@@ -366,35 +320,23 @@ class HandImpedanceIdentifier:
         self._cache: tuple[tuple[int, int, int], HandImpedance] | None = None
 
     # --- input --------------------------------------------------------------------------------
-    def _row(self, x: Any, xdot: Any, xddot: Any, u: Any, excitation: Any) -> np.ndarray:
-        d = self.dim
-        parts = []
-        for name, val in (("xddot", xddot), ("xdot", xdot), ("x", x), ("u", u)):
-            parts.append(self._as(name, val, (d,)))
-        parts.append(self._as("excitation", excitation, (d,)))
-        return np.concatenate(parts)
-
-    @staticmethod
-    def _as(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
-        try:
-            arr = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} must be a numeric array of shape {shape}") from None
-        if arr.shape != shape:
-            raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
-        return arr
+    _SIGNALS = ("xddot", "xdot", "x", "u", "excitation")  # the input row order
 
     def update(self, x: Any, xdot: Any, xddot: Any, u: Any, excitation: Any) -> bool:
         """Add one sample ((dim,) each: m, m/s, m/s², N, N); True if it is accumulated (False:
         rejected by the screening, or within a settling period)."""
+        values = (xddot, xdot, x, u, excitation)
         try:
-            row = np.array((xddot, xdot, x, u, excitation), dtype=np.float64)
+            row = np.array(values)
         except (TypeError, ValueError):
             row = None
-        if row is None or row.shape != (5, self.dim):
-            row = self._row(x, xdot, xddot, u, excitation)  # raises the precise ValueError
-        row = row.ravel()
-        ok = bool((np.abs(row) <= self._lim_row).all())
+        if row is None or row.shape != (5, self.dim) or row.dtype.kind not in "iuf":
+            # the precise error (a well-formed set of samples would have passed above)
+            row = np.concatenate(
+                [as_vector(k, v, self.dim) for k, v in zip(self._SIGNALS, values, strict=True)]
+            )
+        row = row.astype(np.float64, copy=False).ravel()
+        ok = bool(within_limits(row, self._lim_row).all())
         used = False
         if not ok:
             self.n_rejected += 1
@@ -419,32 +361,17 @@ class HandImpedanceIdentifier:
     def update_batch(self, x: Any, xdot: Any, xddot: Any, u: Any, excitation: Any) -> int:
         """Add ``n`` samples ((n, dim) each, same units as :meth:`update`); returns how many were
         accumulated. Equivalent to ``n`` calls of :meth:`update` (to rounding)."""
-        d = self.dim
-        first = self._as_rows("x", x, d)
-        n = first.shape[0]
-        cols = [
-            self._as_rows(name, val, d, n)
-            for name, val in (("xddot", xddot), ("xdot", xdot), ("x", x), ("u", u))
-        ]
-        cols.append(self._as_rows("excitation", excitation, d, n))
+        n = as_batch("x", x, self.dim).shape[0]
+        values = (xddot, xdot, x, u, excitation)
+        cols = [as_batch(k, v, self.dim, n) for k, v in zip(self._SIGNALS, values, strict=True)]
         if n == 0:
             return 0
         self._flush()
         v = np.hstack(cols)
-        ok = np.all(np.abs(v) <= self._lim_row, axis=1)
+        ok = within_limits(v, self._lim_row)
         used = self._classify(ok)
         self._process(v, ok, used)
         return int(used.sum())
-
-    def _as_rows(self, name: str, value: Any, d: int, n: int | None = None) -> np.ndarray:
-        try:
-            arr = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} must be a numeric array of shape (n, {d})") from None
-        if arr.ndim != 2 or arr.shape[1] != d or (n is not None and arr.shape[0] != n):
-            want = f"({'n' if n is None else n}, {d})"
-            raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
-        return arr
 
     def _classify(self, ok: np.ndarray) -> np.ndarray:
         """Vectorised twin of the screening/settling logic of :meth:`update`."""

@@ -48,11 +48,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg.blas import dger as _dger
 
-from impenv.estimators.perception.validation import (
-    as_float,
+from impenv.estimators._validation import (
     check_int,
     check_nonnegative,
     check_positive,
+    check_range,
 )
 
 NO_EVENT = 0
@@ -113,12 +113,9 @@ class DetectorConfig:
         check_positive("DetectorConfig.clip", self.clip)
         for name in ("drift", "release_force", "recontact_margin"):
             check_nonnegative(f"DetectorConfig.{name}", getattr(self, name))
-        v = as_float("DetectorConfig.variance_forgetting", self.variance_forgetting)
-        if not 0.0 < v <= 1.0:
-            raise ValueError(
-                f"DetectorConfig.variance_forgetting must be in (0, 1], got "
-                f"{self.variance_forgetting!r}"
-            )
+        check_range(
+            "DetectorConfig.variance_forgetting", self.variance_forgetting, 0.0, 1.0, low_open=True
+        )
         for name in ("arm_samples", "release_samples"):
             check_int(f"DetectorConfig.{name}", getattr(self, name), 1, 100_000)
 

@@ -54,6 +54,14 @@ import numpy as np
 from scipy import signal
 from scipy.linalg.blas import dger as _dger
 
+from impenv.estimators._validation import (
+    as_vector,
+    check_choice,
+    check_int,
+    check_nonnegative,
+    check_positive,
+    check_range,
+)
 from impenv.estimators.perception.detector import (
     NO_EVENT,
     ContactStateMachine,
@@ -71,13 +79,6 @@ from impenv.estimators.perception.rls import (
 )
 from impenv.estimators.perception.soft_finger import SoftFingerCoefficients
 from impenv.estimators.perception.surface import SurfaceEstimate, search_surface
-from impenv.estimators.perception.validation import (
-    as_vector,
-    check_int,
-    check_nonnegative,
-    check_positive,
-    check_range,
-)
 
 __all__ = ["DetectedEvent", "ImpedancePerception"]
 
@@ -169,9 +170,7 @@ class ImpedancePerception:
         max_force: float = 1e4,
         max_speed: float = 10.0,
     ) -> None:
-        if isinstance(dim, bool) or dim not in (2, 3):
-            raise ValueError(f"dim must be one of (2, 3), got {dim!r}")
-        self.dim = int(dim)
+        self.dim = int(check_choice("dim", dim, (2, 3)))
         self.dt = check_range("dt", dt, *_DT_RANGE, unit="s")
         self.soft_finger_stiffness = check_positive("soft_finger_stiffness", soft_finger_stiffness)
         self.soft_finger_damping = check_nonnegative("soft_finger_damping", soft_finger_damping)
@@ -201,12 +200,15 @@ class ImpedancePerception:
         self.filter_cutoff = None
         if filter_cutoff is not None:
             nyquist = 0.5 / self.dt
-            fc = self.filter_cutoff = check_positive("filter_cutoff", filter_cutoff)
-            if not _MIN_CUTOFF_DT / self.dt <= fc < nyquist:
-                raise ValueError(
-                    f"filter_cutoff must be in [{_MIN_CUTOFF_DT / self.dt:g}, {nyquist:g}) Hz "
-                    f"(1e-4 / dt to the Nyquist frequency 1 / (2 dt)), got {filter_cutoff!r}"
-                )
+            fc = self.filter_cutoff = check_range(
+                "filter_cutoff",
+                filter_cutoff,
+                _MIN_CUTOFF_DT / self.dt,
+                nyquist,
+                unit="Hz",
+                high_open=True,
+                note="1e-4 / dt to the Nyquist frequency 1 / (2 dt)",
+            )
             order = check_int("filter_order", filter_order, 1, _MAX_FILTER_ORDER)
             self.correlation, delay, ring = _filtered_noise_correlation(order, fc, self.dt)
             self._lag = delay * self.dt
