@@ -449,7 +449,9 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
 
         old = self._arms[i]
         if old is not None:
-            joints = set(old.upper.constraints) | set(old.fore.constraints)
+            # creation order (shoulder, elbow): the space's constraint order, and so the
+            # solver's results, must not depend on set iteration (memory addresses)
+            joints = dict.fromkeys([*old.upper.constraints, *old.fore.constraints])
             self._space.remove(*joints, old.upper, old.fore)
         arm = HUMANS["two_link"](self.preset, self.config)
         arm.build(self._space, params, self._x0, self._v0, self._dt)

@@ -269,3 +269,23 @@ def test_unseeded_reset_mid_episode_continues_like_the_single_env():
             np.testing.assert_allclose(
                 RecordBatch.of(info)[i].force, SensorBatch.of(out[-1]).force, rtol=1e-9
             )
+
+
+def test_two_link_autoreset_does_not_depend_on_object_hashes(monkeypatch):
+    """Reset arms leave the shared space in creation order: the constraint solver's results
+    must not follow a set's iteration order (object addresses, different in every process).
+    Both hash orders of the shoulder and elbow joints give the same trajectory."""
+    import pymunk
+
+    def run(shoulder_first: bool) -> np.ndarray:
+        monkeypatch.setattr(
+            pymunk.Constraint,
+            "__hash__",
+            lambda c: 1 + ((c.a.body_type == pymunk.Body.STATIC) != shoulder_first),
+        )
+        env = BatchedAdmittanceHandleEnv(num_envs=3, human="two_link", max_episode_steps=4)
+        env.reset(seed=3)
+        actions = np.random.default_rng(0).uniform(-1, 1, (30, 3, 2))
+        return np.array([RecordBatch.of(env.step(a)[-1]).force for a in actions])
+
+    assert np.array_equal(run(True), run(False), equal_nan=True)
