@@ -2,14 +2,23 @@
 
 :class:`HandImpedanceIdentifier` (instrumental variables on band-passed signals, the excitation
 as instrument; recursive, O(1) per sample) returns a :class:`HandImpedance` with symmetric mass,
-damping and stiffness matrices and their standard errors. Pure numpy/scipy.
+damping and stiffness matrices and their standard errors. Pure numpy/scipy. One job per module:
+``identifier`` (the public identifier), ``screening`` (which samples are accumulated),
+``filters`` (period differencing, band-pass, instruments), ``moments`` (batch-mean sums),
+``solve`` (2SLS and sandwich errors), ``parameters`` (θ layout and the result).
 """
 
 from impenv.estimators.identification.identifier import (
     DEFAULT_LIMITS,
-    HandImpedance,
+    MAX_PERIOD,
     HandImpedanceIdentifier,
-    vech_indices,
 )
+from impenv.estimators.identification.parameters import HandImpedance, vech_indices
 
-__all__ = ["DEFAULT_LIMITS", "HandImpedance", "HandImpedanceIdentifier", "vech_indices"]
+__all__ = [
+    "DEFAULT_LIMITS",
+    "MAX_PERIOD",
+    "HandImpedance",
+    "HandImpedanceIdentifier",
+    "vech_indices",
+]

@@ -1,0 +1,92 @@
+"""The parameter layout of the hand identification and its result (SI units).
+
+``θ = [vech M, vech D, vech K]``: the upper triangles (row by row, :func:`vech_indices`) of the
+symmetric hand mass (kg), damping (Ns/m) and stiffness (N/m) matrices. :class:`ParameterLayout`
+maps θ to the column-major ``vec([M, D, K, I])`` of the hand equation's coefficient matrix and
+packs/unpacks the matrices; :class:`HandImpedance` is what the identifier returns.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["HandImpedance", "ParameterLayout", "vech_indices"]
+
+
+def vech_indices(dim: int) -> list[tuple[int, int]]:
+    """Matrix entries ``(i, j)``, ``i <= j``, in the order of one block of the parameter vector
+    (upper triangle, row by row)."""
+    return [(i, j) for i in range(dim) for j in range(i, dim)]
+
+
+@dataclass(frozen=True)
+class HandImpedance:
+    """Identified hand impedance (SI units) with its uncertainty.
+
+    ``covariance`` is the joint covariance of ``θ = [vech M, vech D, vech K]``, each block the
+    upper triangle row by row (:func:`vech_indices`: for dim 2, (0,0), (0,1), (1,1)); ``*_se``
+    are the square roots of its diagonal laid out as (dim, dim) symmetric matrices.
+    ``n_samples``: samples accumulated; ``n_rejected``: samples skipped by the screening;
+    ``n_blocks``: effective number of ``block_time`` batches behind the standard errors.
+    ``valid`` False: not (enough) excitation, the values are the identifier's vague prior.
+    """
+
+    mass: np.ndarray  # (dim, dim) kg
+    damping: np.ndarray  # (dim, dim) Ns/m
+    stiffness: np.ndarray  # (dim, dim) N/m
+    mass_se: np.ndarray
+    damping_se: np.ndarray
+    stiffness_se: np.ndarray
+    covariance: np.ndarray  # (p, p), p = 3 dim (dim + 1) / 2
+    n_samples: int
+    n_rejected: int
+    valid: bool
+    n_blocks: float = 0.0
+
+    @property
+    def vector(self) -> np.ndarray:
+        """``θ = [vech M, vech D, vech K]`` in the order of ``covariance``."""
+        idx = vech_indices(self.mass.shape[0])
+        mats = (self.mass, self.damping, self.stiffness)
+        return np.array([m[i, j] for m in mats for i, j in idx])
+
+
+class ParameterLayout:
+    """θ of (dim, dim) symmetric M, D, K: ``vec([M, D, K, I]) = P θ + c`` (column-major vec of
+    the dim × 4 dim coefficient matrix Γ), ``gq[q]`` the Γ of the unit vector θ = e_q, and
+    the (un)packing of θ."""
+
+    def __init__(self, dim: int) -> None:
+        d = self.dim = dim
+        ny = 4 * d
+        idx = vech_indices(d)
+        self.size = 3 * len(idx)
+        P = np.zeros((ny * d, self.size))
+        for m in range(3):
+            for q, (i, j) in enumerate(idx):
+                P[(m * d + j) * d + i, m * len(idx) + q] = 1.0
+                P[(m * d + i) * d + j, m * len(idx) + q] = 1.0
+        c = np.zeros(ny * d)
+        for i in range(d):
+            c[(3 * d + i) * d + i] = 1.0
+        self.P, self.c = P, c
+        self.gq = np.stack([P[:, q].reshape(ny, d).T for q in range(self.size)])  # (p, d, ny)
+
+    def unpack(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """θ (p,) -> the symmetric (M, D, K)."""
+        idx = vech_indices(self.dim)
+        mats = []
+        for m in range(3):
+            mat = np.zeros((self.dim, self.dim))
+            for q, (i, j) in enumerate(idx):
+                mat[i, j] = mat[j, i] = theta[m * len(idx) + q]
+            mats.append(mat)
+        return mats[0], mats[1], mats[2]
+
+    def pack(self, mats: Sequence[np.ndarray]) -> np.ndarray:
+        """(M, D, K) -> θ (p,) (their upper triangles)."""
+        idx = vech_indices(self.dim)
+        return np.array([mat[i, j] for mat in mats for i, j in idx])
