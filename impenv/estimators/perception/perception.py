@@ -51,7 +51,6 @@ import math
 from typing import Literal
 
 import numpy as np
-from scipy import signal
 from scipy.linalg.blas import dger as _dger
 
 from impenv.estimators._validation import (
@@ -77,38 +76,18 @@ from impenv.estimators.perception.rls import (
     regressor_map,
     solve_sums,
 )
+from impenv.estimators.perception.sensor_filter import SensorFilter
 from impenv.estimators.perception.soft_finger import SoftFingerCoefficients
 from impenv.estimators.perception.surface import SurfaceEstimate, search_surface
 
 __all__ = ["DetectedEvent", "ImpedancePerception"]
 
 _RECENTRE_LIMIT = 20.0  # |p̄ − p_ref| / ℓ beyond which p_ref is moved (20 mm)
-# Bounds of the allocation- and cost-driving parameters (the filter's impulse response has
-# 40 / (filter_cutoff · dt) samples, each 1-D search ``grid`` points).
+# Bounds of the cost-driving parameters (each 1-D search has ``grid`` points; the sensor
+# filter's are in :mod:`.sensor_filter`).
 _DT_RANGE = (1e-6, 1.0)  # s
-_MIN_CUTOFF_DT = 1e-4  # filter_cutoff · dt >= this (impulse response <= 4e5 samples)
-_MAX_FILTER_ORDER = 16
 _GRID_RANGE = (8, 10_000)
 _MAX_ITERATIONS = 10_000
-
-
-def _filtered_noise_correlation(order: int, cutoff: float, dt: float) -> tuple[float, float, float]:
-    """Integrated autocorrelation time (samples, >= 1) of white noise through a digital
-    Butterworth low-pass, (Σh)² / Σh², its DC group delay Σ k h_k / Σ h_k (samples), and its
-    ring ratio: the largest |h_k| after the first negative lobe of h, over max h (how far a
-    filtered impact pulse or force step rings back); h is the impulse response."""
-    sos = signal.butter(order, cutoff, fs=1.0 / dt, output="sos")
-    impulse = np.zeros(max(int(40.0 / (cutoff * dt)), 256))
-    impulse[0] = 1.0
-    h = signal.sosfilt(sos, impulse)
-    neg = np.flatnonzero(h < 0.0)
-    ring = 0.0
-    if neg.size:  # end of the first negative lobe: the next non-negative sample after it
-        after = np.flatnonzero(h[neg[0] :] >= 0.0)
-        if after.size:
-            ring = float(np.max(np.abs(h[neg[0] + after[0] :])) / np.max(h))
-    corr = max(1.0, float(np.sum(h) ** 2 / np.sum(h * h)))
-    return corr, float(np.arange(h.size) @ h / h.sum()), ring
 
 
 class ImpedancePerception:
@@ -194,24 +173,10 @@ class ImpedancePerception:
         if detector is not None and not isinstance(detector, DetectorConfig):
             raise TypeError(f"detector must be a DetectorConfig, got {type(detector).__name__}")
         self.detector_config = detector if detector is not None else DetectorConfig()
-        self.correlation = 1.0
-        self._lag = 0.0  # s, group delay of the sensor filter
-        ring = 0.0  # ring ratio of the sensor filter's impulse response
-        self.filter_cutoff = None
-        if filter_cutoff is not None:
-            nyquist = 0.5 / self.dt
-            fc = self.filter_cutoff = check_range(
-                "filter_cutoff",
-                filter_cutoff,
-                _MIN_CUTOFF_DT / self.dt,
-                nyquist,
-                unit="Hz",
-                high_open=True,
-                note="1e-4 / dt to the Nyquist frequency 1 / (2 dt)",
-            )
-            order = check_int("filter_order", filter_order, 1, _MAX_FILTER_ORDER)
-            self.correlation, delay, ring = _filtered_noise_correlation(order, fc, self.dt)
-            self._lag = delay * self.dt
+        sensor = SensorFilter.design(filter_cutoff, filter_order, self.dt)
+        self.filter_cutoff = sensor.cutoff
+        self.correlation = sensor.correlation
+        self._lag = sensor.delay  # s, group delay of the sensor filter
         d = self.dim
         self.m = 1 + 3 * d
         if isinstance(min_halving_samples, str):
@@ -245,7 +210,7 @@ class ImpedancePerception:
             self.dt,
             self.contact_force,
             round(self.holdoff / self.dt),
-            ring,
+            sensor.ring,
             self._detector,
         )
         self.reset()
