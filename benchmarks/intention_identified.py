@@ -17,8 +17,10 @@ at the estimator's slow state and scored after the first third of the episode:
 Targets (yes/no): identified and given with excitation: x_d RMSE ≤ 0.35 × trivial (impedance
 human) / 0.45 × (two-link), 2σ coverage in [0.85, 0.99]; given without excitation: the same;
 no knowledge (identified) without excitation: coverage ≥ 0.85. Timing: update +
-predict_desired per sample with identification (GP on every sample) against the given-impedance
-path in the same run, interleaved blocks, median of repeats; budget 0.25 ms (CPU, one thread).
+predict_desired per 1 kHz sample with identification, strict (GP and x_d on every sample) and
+deployed (GP every 10th sample, x_d once per 10 ms step, as the rows above), against the
+given-impedance strict path in the same run, interleaved blocks, median of repeats; budget
+0.25 ms (CPU, one thread).
 """
 
 from __future__ import annotations
@@ -120,9 +122,26 @@ def table(title: str, header: list[str], rows: list[list[str]]) -> None:
         print("".join(c.rjust(w) for c, w in zip(r, widths, strict=True)))
 
 
+def _per_sample(est, X, V, A, U, E, lo: int, n: int, every: int) -> float:
+    """CPU seconds per sample of ``update`` on samples lo..lo+n and ``predict_desired`` at the
+    estimator's slow state after every ``every``-th."""
+    c0 = time.process_time()
+    for k in range(lo, lo + n):
+        est.update(X[k], V[k], A[k], U[k], excitation=E[k])
+        if (k + 1) % every == 0:
+            x, v, _, _ = est.last_state
+            est.predict_desired(x, v)
+    return (time.process_time() - c0) / n
+
+
 def timing(ep: Episode, repeats: int) -> list[list[str]]:
-    """CPU time per sample of update + predict_desired (GP on every sample), identify vs given,
-    interleaved blocks of 500 samples, median over repeats."""
+    """CPU time per 1 kHz sample of update + predict_desired with identification, interleaved
+    blocks of 500 samples against the given-impedance reference, median over repeats:
+
+    - strict: the GP absorbs every sample and x_d is predicted after every sample;
+    - deployed: as the wrapper and the rows above run it (GP every 10th sample, x_d predicted
+      once per 10 ms env step); the split and the identifier see every sample in both.
+    """
     s = ep.batches
     X = np.concatenate([b.position for b in s])
     V = np.concatenate([b.velocity for b in s])
@@ -130,30 +149,30 @@ def timing(ep: Episode, repeats: int) -> list[list[str]]:
     U = np.concatenate([b.force for b in s])
     E = np.concatenate([b.excitation_or_zeros() for b in s])
     mu = dict(zip(("mu_m", "mu_d", "mu_k"), ep.truth, strict=True))
-    ests = {
-        "identify": IntentionEstimator(impedance="identify"),
-        "given (reference)": IntentionEstimator(**mu),
+    cases = {
+        "strict": (IntentionEstimator(impedance="identify"), 1),
+        "reference": (IntentionEstimator(**mu), 1),
+        "deployed": (IntentionEstimator(impedance="identify", gp_every=10), 10),
     }
-    per = {k: [] for k in ests}
+    per = {k: [] for k in cases}
     n0 = 500
     for rep in range(repeats):
-        for name, est in ests.items():
-            lo = n0 + rep * 500
-            c0 = time.process_time()
-            for k in range(lo, lo + 500):
-                est.update(X[k], V[k], A[k], U[k], excitation=E[k])
-                est.predict_desired(X[k], V[k])
-            per[name].append((time.process_time() - c0) / 500)
-    ident, ref = np.median(per["identify"]), np.median(per["given (reference)"])
+        order = list(cases) if rep % 2 == 0 else list(cases)[::-1]
+        for name in order:
+            est, every = cases[name]
+            per[name].append(_per_sample(est, X, V, A, U, E, n0 + rep * 500, 500, every))
+    med = {k: float(np.median(v)) for k, v in per.items()}
+    ref = med["reference"]
+
+    def row(label: str, key: str, budget: bool) -> list[str]:
+        ms = med[key]
+        met = ("yes" if ms <= 2.5e-4 else "NO") if budget else "-"
+        return [label, f"{1e3 * ms:.3f}", f"{ms / ref:.2f}", "0.250" if budget else "-", met]
+
     return [
-        [
-            "identify: update + predict_desired per sample",
-            f"{1e3 * ident:.3f}",
-            f"{ident / ref:.2f}",
-            "0.250",
-            "yes" if ident <= 2.5e-4 else "NO",
-        ],
-        ["given (reference, same run)", f"{1e3 * ref:.3f}", "1.00", "-", "-"],
+        row("identify, GP + x_d every sample (strict)", "strict", True),
+        row("identify, GP every 10th, x_d per 10 ms step (deployed)", "deployed", True),
+        row("given impedance, GP + x_d every sample (reference)", "reference", False),
     ]
 
 

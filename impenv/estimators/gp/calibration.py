@@ -144,6 +144,7 @@ class StiffnessMixture:
     def __init__(self, moments: np.ndarray | None, dim: int) -> None:
         self.dim = int(dim)
         self.moments = moments  # (dim, dim, dim) E[T_ia T_ib], None = exact impedance
+        self._flat = None if moments is None else moments.reshape(self.dim, -1).T.copy()
 
     @classmethod
     def scale(cls, s2: float, dim: int) -> StiffnessMixture:
@@ -179,9 +180,10 @@ class StiffnessMixture:
         """Mixture variance (n, dim) for posterior covariances ``cov`` (n, dim, dim) (m²) and
         deviations ``dev = x̂_d − x`` (n, dim) (m); the diagonal of ``cov`` without
         uncertainty."""
-        diag = np.einsum("nii->ni", cov)
+        n, d = dev.shape
+        diag = cov.reshape(n, d * d)[:, :: d + 1]
         if self.moments is None:
             return diag.copy()
-        second = cov + dev[:, :, None] * dev[:, None, :]
-        out = np.einsum("iab,nab->ni", self.moments, second) - dev * dev
-        return np.maximum(out, diag)
+        second = (cov + dev[:, :, None] * dev[:, None, :]).reshape(n, d * d)
+        out = second @ self._flat - dev * dev
+        return np.maximum(out, diag)  # E[T] = I makes out >= diag; guards rounding only

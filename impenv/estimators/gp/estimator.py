@@ -36,8 +36,13 @@ With ``split_excitation`` (default with ``"identify"``) the GP runs on the slow 
 closed-loop response to the excitation is removed from the state and its force added back
 through the impedance (:mod:`~impenv.estimators.gp.excited`), so θ, θ̇ and x_d stay on the
 intention's time scale while the fast motion keeps the full mass-damping-stiffness model.
-Uncertain impedance widens the x_d posterior by the exact impedance-scale mixture of
-:func:`~impenv.estimators.gp.excited.scale_mixture_variance`.
+Honest x_d bands (:mod:`~impenv.estimators.gp.calibration`): uncertain impedance widens the
+x_d posterior by a stiffness mixture (a scale mixture for ``impedance_rel_std``, the
+identifier's full covariance of vech K, i.e. every direction of the matrix, with
+``"identify"``); with ``calibrate`` (default) the GP's variance is first multiplied by the
+model-error scale ρ, the long-run variance of its own standardised force innovations, which
+covers coloured noise and an impedance that varies over time or is identified with a bias that
+leaves force unexplained.
 
 Each axis has its own single-output model; axes with identical covariance share one local
 sparse GP. ``sparse=True``: :class:`~impenv.estimators.gp.sparse.LocalSparseGP` on a grid of
@@ -347,6 +352,7 @@ class IntentionEstimator(StreamMixin):
         self._set.reset()
         if self._cal is not None:
             self._cal.reset()
+        self._rho = None
         if self._split is not None:
             self._split.reset()
         self._hist = (
@@ -470,7 +476,7 @@ class IntentionEstimator(StreamMixin):
             var[ok] = v
             return self._to_cartesian(mean, var)
         R = self.rotation  # model frame -> Cartesian (rows of R are the model axes)
-        cov = np.einsum("ai,na,aj->nij", R, v, R)
+        cov = (R.T[None] * v[:, None, :]) @ R
         dev = (m - Z[ok, : self.dim]) @ R
         var_c = np.full_like(var, np.nan)
         var_c[ok] = self._mixture.variance(cov, dev)

@@ -336,11 +336,18 @@ class StateImpedanceRows:
         """``(cov(U, z), cov(z, z), cross_xd(U, z))`` for rows ``U`` (n, ≥2D) and one ``z1``.
 
         ``be``: :meth:`beta` of ``U`` if precomputed."""
+        return self.combine(self.geometry(U, z1, be), U, z1)
+
+    def geometry(
+        self, U: np.ndarray, z1: np.ndarray, be: np.ndarray | None = None
+    ) -> tuple[np.ndarray, ...]:
+        """The impedance-free part of :meth:`rows` (``exp(−Σ w r²)``, α, α', β, β', γ and γ at
+        coincident points): the same for every evaluator with the same weights ``w``."""
         D = self.dim
         w = self.w
         wp = w[:D]
         r = U[:, : 2 * D] - z1[: 2 * D]
-        f = self.var * np.exp(-(r * r) @ w)
+        e = np.exp(-(r * r) @ w)
         a = U[:, D : 2 * D]  # θ̇ of U = [ẋ, 0]: only the position block of w, r enters
         b = z1[D : 2 * D]
         rp = r[:, :D] * wp
@@ -349,6 +356,15 @@ class StateImpedanceRows:
         be = self.beta(U) if be is None else be
         bep = -2.0 * float((b * b) @ wp)
         ga = 2.0 * (a @ (wp * b))
+        bw = 2.0 * float((b * b) @ wp)  # γ at coincident points; α = α' = 0 there
+        return e, al, alp, be, bep, ga, bw
+
+    def combine(
+        self, geom: tuple[np.ndarray, ...], U: np.ndarray, z1: np.ndarray
+    ) -> tuple[np.ndarray, float, np.ndarray]:
+        """:meth:`rows` from a :meth:`geometry` of the same ``U``, ``z1`` and weights."""
+        e, al, alp, be, bep, ga, bw = geom
+        f = self.var * e
         mk, md, mm = self.mu
         # Σ_ij μ_i μ_j P_ij factorises as A·B' + γ·(md² + 2 md mm (α + α') + mm² (4αα' + 2γ))
         # with A = Σ_i μ_i P_i0 (the x_d cross term) and B' = Σ_j μ_j P_0j.
@@ -357,12 +373,12 @@ class StateImpedanceRows:
         k = cross * other + ga * (
             md * md + mm * (2.0 * md * (al + alp) + mm * (4.0 * al * alp + 2.0 * ga))
         )
-        bw = 2.0 * float((b * b) @ wp)  # γ at coincident points; α = α' = 0 there
         kzz = self.var * (
             mk * mk + md * md * bw + mm * mk * (-2.0 * bw) + mm * mm * (bw * bw + 2.0 * bw * bw)
         )
         k = f * k
         if self.k_hat is not None:
+            D = self.dim
             xi_u = U[:, : 2 * D]
             xi_z = z1[None, : 2 * D]
             k = k + self.k_hat(xi_u, xi_z)[:, 0]

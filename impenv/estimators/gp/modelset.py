@@ -103,6 +103,9 @@ class ModelSet:
             if sp is not None:
                 sp.record_innovations = bool(record_innovations)
             self.groups.append(_Group(np.array(axes), sp))
+        sparse_gps = [g.sparse for g in self.groups if g.sparse is not None]
+        for sp in sparse_gps[1:]:  # one kernel geometry per sample for all groups
+            sp.share_rows_with(sparse_gps[0])
         self.sparse = grid is not None
         self.record_innovations = bool(record_innovations)
         self.reset()
@@ -139,6 +142,13 @@ class ModelSet:
             A = self.to_inputs(self.Z)
             self._exact = [ExactGP(m).fit(A, self.U[:, i]) for i, m in enumerate(self.models)]
         return self._exact
+
+    def pending_innovations(self) -> int:
+        """Innovations not yet returned by :meth:`innovations` (exact GPs: the window's count
+        when it changed, else 0)."""
+        if self.sparse:
+            return self.groups[0].sparse.n_pending_innovations
+        return 0 if self._innov_done else self.Z.shape[0] + 1
 
     def innovations(self) -> tuple[np.ndarray, bool]:
         """Standardised one-step-ahead force innovations (n, dim) in stream order, and whether

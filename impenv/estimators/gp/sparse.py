@@ -50,7 +50,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
-from scipy.linalg import solve_triangular
+from scipy.linalg import cho_solve, solve_triangular
 
 from impenv.estimators._linalg import cholesky_jitter, jittered_inverse
 from impenv.estimators.gp.inputs import GPInputs
@@ -259,20 +259,32 @@ class LocalSparseGP:
         self.n_updates = np.zeros(L, dtype=np.int64)
         self._cache: tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.record_innovations = False
+        #: a one-entry cache ``[key, idx, w, U, geometry]`` shared with other GPs that have the
+        #: same grid, weights and kernel weights (:meth:`share_rows_with`); None: not shared
+        self._shared: list | None = None
         self.reset()
 
     def _prior_matrices(self) -> None:
-        """K_UU and Q = K_UU⁻¹ per local model (derived from the models: not pickled)."""
+        """Storage for K_UU and Q = K_UU⁻¹ per local model (derived from the models: not
+        pickled), filled lazily the first time a model absorbs data (:meth:`_prepare`): a
+        model that never does needs neither (its α and C stay 0)."""
         L, B = self.inducing.shape[:2]
-        self._kuu = np.empty((L, B, B))
+        self._kuu = np.zeros((L, B, B))
         # Q = K_UU⁻¹ and C stacked per model so that one product gives both Q k and C k
         self._qc = np.zeros((L, 2 * B, B))
-        for l_ in range(L):
+        self._ready = np.zeros(L, dtype=bool)
+        self._be = self._fast.beta(self.inducing) if self._fast is not None else None
+
+    def _prepare(self, idx: np.ndarray) -> None:
+        """K_UU and Q of the local models ``idx`` that do not have them yet."""
+        todo = idx[~self._ready[idx]]
+        B = self.inducing.shape[1]
+        for l_ in todo:
             Ul = self.to_inputs(self.inducing[l_])
             kuu = self.models[0].cov(Ul, Ul)
             self._kuu[l_] = 0.5 * (kuu + kuu.T)
             self._qc[l_, :B] = jittered_inverse(self._kuu[l_], self.jitter)
-        self._be = self._fast.beta(self.inducing) if self._fast is not None else None
+        self._ready[todo] = True
 
     @property
     def _q(self) -> np.ndarray:
@@ -289,14 +301,17 @@ class LocalSparseGP:
         state = self.__dict__.copy()
         for key in ("_kuu", "_qc", "_be"):
             del state[key]
+        state["_ready"] = self._ready.copy()
         used = np.flatnonzero(np.any(self.C != 0.0, axis=(1, 2)))
         state["_c_used"] = (used, self.C[used].copy())
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         used, c_used = state.pop("_c_used")
+        ready = state.pop("_ready")
         self.__dict__.update(state)
         self._prior_matrices()  # deterministic: the same K_UU and Q as before pickling
+        self._prepare(np.flatnonzero(ready))
         self.C[used] = c_used
 
     # ------------------------------------------------------------------ state
@@ -308,6 +323,7 @@ class LocalSparseGP:
         self.n_updates[:] = 0
         self._cache = None
         self._innov: list[np.ndarray] = []
+        self.n_pending_innovations = 0
 
     def pop_innovations(self) -> np.ndarray:
         """Standardised one-step-ahead innovations (n, P) of the observations since the last
@@ -315,16 +331,19 @@ class LocalSparseGP:
         observation's nearest local model (weight 1), in order."""
         out = np.concatenate(self._innov) if self._innov else np.empty((0, self.n_outputs))
         self._innov = []
+        self.n_pending_innovations = 0
         return out.reshape(-1, self.n_outputs)
 
     @property
     def a(self) -> np.ndarray:
         """Posterior mean of f(U) minus its prior mean, (L, B, P): ``K_UU α``."""
+        self._prepare(np.arange(self.n_models))
         return self._kuu @ self.alpha
 
     @property
     def sigma(self) -> np.ndarray:
         """Posterior covariance of f(U), (L, B, B): ``K_UU − K_UU C K_UU``."""
+        self._prepare(np.arange(self.n_models))
         return self._kuu - self._kuu @ self.C @ self._kuu
 
     @property
@@ -350,6 +369,49 @@ class LocalSparseGP:
         idx = np.flatnonzero(w >= self.threshold)
         return idx, w[idx]
 
+    def share_rows_with(self, other: LocalSparseGP) -> bool:
+        """Share the touched models and the impedance-free kernel geometry of one sample with
+        ``other`` (a GP on the same grid whose closed-form rows have the same weights); True
+        when they are shared (both offer ``geometry``/``combine`` and agree)."""
+        a, b = self._fast, other._fast
+        ok = (
+            a is not None
+            and b is not None
+            and hasattr(a, "geometry")
+            and hasattr(b, "geometry")
+            and np.array_equal(a.w, b.w)
+            and np.array_equal(self.inducing, other.inducing)
+            and np.array_equal(self.centres, other.centres)
+            and np.array_equal(self._inv_lw, other._inv_lw)
+            and self.threshold == other.threshold
+        )
+        if ok:
+            if other._shared is None:
+                other._shared = [None]
+            self._shared = other._shared
+        return ok
+
+    def _touched_rows(
+        self, z: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
+        """Used models, weights and (k, k_zz, c) rows of one sample ``z`` (1, D)."""
+        sh = self._shared
+        if sh is None:
+            idx, w = self._touched(z[0])
+            k, kzz, c = self._rows(idx, z, need_k=True, need_c=True)
+            return idx, w, k, kzz, c
+        key = z.tobytes()
+        if sh[0] == key:
+            _, idx, w, U, geom = sh
+        else:
+            idx, w = self._touched(z[0])
+            U = self.inducing[idx].reshape(-1, self.inducing.shape[2])
+            geom = self._fast.geometry(U, z[0], self._be[idx].reshape(-1))
+            sh[:] = [key, idx, w, U, geom]
+        k, kzz, c = self._fast.combine(geom, U, z[0])
+        B = self.inducing.shape[1]
+        return idx, w, k.reshape(idx.size, B), kzz, c.reshape(idx.size, B)
+
     def _rows(
         self, idx: np.ndarray, z: np.ndarray, need_k: bool, need_c: bool
     ) -> tuple[np.ndarray | None, float, np.ndarray | None]:
@@ -371,8 +433,11 @@ class LocalSparseGP:
         """One observation: ``z`` (D,), ``y`` (P,) in N. O(B²) per used local model."""
         z = np.asarray(z, dtype=float).reshape(1, -1)
         y = np.asarray(y, dtype=float).reshape(-1)
-        idx, w = self._touched(z[0])
-        k, kzz, c = self._rows(idx, z, need_k=True, need_c=False)
+        if self._fast is not None:
+            idx, w, k, kzz, c = self._touched_rows(z)
+        else:
+            idx, w = self._touched(z[0])
+            k, kzz, c = self._rows(idx, z, need_k=True, need_c=False)
         if c is not None:  # reused by predict_desired at the same input
             self._cache = (z.tobytes(), idx, w, c)
         if self._axes is None:
@@ -380,6 +445,7 @@ class LocalSparseGP:
             r0 = y - np.array([float(m.mean(zi)[0]) for m in self.models])
         else:
             r0 = y
+        self._prepare(idx)
         lam = self.forgetting
         B = k.shape[1]
         record = self.record_innovations
@@ -395,8 +461,9 @@ class LocalSparseGP:
             v = qc[:B] - ck
             s = self.noise_var + max(kzz - kj @ ck, 0.0)
             e = r0 - kj @ al  # innovation: y − E[y | past] of this model
-            if record and w[j] == 1.0:
+            if record and w[j] == 1.0:  # the nearest model's
                 self._innov.append((e / np.sqrt(s))[None])
+                self.n_pending_innovations += 1
                 record = False
             al += v[:, None] * (e / s)
             C += v[:, None] * (v / s)
@@ -423,6 +490,7 @@ class LocalSparseGP:
         if record:  # each row's innovation comes from its nearest model (weight 1)
             innov = np.full(Y.shape, np.nan)
             nearest = np.argmax(W, axis=1)
+        self._prepare(np.flatnonzero(W.any(axis=0)))
         for l_ in range(self.n_models):
             rows = np.flatnonzero(W[:, l_])
             Ul = self.to_inputs(self.inducing[l_])
@@ -438,10 +506,13 @@ class LocalSparseGP:
                 gamma2 = np.maximum(model.diag(Zi) - np.einsum("ij,ji->i", Kxu, qk), 0.0)
                 inn[np.diag_indices_from(inn)] += self.noise_var + gamma2
                 M = np.stack([m.mean(Zi) for m in self.models], axis=-1)
-                G = V @ jittered_inverse(inn, 1e-12)  # (B, c) gain
+                # the inverse of jittered_inverse(inn, 1e-12), keeping its factor
+                inn = 0.5 * (inn + inn.T)
+                Li, _ = cholesky_jitter(inn, max_tries=7, initial=1e-12)
+                inv = cho_solve((Li, True), np.eye(inn.shape[0]), check_finite=False)
+                G = V @ (0.5 * (inv + inv.T))  # (B, c) gain
                 resid = Y[sel] - M - Kxu @ self.alpha[l_]
                 if record:  # whitened in order = the per-row (sequential) innovations
-                    Li, _ = cholesky_jitter(inn, initial=1e-12)
                     zs = solve_triangular(Li, resid, lower=True, check_finite=False)
                     mine = nearest[sel] == l_
                     innov[sel[mine]] = zs[mine]
@@ -451,6 +522,7 @@ class LocalSparseGP:
             self.n_updates[l_] += rows.size
         if record:
             self._innov.append(innov)
+            self.n_pending_innovations += innov.shape[0]
 
     # ---------------------------------------------------------------- predict
     def _combine_one(self, z: np.ndarray, cross: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -465,6 +537,8 @@ class LocalSparseGP:
             hit = self._cache is not None and self._cache[0] == z.tobytes()
             if hit:
                 _, idx, w, k = self._cache
+            elif self._fast is not None:
+                idx, w, _, _, k = self._touched_rows(z)
             else:
                 idx, w = self._touched(z[0])
                 k = self._rows(idx, z, need_k=False, need_c=True)[2]
@@ -473,8 +547,11 @@ class LocalSparseGP:
                 prior_mean = np.zeros(self.n_outputs)
             else:
                 prior_mean = np.array([float(m.mean(zi)[0]) for m in self.models])
-            idx, w = self._touched(z[0])
-            k, pv, _ = self._rows(idx, z, need_k=True, need_c=False)
+            if self._fast is not None:
+                idx, w, k, pv, _ = self._touched_rows(z)
+            else:
+                idx, w = self._touched(z[0])
+                k, pv, _ = self._rows(idx, z, need_k=True, need_c=False)
         mean = np.zeros(self.n_outputs)
         var = 0.0
         for j, l_ in enumerate(idx):

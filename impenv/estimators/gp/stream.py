@@ -19,7 +19,10 @@ from impenv.estimators.gp.learning import fit_impedance_hyperparameters, get_imp
 from impenv.estimators.gp.modelset import AxisParameters, ModelSet, impedance_models
 from impenv.estimators.gp.naive import NaiveModel
 
-__all__ = ["StreamMixin"]
+__all__ = ["RHO_REFRESH", "StreamMixin"]
+
+#: innovations after which the model-error scale ρ is re-read (it changes slowly)
+RHO_REFRESH = 16
 
 
 class StreamMixin:
@@ -64,6 +67,7 @@ class StreamMixin:
         )  # fmt: skip
         if self._cal is not None:
             self._cal.reset()
+        self._rho: np.ndarray | None = None
 
     # ------------------------------------------------------------------ state
     @property
@@ -93,11 +97,13 @@ class StreamMixin:
         posterior variance (:mod:`~impenv.estimators.gp.calibration`)."""
         if self._cal is None:
             return np.ones(self.dim)
-        z, replace = self._set.innovations()
-        if replace:
-            self._cal.reset()
-        self._cal.add(z)
-        return self._cal.ratio()
+        if self._rho is None or self._set.pending_innovations() >= RHO_REFRESH:
+            z, replace = self._set.innovations()
+            if replace:
+                self._cal.reset()
+            self._cal.add(z)
+            self._rho = self._cal.ratio()
+        return self._rho.copy()
 
     @property
     def impedance_rel_var(self) -> np.ndarray:
@@ -182,13 +188,7 @@ class StreamMixin:
     # ------------------------------------------------------------------ stream
     def _stream(self, X, V, A, U, E, T) -> int:
         """Absorb validated samples in order; returns how many were accepted."""
-        ok = (
-            check.within_limits("x", X)
-            & check.within_limits("xdot", V)
-            & check.within_limits("xddot", A)
-            & check.within_limits("u", U)
-            & check.within_limits("t", T)
-        )
+        ok = check.rows_within_limits({"x": X, "xdot": V, "xddot": A, "u": U, "t": T})
         if not self.split_excitation:  # the GP alone: every accepted sample
             self._absorb_rows(X[ok], V[ok], A[ok], U[ok], T[ok], None)
             self._count(ok, X, V, A, T)
@@ -302,10 +302,5 @@ class StreamMixin:
         if self.uses_time and t is None:
             raise ValueError("theta='time' needs the sample times t (s)")
         T = np.zeros(n) if t is None else check.as_batch("t", t, None, n)
-        ok = (
-            check.within_limits("x", X)
-            & check.within_limits("xdot", V)
-            & check.within_limits("xddot", A)
-            & check.within_limits("t", T)
-        )
+        ok = check.rows_within_limits({"x": X, "xdot": V, "xddot": A, "t": T})
         return self._rows_to_model(self._cartesian_rows(X, V, A, T)), ok, X

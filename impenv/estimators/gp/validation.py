@@ -21,6 +21,7 @@ __all__ = [
     "integer",
     "positive",
     "principal_axes",
+    "rows_within_limits",
     "within_limits",
 ]
 
@@ -147,3 +148,14 @@ def within_limits(name: str, arr: np.ndarray) -> np.ndarray:
     """Rows (n,) of ``arr`` ((n, d) or (n,)) that are finite and within ``SAMPLE_LIMITS[name]``."""
     ok = np.isfinite(arr) & (np.abs(arr) <= SAMPLE_LIMITS[name])
     return ok if ok.ndim == 1 else ok.all(axis=1)
+
+
+def rows_within_limits(arrays: dict[str, np.ndarray]) -> np.ndarray:
+    """Rows (n,) finite and within :data:`SAMPLE_LIMITS` in every named array ((n, d) or (n,));
+    ``|NaN| <= limit`` is False, so one comparison per array screens both."""
+    ok = None
+    for name, arr in arrays.items():
+        row = np.abs(arr) <= SAMPLE_LIMITS[name]
+        row = row.all(axis=1) if row.ndim > 1 else row
+        ok = row if ok is None else ok & row
+    return ok

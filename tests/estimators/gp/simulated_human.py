@@ -49,12 +49,16 @@ def simulate_human(
     excitation: np.ndarray | None = None,
     motor_noise: float = 0.0,
     motor_noise_tau: float = 0.05,
+    stiffness_modulation: float = 0.0,
 ) -> tuple[np.ndarray, ...]:
     """Return t (n,), x, ẋ, ẍ, u (measured, + white noise of std ``noise`` N), x_d (n, 2).
 
     ``excitation`` (n, 2) N is added to the handle force (n = the number of samples of
     ``periods`` periods); ``motor_noise`` (N, std) is the human's own force noise, low-pass
-    with time constant ``motor_noise_tau`` (s). Defaults reproduce the original data exactly.
+    with time constant ``motor_noise_tau`` (s). ``stiffness_modulation`` r: the hand's K and D
+    are scaled by ``1 + r sin(0.7 w t + 1)`` (an impedance that varies with the movement, as a
+    real arm's does with posture and activation; its time average is the given one). Defaults
+    reproduce the original data exactly.
     """
     rng = np.random.default_rng(seed)
     w = 2.618
@@ -81,8 +85,10 @@ def simulate_human(
     lhs = robot_mass * np.eye(2) + m  # the human force includes m ë
     x, v = xd[0].copy(), vd[0].copy()
     X, V, A, U = (np.empty((n, 2)) for _ in range(4))
+    scale = 1.0 + stiffness_modulation * np.sin(0.7 * w * t + 1.0)
     for i in range(n):
-        drive = m @ ad[i] + d @ (vd[i] - v) + k @ (xd[i] - x) + nz[i]
+        c = scale[i] if stiffness_modulation else 1.0
+        drive = m @ ad[i] + c * (d @ (vd[i] - v) + k @ (xd[i] - x)) + nz[i]
         a = np.linalg.solve(lhs, drive + ext[i] - robot_damping * v)
         X[i], V[i], A[i], U[i] = x, v, a, robot_mass * a + robot_damping * v - ext[i]
         v = v + dt * a
