@@ -74,27 +74,6 @@ def _describe(
     return f"{text} ({note})" if note else text
 
 
-def _range(
-    name: str,
-    value: Any,
-    low: float,
-    high: float,
-    unit: str,
-    low_open: bool,
-    high_open: bool,
-    note: str,
-    none_ok: bool,
-) -> float:
-    text = _describe(low, high, low_open, high_open, unit, note)
-    text = f"None or {text}" if none_ok else text
-    v = as_real(name, value, text)
-    above = v > low if low_open else v >= low
-    below = v < high if high_open else v <= high
-    if not (math.isfinite(v) and above and below):
-        raise ValueError(f"{name} must be {text}, got {value!r}")
-    return v
-
-
 def check_range(
     name: str,
     value: Any,
@@ -105,38 +84,40 @@ def check_range(
     low_open: bool = False,
     high_open: bool = False,
     note: str = "",
+    none_ok: bool = False,
 ) -> float:
     """``value`` as a finite float in the interval from ``low`` to ``high`` (closed ends unless
     ``low_open`` / ``high_open``; an infinite end is no bound). The message names ``name``, the
-    interval with ``unit`` and ``note`` (e.g. how a bound derives from other parameters)."""
-    return _range(name, value, low, high, unit, low_open, high_open, note, False)
+    interval with ``unit`` and ``note`` (e.g. how a bound derives from other parameters), and
+    starts "None or" when ``none_ok`` (as :func:`check_optional_range` uses it)."""
+    text = _describe(low, high, low_open, high_open, unit, note)
+    text = f"None or {text}" if none_ok else text
+    v = as_real(name, value, text)
+    above = v > low if low_open else v >= low
+    below = v < high if high_open else v <= high
+    if not (math.isfinite(v) and above and below):
+        raise ValueError(f"{name} must be {text}, got {value!r}")
+    return v
 
 
 def check_optional_range(
-    name: str,
-    value: Any,
-    low: float = -math.inf,
-    high: float = math.inf,
-    *,
-    unit: str = "",
-    low_open: bool = False,
-    high_open: bool = False,
-    note: str = "",
+    name: str, value: Any, low: float = -math.inf, high: float = math.inf, **options: Any
 ) -> float | None:
-    """``None``, or ``value`` checked as by :func:`check_range` (the message says "None or")."""
+    """``None``, or ``value`` checked as by :func:`check_range` with the same keyword
+    ``options`` (``unit``, ``low_open``, ``high_open``, ``note``)."""
     if value is None:
         return None
-    return _range(name, value, low, high, unit, low_open, high_open, note, True)
+    return check_range(name, value, low, high, none_ok=True, **options)
 
 
 def check_positive(name: str, value: Any, *, unit: str = "") -> float:
     """``value`` as a float; ``ValueError`` naming ``name`` unless finite and > 0."""
-    return _range(name, value, 0.0, math.inf, unit, True, False, "", False)
+    return check_range(name, value, 0.0, unit=unit, low_open=True)
 
 
 def check_nonnegative(name: str, value: Any, *, unit: str = "") -> float:
     """``value`` as a float; ``ValueError`` naming ``name`` unless finite and >= 0."""
-    return _range(name, value, 0.0, math.inf, unit, False, False, "", False)
+    return check_range(name, value, 0.0, unit=unit)
 
 
 def check_int(name: str, value: Any, low: int, high: int | None = None) -> int:
@@ -165,16 +146,11 @@ def check_choice(name: str, value: Any, allowed: Iterable[Any]) -> Any:
 
 
 def check_interval(
-    name: str,
-    value: Any,
-    low: float = -math.inf,
-    high: float = math.inf,
-    *,
-    unit: str = "",
-    note: str = "",
+    name: str, value: Any, low: float, high: float, *, unit: str = "", note: str = ""
 ) -> tuple[float, float]:
-    """A pair ``(a, b)`` of finite floats with ``low < a < b < high`` (an infinite end is no
-    bound), e.g. a frequency band; ``ValueError`` naming ``name`` and the bounds."""
+    """A pair ``(a, b)`` of finite floats with ``low < a < b < high`` (an infinite end,
+    ``±math.inf``, is no bound), e.g. a frequency band; ``ValueError`` naming ``name`` and the
+    bounds."""
     left = f"{low:g} < " if math.isfinite(low) else ""
     right = f" < {high:g}" if math.isfinite(high) else ""
     u = f" {unit}" if unit else ""

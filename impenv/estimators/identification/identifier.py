@@ -60,21 +60,11 @@ from impenv.estimators._validation import (
 )
 from impenv.estimators.identification.filters import InstrumentFilters
 from impenv.estimators.identification.moments import MomentSums, divisor_near
-from impenv.estimators.identification.parameters import (
-    HandImpedance,
-    ParameterLayout,
-    vech_indices,
-)
+from impenv.estimators.identification.parameters import HandImpedance, ParameterLayout
 from impenv.estimators.identification.screening import SettlingGate
 from impenv.estimators.identification.solve import solve_moments
 
-__all__ = [
-    "DEFAULT_LIMITS",
-    "MAX_PERIOD",
-    "HandImpedance",
-    "HandImpedanceIdentifier",
-    "vech_indices",
-]
+__all__ = ["DEFAULT_LIMITS", "MAX_PERIOD", "HandImpedanceIdentifier"]
 
 #: Screening thresholds (absolute value per entry): x m, ẋ m/s, ẍ m/s², u N, excitation N.
 DEFAULT_LIMITS = (10.0, 10.0, 1.0e3, 1.0e3, 1.0e3)

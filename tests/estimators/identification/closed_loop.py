@@ -131,3 +131,24 @@ def simulate(
         noise = a_n * noise + b_n * white[i]
     U += sensor_noise * rng.standard_normal(U.shape)
     return Record(X, V, A, U, e, xd)
+
+
+def check_calibrated(
+    estimates: list,
+    truth: np.ndarray,
+    *,
+    cover: tuple[float, float],
+    min_cover: float,
+    max_bias: float,
+    std: tuple[float, float],
+) -> None:
+    """Assert that the errors of valid estimates (``vector``, ``covariance``) in units of their
+    standard errors, z, are calibrated: the mean 2-SE coverage in ``cover``, every entry's at
+    least ``min_cover``, |mean z| < ``max_bias`` and std(z) in ``std`` per entry."""
+    assert all(est.valid for est in estimates)
+    z = np.array([(e.vector - truth) / np.sqrt(np.diag(e.covariance)) for e in estimates])
+    rate = np.mean(np.abs(z) < 2.0, axis=0)
+    assert cover[0] <= rate.mean() <= cover[1], rate
+    assert np.all(rate >= min_cover), rate
+    assert np.all(np.abs(z.mean(axis=0)) < max_bias), z.mean(axis=0)
+    assert np.all((z.std(axis=0) > std[0]) & (z.std(axis=0) < std[1])), z.std(axis=0)

@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 import pytest
-from closed_loop import HAND_D, HAND_K, HAND_M, simulate
+from closed_loop import HAND_D, HAND_K, HAND_M, check_calibrated, simulate
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -82,17 +82,11 @@ def test_band_passing_alone_does_not_remove_the_bias(noisy):
 
 def test_standard_errors_cover_the_truth_at_the_nominal_rate():
     rec = simulate(seeds=120, seconds=12.0, seed=11, noise_std=0.3)
-    z = []
-    for i in range(120):
-        est = _identify(rec, i, max_relative_se=100.0)  # coverage of every estimate, no gate
-        assert est.valid
-        z.append((est.vector - TRUTH) / np.sqrt(np.diag(est.covariance)))
-    z = np.array(z)
-    cover = np.mean(np.abs(z) < 2.0, axis=0)
-    assert 0.91 <= cover.mean() <= 0.985, cover
-    assert np.all(cover >= 0.85), cover
-    assert np.all(np.abs(z.mean(axis=0)) < 0.35), z.mean(axis=0)
-    assert np.all((z.std(axis=0) > 0.8) & (z.std(axis=0) < 1.25)), z.std(axis=0)
+    # coverage of every estimate, no gate
+    ests = [_identify(rec, i, max_relative_se=100.0) for i in range(120)]
+    check_calibrated(
+        ests, TRUTH, cover=(0.91, 0.985), min_cover=0.85, max_bias=0.35, std=(0.8, 1.25)
+    )
 
 
 @pytest.mark.parametrize("rms", [0.0, 1e-3, 1e-2])

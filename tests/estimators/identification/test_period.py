@@ -7,7 +7,7 @@ import itertools
 
 import numpy as np
 import pytest
-from closed_loop import HAND_D, HAND_K, HAND_M, simulate
+from closed_loop import HAND_D, HAND_K, HAND_M, check_calibrated, simulate
 from scipy.signal import butter, sosfilt
 
 from impenv.estimators.identification import HandImpedanceIdentifier, vech_indices
@@ -58,19 +58,12 @@ def test_standard_errors_with_differencing_cover_near_the_nominal_rate():
     # the standard errors rest on few effective blocks (the lagged cross products are noisy):
     # their spread makes the 2-SE coverage fall a little short of 95 % (t-like tails)
     rec = simulate(seeds=80, seconds=20.0, seed=13, noise_std=0.3, path_period=3.0, band=BAND)
-    z = []
+    ests = []
     for i in range(80):
         idf = HandImpedanceIdentifier(band=BAND, period=3.0, max_relative_se=100.0)
         idf.update_batch(*rec.seed(i))
-        est = idf.estimate()
-        assert est.valid
-        z.append((est.vector - TRUTH) / np.sqrt(np.diag(est.covariance)))
-    z = np.array(z)
-    cover = np.mean(np.abs(z) < 2.0, axis=0)
-    assert 0.9 <= cover.mean() <= 0.99, cover
-    assert np.all(cover >= 0.85), cover
-    assert np.all((z.std(axis=0) > 0.8) & (z.std(axis=0) < 1.4)), z.std(axis=0)
-    assert np.all(np.abs(z.mean(axis=0)) < 0.4), z.mean(axis=0)
+        ests.append(idf.estimate())
+    check_calibrated(ests, TRUTH, cover=(0.9, 0.99), min_cover=0.85, max_bias=0.4, std=(0.8, 1.4))
 
 
 def test_update_and_update_batch_agree_with_differencing(periodic):
