@@ -1,0 +1,103 @@
+"""Episode bookkeeping of the batched handle under Gymnasium 1.x's autoreset modes, and the
+vector info's masks.
+
+``NEXT_STEP``: the step after a sub-env's episode ended resets it (its action is ignored, its
+reward is 0). ``SAME_STEP``: the sub-env is reset within the step that ended it, the last
+observation and info go to ``info["final_obs"]`` / ``info["final_info"]``. ``DISABLED``: the
+caller resets ended sub-envs with ``reset(options={"reset_mask": mask})``. Episodes are
+truncated after ``max_episode_steps`` steps and never terminate.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode
+
+
+def autoreset_mode(mode: AutoresetMode | str) -> AutoresetMode:
+    """The :class:`AutoresetMode` named by ``mode`` (a member, its value or its name)."""
+    if isinstance(mode, AutoresetMode):
+        return mode
+    for m in AutoresetMode:
+        if mode in (m.value, m.name):
+            return m
+    raise ValueError(
+        f"autoreset_mode must be one of {[m.value for m in AutoresetMode]}, got {mode!r}"
+    )
+
+
+class Episodes:
+    """Step counts and pending autoresets of ``num_envs`` sub-envs."""
+
+    def __init__(
+        self, num_envs: int, mode: AutoresetMode | str, max_episode_steps: int | None
+    ) -> None:
+        if max_episode_steps is not None and not (
+            isinstance(max_episode_steps, int | np.integer) and max_episode_steps >= 1
+        ):
+            raise ValueError(
+                f"max_episode_steps must be an integer >= 1 or None, got {max_episode_steps!r}"
+            )
+        self.num_envs = num_envs
+        self.mode = autoreset_mode(mode)
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        self.pending = np.zeros(num_envs, dtype=bool)  # ended, reset at the next step
+        self.steps = np.zeros(num_envs, dtype=np.int64)
+        self._everyone = np.arange(num_envs)
+
+    def restart(self, idx: np.ndarray) -> None:
+        """Sub-envs ``idx`` were reset."""
+        self.pending[idx] = False
+        self.steps[idx] = 0
+
+    def begin_step(self) -> tuple[np.ndarray, np.ndarray]:
+        """The sub-envs this step resets (NEXT_STEP) and those it advances, index arrays."""
+        if self.mode == AutoresetMode.DISABLED and self.pending.any():
+            raise RuntimeError(
+                "sub-envs "
+                f"{np.flatnonzero(self.pending).tolist()} ended their episode: reset them "
+                "with reset(options={'reset_mask': mask}) (autoreset_mode DISABLED)"
+            )
+        if self.mode != AutoresetMode.NEXT_STEP or not self.pending.any():
+            return np.empty(0, dtype=np.intp), self._everyone
+        return np.flatnonzero(self.pending), np.flatnonzero(~self.pending)
+
+    def end_step(self, active: np.ndarray) -> np.ndarray:
+        """Count a step of the ``active`` sub-envs; which episodes it ended (bool (N,))."""
+        N, limit = self.num_envs, self.max_episode_steps
+        if active.size == N:
+            self.steps += 1
+            return self.steps >= limit if limit is not None else np.zeros(N, dtype=bool)
+        self.steps[active] += 1
+        done = np.zeros(N, dtype=bool)
+        if limit is not None:
+            done[active] = self.steps[active] >= limit
+        return done
+
+
+def remask(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
+    """``info`` with a mask ``_key`` for every key, recursively: a copy of ``mask``, or
+    ``mask`` itself when it is read-only (the all-true mask shared by the keys of a step)."""
+    out: dict[str, Any] = {}
+    shared = not mask.flags.writeable
+    for key, value in info.items():
+        if key.startswith("_"):
+            continue
+        out[key] = remask(value, mask) if isinstance(value, dict) else value
+        out[f"_{key}"] = mask if shared else mask.copy()
+    return out
+
+
+def add_final(
+    info: dict[str, Any], final_obs: np.ndarray, final_info: dict[str, Any], done: np.ndarray
+) -> None:
+    """SAME_STEP: put the ended episodes' last observations (object array) and infos into
+    ``info["final_obs"]`` / ``info["final_info"]`` with their masks."""
+    fo = np.full(len(done), None, dtype=object)
+    for i in np.flatnonzero(done):
+        fo[i] = final_obs[i]
+    info["final_obs"], info["_final_obs"] = fo, done.copy()
+    info["final_info"] = remask(final_info, done)
+    info["_final_info"] = done.copy()
