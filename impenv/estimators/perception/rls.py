@@ -8,7 +8,7 @@ Regression. The bilinear-transformed model (eqs. 2-5) is φ_k = Θᵀ ψ_k with
     p̄_k = (p_k + 2 p_{k-1} + p_{k-2}) / 4,  v_k = (p_k − p_{k-2}) / (2T),
     a_k = (p_k − 2 p_{k-1} + p_{k-2}) / T².
 
-We regress y_k = φ_k / 4 (N) on the equivalent, better conditioned basis (NOTES.md)
+We regress y_k = φ_k / 4 (N) on the equivalent, better conditioned basis (docs/notes.md)
 
     x_k = [1, (p̄_k − p_ref)/ℓ, v_k / v_s, a_k / a_s]  (dimensionless, m = 1 + 3d entries),
 

@@ -1,7 +1,7 @@
 """Synthetic probe data for validating impedance perception (2-D and 3-D, no physics engine).
 
 :func:`sliding_contact` slides a probe over a flat surface with Coulomb friction: the normal
-load N(t) > 0 is a mean plus band-limited ripple (the excitation μ needs, NOTES.md), the
+load N(t) > 0 is a mean plus band-limited ripple (the excitation μ needs, docs/notes.md), the
 penetration is N / k_s, and the probe moves along a straight line in the surface plane with a
 small sinusoidal sideways component (3-D). Measured signals follow the sensor contract:
 position quantised to ``position_resolution``, white force noise, then the same causal
