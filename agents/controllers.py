@@ -27,10 +27,12 @@ gain, set points) come from the env's ``config`` on top of its ``default_config(
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
+from scipy.linalg import expm
 
 from impenv.contracts import FeatureLayout, observation_layout
 from impenv.envs.admittance_handle import OBSERVATION_LAYOUT as HANDLE_LAYOUT
@@ -355,6 +357,274 @@ class OracleController(_AssistController):
         xd, vd, ad = self._truth
         sl = self._slices
         return self._law(obs[:, sl["position"]], obs[:, sl["velocity"]], xd, vd, ad)
+
+
+@dataclass
+class ObserverGains:
+    """Gains of the impedance-observer assistance law (per axis, SI units).
+
+    ``u_assist = feedforward (M_r â_d + D_r v̂_d) + stiffness ê + damping dê/dt`` with
+    ``ê = x̂_d − x`` from :class:`HandObserver`, ``v̂_d = ẋ + dê/dt`` and ``â_d`` the low-passed
+    backward difference of ``v̂_d`` over agent steps.
+    """
+
+    stiffness: float = 150.0  # N/m, pull toward x̂_d
+    damping: float = 10.0  # Ns/m, on dê/dt = v̂_d − ẋ
+    feedforward: float = 1.0  # [-], fraction of the handle dynamics M_r â_d + D_r v̂_d compensated
+    acceleration_filter: float = 0.005  # s, low-pass time constant on the desired acceleration
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
+                raise ValueError(f"observer gain {f.name} must be a number, got {value!r}")
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"observer gain {f.name} must be finite and >= 0, got {value!r}")
+
+
+#: smallest eigenvalues (kg, Ns/m, N/m) of the hand matrices the observer accepts
+OBSERVER_FLOORS = (0.05, 0.0, 1.0)
+
+
+def _sym_floor(mat: np.ndarray, floor: float) -> np.ndarray:
+    """Symmetric part of ``mat`` with its eigenvalues raised to ``floor``."""
+    sym = 0.5 * (mat + mat.T)
+    w, v = np.linalg.eigh(sym)
+    return (v * np.maximum(w, floor)) @ v.T
+
+
+class HandObserver:
+    """The human's offset ``e = x_d − x`` from the measured force through the hand model.
+
+    The hand's impedance ``M ë + D ė + K e = u`` (``u`` the force the human applies to the
+    handle, N; (d, d) matrices kg, Ns/m, N/m) read as a filter from ``u`` to ``e``: a stable
+    second-order system, so ``e`` follows from the force history without differentiating
+    anything (the excitation response is part of ``e`` and of ``u`` alike, so ``x + e`` stays
+    the slow desired position). Discretised exactly for a force held over each period ``dt``
+    (zero-order hold, matrix exponential); state ``[e, ė]`` per row of a batch.
+    """
+
+    def __init__(self, dt: float) -> None:
+        self.dt = float(dt)
+        self.matrices: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.state: np.ndarray | None = None
+
+    def set_impedance(self, mass: Any, damping: Any, stiffness: Any) -> None:
+        """Use hand matrices (d, d) (symmetrised, eigenvalues floored at
+        :data:`OBSERVER_FLOORS`) from the next :meth:`step` on; the state is kept."""
+        mats = tuple(
+            _sym_floor(np.atleast_2d(np.asarray(m, dtype=np.float64)), f)
+            for m, f in zip((mass, damping, stiffness), OBSERVER_FLOORS, strict=True)
+        )
+        d = mats[0].shape[0]
+        if any(m.shape != (d, d) or not np.all(np.isfinite(m)) for m in mats):
+            raise ValueError("the hand matrices must be finite and of one shape (d, d)")
+        m_inv = np.linalg.inv(mats[0])
+        aug = np.zeros((3 * d, 3 * d))
+        aug[:d, d : 2 * d] = np.eye(d)
+        aug[d : 2 * d, :d] = -m_inv @ mats[2]
+        aug[d : 2 * d, d : 2 * d] = -m_inv @ mats[1]
+        aug[d : 2 * d, 2 * d :] = m_inv
+        phi = expm(aug * self.dt)
+        self._a, self._b = phi[: 2 * d, : 2 * d], phi[: 2 * d, 2 * d :]
+        self._compliance = np.linalg.inv(mats[2])
+        self.matrices = mats
+
+    def start(self, force: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """(Re)start ``rows`` (boolean (n,); None: all, n new rows) at the quasi-static offset
+        ``K⁻¹ u`` at rest for the forces (n, d)."""
+        e = force @ self._compliance.T
+        fresh = np.concatenate([e, np.zeros_like(e)], axis=1)
+        if rows is None or self.state is None or self.state.shape != fresh.shape:
+            self.state = fresh
+        else:
+            self.state[rows] = fresh[rows]
+
+    def offset(self) -> tuple[np.ndarray, np.ndarray]:
+        """The current ``e`` (m) and ``ė`` (m/s), (n, d) each."""
+        d = self.state.shape[1] // 2
+        return self.state[:, :d].copy(), self.state[:, d:].copy()
+
+    def step(self, force: np.ndarray) -> None:
+        """Advance every row one period with the forces (n, d) N."""
+        self.state = self.state @ self._a.T + force @ self._b.T
+
+
+class ImpedanceObserverController(_AssistController):
+    """Assistance along the desired position observed through a hand impedance model.
+
+    Reads the blocks ``velocity`` and ``force`` (the measured interaction force).
+    ``x̂_d = x + ê`` with ``ê`` from :class:`HandObserver` driven by the measured force; the
+    action is the :class:`ObserverGains` law. The hand matrices are ``impedance`` (default: the
+    estimator's default priors 3 kg, 15 Ns/m, 300 N/m per axis) unless ``source`` is given: an
+    :class:`~impenv.estimators.gp.IntentionEstimator` with ``impedance="identify"`` (the
+    HumanIntention wrapper's), whose identified impedance replaces them as soon as its estimate
+    is valid and is kept (latest valid estimate) until the next episode start.
+
+    Attributes: ``identified`` (whether the matrices in use are identified) and
+    ``identified_at`` (episode time, s, of the first valid identification; None before).
+    """
+
+    NEEDS: dict[str, int] = {"velocity": 2, "force": 2}  # noqa: RUF012
+    DEFAULT_LAYOUT = HANDLE_LAYOUT
+
+    def __init__(
+        self,
+        handle: HandleModel | None = None,
+        gains: ObserverGains | None = None,
+        layout: FeatureLayout | None = None,
+        impedance: tuple[Any, Any, Any] | None = None,
+        source: Any = None,
+    ) -> None:
+        super().__init__(handle, AssistGains(), layout)
+        self.observer_gains = gains or ObserverGains()
+        if source is not None and getattr(source, "impedance", None) != "identify":
+            raise ValueError(
+                "source must be an IntentionEstimator with impedance='identify' (the "
+                "HumanIntention wrapper's estimator), got " + type(source).__name__
+            )
+        self.source = source
+        eye = np.eye(2)
+        self.prior = impedance if impedance is not None else (3.0 * eye, 15.0 * eye, 300.0 * eye)
+        self.observer = HandObserver(self.handle.agent_dt)
+        self.observer.set_impedance(*self.prior)
+        self._steps = 0
+        self.identified = False
+        self.identified_at: float | None = None
+        self._used: Any = None
+
+    @classmethod
+    def from_env(cls, env: Any, gains: ObserverGains | None = None) -> ImpedanceObserverController:
+        """A controller with ``env``'s admittance constants and layout; ``source`` is the
+        HumanIntention estimator of ``env`` when it identifies the impedance."""
+        try:
+            est = env.get_wrapper_attr("estimator")
+        except AttributeError:
+            est = None
+        source = est if getattr(est, "impedance", None) == "identify" else None
+        return cls(HandleModel.from_env(env), gains, observation_layout(env), source=source)
+
+    def _refresh(self) -> None:
+        """Adopt a new valid identified impedance of ``source`` (kept while invalid)."""
+        est = self.source.impedance_estimate if self.source is not None else None
+        if est is None or not est.valid or est is self._used:
+            return
+        self._used = est
+        mats = (est.mass, est.damping, est.stiffness)
+        if not all(np.all(np.isfinite(m)) for m in mats):
+            return
+        self.observer.set_impedance(*mats)
+        if not self.identified:
+            self.identified, self.identified_at = True, self._steps * self.handle.agent_dt
+
+    def _act(self, obs: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        sl, g, h = self._slices, self.observer_gains, self.handle
+        v, u = obs[:, sl["velocity"]], obs[:, sl["force"]]
+        state = self.observer.state
+        if state is None or state.shape[0] != len(obs):
+            starts = np.ones(len(obs), dtype=bool)
+        if starts.any():  # a new episode: back to the prior (the wrapper's estimator resets too)
+            self._steps, self.identified, self.identified_at, self._used = 0, False, None, None
+            self.observer.set_impedance(*self.prior)
+        else:
+            self._steps += 1
+            self._refresh()
+        if starts.all():
+            self.observer.start(u)
+            self._prev_vd, self._ad = v.copy(), np.zeros_like(v)
+        else:
+            self.observer.step(u)
+            self.observer.start(u, starts)
+            self._prev_vd[starts], self._ad[starts] = v[starts], 0.0
+        e, de = self.observer.offset()
+        vd = v + de
+        beta = h.agent_dt / (h.agent_dt + g.acceleration_filter)
+        self._ad = self._ad + beta * ((vd - self._prev_vd) / h.agent_dt - self._ad)
+        self._prev_vd = vd
+        u_assist = (
+            g.feedforward * (h.robot_mass * self._ad + h.robot_damping * vd)
+            + g.stiffness * e
+            + g.damping * de
+        )
+        return u_assist / h.max_assist_force
+
+
+@dataclass
+class ProbeSettings:
+    """The identification phase of :class:`ProbingController` (the env's excitation).
+
+    A ``kind`` excitation (``"multisine"`` or ``"noise"``) of ``rms`` N per axis in ``band``
+    (Hz) with ``lines`` lines per axis of a ``spectrum`` shape, on from the episode start for
+    ``duration`` s, then off (:meth:`excitation` is the env's ``excitation`` spec; the env
+    validates it).
+    """
+
+    rms: float = 1.0  # N per axis
+    duration: float = 6.0  # s, probing phase from t = 0
+    band: tuple[float, float] = (2.0, 15.0)  # Hz
+    lines: int = 12
+    kind: str = "multisine"
+    spectrum: str = "flat"  # line amplitudes: "flat" or "falling" (∝ 1 / f, more at low f)
+
+    def __post_init__(self) -> None:
+        d = self.duration
+        if (
+            isinstance(d, bool)
+            or not isinstance(d, int | float)
+            or not (math.isfinite(d) and d > 0)
+        ):
+            raise ValueError(f"probe duration must be a finite number of seconds > 0, got {d!r}")
+
+    def excitation(self) -> dict[str, Any]:
+        """The AdmittanceHandle ``excitation`` spec of this phase."""
+        return {
+            "kind": self.kind,
+            "rms": self.rms,
+            "band": tuple(self.band),
+            "lines": self.lines,
+            "start": 0.0,
+            "stop": float(self.duration),
+            "spectrum": self.spectrum,
+        }
+
+
+class ProbingController(ImpedanceObserverController):
+    """Probe, identify the hand, assist with the identified impedance.
+
+    The env (an AdmittanceHandle with ``set_excitation``) excites the handle during the
+    :class:`ProbeSettings` phase; the HumanIntention wrapper (``impedance="identify"``)
+    identifies the hand from the response; the :class:`ImpedanceObserverController` law uses
+    the estimator's default priors until the identification is valid and the identified
+    impedance from then on. Build it with ``agents.policies.build_policy("probing", env)``,
+    which switches the excitation on and wraps the env. ``probe`` records the phase.
+    """
+
+    def __init__(
+        self,
+        handle: HandleModel | None = None,
+        gains: ObserverGains | None = None,
+        layout: FeatureLayout | None = None,
+        source: Any = None,
+        probe: ProbeSettings | None = None,
+    ) -> None:
+        if source is None:
+            raise ValueError(
+                "ProbingController needs source= the HumanIntention(impedance='identify') "
+                "estimator; build it with agents.policies.build_policy('probing', env)"
+            )
+        super().__init__(handle, gains, layout, source=source)
+        self.probe = probe or ProbeSettings()
+
+    @classmethod
+    def from_env(
+        cls, env: Any, gains: ObserverGains | None = None, probe: ProbeSettings | None = None
+    ) -> ProbingController:
+        """A controller on ``env`` (already excited and wrapped, see the class docstring)."""
+        try:
+            est = env.get_wrapper_attr("estimator")
+        except AttributeError:
+            est = None
+        return cls(HandleModel.from_env(env), gains, observation_layout(env), est, probe)
 
 
 @dataclass

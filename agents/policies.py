@@ -5,6 +5,11 @@
 =================  ===========================================================================
 ``passive``        no assistance (AdmittanceHandle) / zero action (any env); no wrapper
 ``intention``      :class:`~agents.controllers.IntentionController`; wraps ``HumanIntention``
+                   (``policy_kwargs={"probe": true, ...}``: the ``probing`` policy)
+``probing``        :class:`~agents.controllers.ProbingController`: switches the env's
+                   excitation on for an identification phase (``set_excitation``), wraps
+                   ``HumanIntention(impedance="identify")`` and assists with the identified
+                   impedance
 ``oracle``         :class:`~agents.controllers.OracleController`; no wrapper, reads the truth
                    through ``observe_info`` (called by :func:`agents.evaluate.run_episode`)
 ``surface_force``  :class:`~agents.controllers.SurfaceForceController`; wraps
@@ -49,8 +54,11 @@ from agents.controllers import (
     AssistGains,
     Controller,
     IntentionController,
+    ObserverGains,
     OracleController,
     PassiveController,
+    ProbeSettings,
+    ProbingController,
     SurfaceForceController,
     SurfaceForceGains,
     env_constants,
@@ -62,7 +70,7 @@ WRAPPERS: dict[str, tuple[str, str]] = {
     "intention": ("impenv.wrappers.human_intention", "HumanIntention"),
     "perception": ("impenv.wrappers.surface_perception", "SurfacePerception"),
 }
-SCRIPTED = ("passive", "intention", "oracle", "surface_force")
+SCRIPTED = ("passive", "intention", "probing", "oracle", "surface_force")
 ALGOS = ("ppo", "sac")
 CONFIG_NAME = "config.json"
 VECNORM_NAME = "vecnormalize.pkl"  # legacy (pickled) statistics, read only with trust_pickle
@@ -282,7 +290,7 @@ def _check_env(spec: str, env: gym.Env) -> None:
     layout = observation_layout(env, int(np.prod(env.observation_space.shape)))
     name = env.spec.id if env.spec else type(env.unwrapped).__name__
     cfg = env_constants(env)
-    if spec in ("intention", "oracle"):
+    if spec in ("intention", "probing", "oracle"):
         missing = [b for b in ("position", "velocity") if b not in layout]
         if missing or "max_assist_force" not in cfg:
             raise PolicyError(
@@ -310,6 +318,50 @@ def _ensure_wrapper(env: gym.Env, name: str, block: str, kwargs: Mapping[str, An
     return apply_wrappers(env, [{"name": name, "kwargs": dict(kwargs)}])
 
 
+def _probing_kwargs(kwargs: Mapping[str, Any]) -> tuple[ObserverGains, ProbeSettings]:
+    """Split the probing policy's kwargs into its law's gains and its probing phase."""
+    gain_names = {f.name for f in fields(ObserverGains)}
+    probe_names = {f.name for f in fields(ProbeSettings)}
+    unknown = sorted(set(kwargs) - gain_names - probe_names)
+    if unknown:
+        raise PolicyError(
+            f"unknown probing option(s) {unknown}; allowed: gains {sorted(gain_names)}, "
+            f"probe {sorted(probe_names)} and probe=true"
+        )
+    gains = ObserverGains(**{k: v for k, v in kwargs.items() if k in gain_names})
+    probe = ProbeSettings(**{k: v for k, v in kwargs.items() if k in probe_names})
+    return gains, probe
+
+
+def _probing_policy(
+    env: gym.Env, kwargs: Mapping[str, Any], wrapper_kwargs: Mapping[str, Any]
+) -> tuple[ProbingController, gym.Env]:
+    """The probing controller: excitation on, HumanIntention(impedance="identify") around."""
+    gains, probe = _probing_kwargs(kwargs)
+    name = env.spec.id if env.spec else type(env.unwrapped).__name__
+    set_excitation = getattr(env.unwrapped, "set_excitation", None)
+    if not callable(set_excitation):
+        raise PolicyError(
+            f"policy 'probing' needs an env that can excite the handle (set_excitation, e.g. "
+            f"impenv/AdmittanceHandle-v0), got {name}"
+        )
+    if "intention_error" in observation_layout(env, int(np.prod(env.observation_space.shape))):
+        raise PolicyError(
+            "policy 'probing' wraps the env in HumanIntention(impedance='identify') itself; "
+            "pass the env without a HumanIntention wrapper"
+        )
+    if wrapper_kwargs.get("impedance", "identify") != "identify":
+        raise PolicyError(
+            "policy 'probing' identifies the hand: wrapper kwarg impedance must be 'identify', "
+            f"got {wrapper_kwargs['impedance']!r}"
+        )
+    set_excitation(probe.excitation())  # ValueError naming the field for a bad phase
+    env = apply_wrappers(
+        env, [{"name": "intention", "kwargs": {**wrapper_kwargs, "impedance": "identify"}}]
+    )
+    return ProbingController.from_env(env, gains, probe), env
+
+
 def build_policy(
     spec: str,
     env: gym.Env,
@@ -320,7 +372,9 @@ def build_policy(
     """Build the policy named by ``spec`` for ``env``; return it and the env it must run on.
 
     ``policy_kwargs`` override the controller gains (:class:`AssistGains` for intention,
-    :data:`ORACLE_GAINS` for oracle, :class:`SurfaceForceGains` for surface_force);
+    :data:`ORACLE_GAINS` for oracle, :class:`SurfaceForceGains` for surface_force); for
+    probing (or intention with ``"probe": true``) the :class:`ObserverGains` and the
+    :class:`ProbeSettings` fields (e.g. ``{"rms": 1.0, "duration": 6.0}``);
     ``wrapper_kwargs`` go to the wrapper the policy applies (HumanIntention / SurfacePerception;
     an env that already carries those features is used as it is). ``trust_pickle=True`` allows
     pickled model files (legacy ``sb3:`` zips, every ``zoo:`` model): only for files you trust.
@@ -354,6 +408,15 @@ def build_policy(
             gains = _gains(SurfaceForceGains(), policy_kwargs, "surface_force")
             env = _ensure_wrapper(env, "perception", "surface_normal", wrapper_kwargs)
             return SurfaceForceController.from_env(env, gains), env
+        if spec in ("intention", "probing") and "probe" in policy_kwargs:
+            probe = policy_kwargs.pop("probe")
+            if not isinstance(probe, bool) or (spec == "probing" and not probe):
+                raise PolicyError(
+                    f"policy kwarg probe must be true or false (probing: true), got {probe!r}"
+                )
+            spec = "probing" if probe else spec
+        if spec == "probing":
+            return _probing_policy(env, policy_kwargs, wrapper_kwargs)
         gains = _gains(ORACLE_GAINS if spec == "oracle" else AssistGains(), policy_kwargs, spec)
         if spec == "oracle":
             if wrapper_kwargs:
