@@ -148,6 +148,7 @@ def _actions(spec, env, steps):
     ("env_id", "spec", "kwargs", "block"),
     [
         ("impenv/AdmittanceHandle-v0", "intention", {"human": "impedance"}, "intention_error"),
+        ("impenv/AdmittanceHandle-v0", "probing", {"human": "impedance"}, "force"),
         ("impenv/AdmittanceHandle-v0", "oracle", {"human": "two_link"}, "velocity"),
         ("impenv/SurfaceForce-v0", "surface_force", {"surface": "sponge"}, "surface_normal"),
     ],
