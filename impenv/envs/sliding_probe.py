@@ -3,10 +3,12 @@
 A 2-D reproduction (vertical plane) of the impedance-perception experiment: a 38 mm ball
 end-effector under Cartesian PD control follows a target that dips below a flat rigid or soft
 surface with Coulomb friction. Physics runs in pymunk with the contact model of
-:mod:`impenv.envs.contact`; the surface placement is :mod:`impenv.envs.placement`; sensors sample
-at 2 ms through a 50 Hz 4th-order Butterworth low-pass (:mod:`impenv.envs.sensors`), the agent
-acts every 10 ms. The polishing task :class:`impenv.envs.surface_force.SurfaceForceEnv`
-subclasses this env. Drawing is :func:`impenv.envs.rendering.draw_probe_scene`.
+:mod:`impenv.envs.contact`; the surface placement is :mod:`impenv.envs.placement`, the scripted
+target :mod:`impenv.envs.probe_stroke`, the config tables and their checks
+:mod:`impenv.envs.probe_config`; sensors sample at 2 ms through a 50 Hz 4th-order Butterworth
+low-pass (:mod:`impenv.envs.sensors`), the agent acts every 10 ms. The polishing task
+:class:`impenv.envs.surface_force.SurfaceForceEnv` subclasses this env. Drawing is
+:func:`impenv.envs.rendering.draw_probe_scene`.
 """
 
 from __future__ import annotations
@@ -21,21 +23,24 @@ from gymnasium import spaces
 
 from impenv.contracts import FeatureLayout, ProbeTruth, SensorBatch
 from impenv.envs.config import (
-    Flag,
-    Integer,
     NonFiniteStateError,
     Param,
-    Real,
     bounded_ratio,
     check_action,
     defaults,
     merge_config,
     require_choice,
-    require_range,
     validate,
 )
 from impenv.envs.contact import PenaltyContact
 from impenv.envs.placement import contact_params, placement_depth, surface_frame, weight_force
+from impenv.envs.probe_config import (
+    PROBE_CONFIG,
+    SHARED_CONFIG,
+    check_perception_task,
+    check_probe_config,
+)
+from impenv.envs.probe_stroke import stroke_outline, stroke_target
 from impenv.envs.rendering import (
     FRAME_SIZE,
     RenderView,
@@ -49,46 +54,10 @@ from impenv.envs.surfaces import Surface, get_surface, series_stiffness
 
 _OBS_HIGH = np.array([1.0, 1.0, 10.0, 10.0, 100.0, 100.0, 1.0, 1.0], dtype=np.float32)
 _MAX_SUBSTEPS = 1000  # physics steps per agent step (bounds the per-step arrays)
-MIN_CUTOFF_HZ = 0.1  # lowest filter/ripple cutoff: bounds the ripple's burn-in and response
 VIEW_HALF_WIDTH = 0.1  # m, half the side of the square world region the frames show
 
 #: named blocks of the observation vector (see the class docstring's table)
 OBSERVATION_LAYOUT = FeatureLayout((("position", 2), ("velocity", 2), ("force", 2), ("target", 2)))
-
-#: Config keys shared by SlidingProbe and SurfaceForce (SI units; bounds in the rules).
-SHARED_CONFIG: dict[str, Param] = {
-    "probe_mass": Param(0.1, Real(1e-3, 100.0), "kg, effective mass of the probe/robot"),
-    "probe_radius": Param(0.019, Real(1e-3, 0.5), "m (38 mm ball)"),
-    "p_gain": Param(200.0, Real(0.0, 1e6, low_open=True), "N/m, Cartesian PD stiffness"),
-    "d_gain": Param(2.0, Real(0.0, 1e4), "Ns/m, Cartesian PD damping"),
-    "gravity": Param(9.81, Real(0.0, 100.0), "m/s², along -y (vertical plane)"),
-    "gravity_compensation": Param(True, Flag(), "the controller cancels m g exactly"),
-    "physics_dt": Param(1e-3, Real(1e-5, 1e-3), "s"),
-    "sensor_dt": Param(2e-3, Real(1e-5, 0.1), "s (impedance-perception period)"),
-    "agent_dt": Param(1e-2, Real(1e-5, 1.0), "s (surface-estimation period)"),
-    "rigid_contact_stiffness": Param(
-        5e4, Real(0.0, 1e8, low_open=True), "N/m, penalty stiffness of rigid surfaces"
-    ),
-    "rigid_contact_damping_ratio": Param(0.3, Real(0.0, 10.0), "of the rigid penalty contact"),
-    "ripple_std": Param(0.02, Real(0.0, 10.0), "N per axis, actuator force ripple"),
-    "ripple_cutoff": Param(20.0, Real(MIN_CUTOFF_HZ, 1e5), "Hz, ripple bandwidth"),
-    "encoder_resolution": Param(1e-5, Real(0.0, 1e-2), "m, position quantum (0: none)"),
-    "force_noise_std": Param(0.015, Real(0.0, 10.0), "N per axis, force sensor noise"),
-    "filter_cutoff": Param(50.0, Real(MIN_CUTOFF_HZ, 1e5), "Hz, Butterworth low-pass"),
-    "filter_order": Param(4, Integer(1, 8), "of the Butterworth low-pass"),
-    "finger_stiffness": Param(
-        700.0, Real(0.0, 1e9, low_open=True), "N/m, virtual soft finger for info['stiffness']"
-    ),
-}
-#: SlidingProbe's own keys.
-PROBE_CONFIG: dict[str, Param] = {
-    "peak_force": Param(1.8, Real(0.0, 100.0, low_open=True), "N, peak |f| with zero action"),
-    "path_radius": Param(0.05, Real(0.0, 0.5, low_open=True), "m, semicircle radius"),
-    "stroke_duration": Param(5.5, Real(0.0, 1e3, low_open=True), "s, of the semicircle"),
-    "hold_duration": Param(0.5, Real(0.0, 1e3), "s, rest before and after the stroke"),
-    "action_scale": Param(0.01, Real(0.0, 0.1, low_open=True), "m, target offset per action"),
-    "tracking_weight": Param(100.0, Real(0.0, 1e6), "1/m"),
-}
 
 
 class SlidingProbeEnv(EpisodeReplay, gym.Env):
@@ -189,7 +158,7 @@ class SlidingProbeEnv(EpisodeReplay, gym.Env):
         self.render_mode = render_mode
         self.config = merge_config(self.default_config(), config)
         validate(self.config_table, self.config)
-        self._validate_config(self.config)
+        check_probe_config(self.config)
         self._surface_arg = surface
         self._angle_arg = angle
         self._check_task_args(surface, angle)
@@ -215,48 +184,9 @@ class SlidingProbeEnv(EpisodeReplay, gym.Env):
         self._set_surface(get_surface("acrylic") if surface is None else surface, angle or 0.0)
 
     # ----------------------------------------------------------------- configuration
-    @staticmethod
-    def _validate_config(c: dict[str, Any]) -> None:
-        """Cross-key checks on top of the table's rules: Nyquist limits and the explicit PD
-        integrator's stability (ValueError naming the key and the limit)."""
-        if c["filter_cutoff"] >= 0.5 / c["sensor_dt"]:
-            raise ValueError(
-                f"filter_cutoff must be below the sensor Nyquist frequency "
-                f"{0.5 / c['sensor_dt']} Hz, got {c['filter_cutoff']!r}"
-            )
-        if c["ripple_cutoff"] >= 0.5 / c["physics_dt"]:
-            raise ValueError(
-                f"ripple_cutoff must be below the physics Nyquist frequency "
-                f"{0.5 / c['physics_dt']} Hz, got {c['ripple_cutoff']!r}"
-            )
-        m, dt = c["probe_mass"], c["physics_dt"]
-        omega_dt = math.sqrt(c["p_gain"] / m) * dt
-        if omega_dt >= 1.0:
-            raise ValueError(
-                f"unstable physics: sqrt(p_gain / probe_mass) * physics_dt = {omega_dt:.3g} must "
-                f"be < 1 (p_gain < {m / dt**2:.4g} N/m for probe_mass={m}, physics_dt={dt}); got "
-                f"p_gain={c['p_gain']!r}"
-            )
-        rate_dt = c["d_gain"] * dt / m
-        if rate_dt >= 1.0:
-            raise ValueError(
-                f"unstable physics: d_gain * physics_dt / probe_mass = {rate_dt:.3g} must be < 1 "
-                f"(d_gain < {m / dt:.4g} Ns/m for probe_mass={m}, physics_dt={dt}); got d_gain="
-                f"{c['d_gain']!r}"
-            )
-
     def _check_task_args(self, surface: Any, angle: Any) -> None:
-        c = self.config
-        get_surface(surface)
-        require_range("angle", angle, -90.0, 90.0)
-        k_s = contact_params(get_surface(surface), c)[0]
-        mu = get_surface(surface).friction
-        z_t = placement_depth(c, k_s, mu, float(angle))
-        if -z_t >= c["path_radius"]:
-            raise ValueError(
-                f"path_radius must exceed the required target depth {-z_t:.4f} m "
-                f"(peak_force {c['peak_force']} N on this surface), got {c['path_radius']!r}"
-            )
+        """The task arguments against the config (a hook: SurfaceForce draws them)."""
+        check_perception_task(self.config, surface, angle)
 
     def _set_surface(self, surface: str | Surface, angle: float) -> None:
         """Fix material, orientation and placement (surface point q) for the episode."""
@@ -285,39 +215,20 @@ class SlidingProbeEnv(EpisodeReplay, gym.Env):
         return -r * self._n_vec
 
     # ----------------------------------------------------------------- target
-    def _path(self, t: float) -> tuple[float, float, float, float]:
-        """Scripted target position (m) and velocity (m/s) at time t (s)."""
-        c = self.config
-        tau = (t - c["hold_duration"]) / c["stroke_duration"]
-        if tau <= 0.0:
-            tau, dphi = 0.0, 0.0
-        elif tau >= 1.0:
-            tau, dphi = 1.0, 0.0
-        else:
-            dphi = 0.5 * math.pi**2 * math.sin(math.pi * tau) / c["stroke_duration"]
-        phi = math.pi + 0.5 * math.pi * (1.0 - math.cos(math.pi * tau))
-        radius = c["path_radius"]
-        (tx, ty), (nx, ny) = self._t_vec, self._n_vec
-        cp, sp = math.cos(phi), math.sin(phi)
-        x = radius * (cp * tx + sp * nx)
-        y = radius * (cp * ty + sp * ny)
-        vx = radius * dphi * (-sp * tx + cp * nx)
-        vy = radius * dphi * (-sp * ty + cp * ny)
-        return x, y, vx, vy
-
     def _initial_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Probe position (m) and target (m) at t = 0: at rest at the PD equilibrium."""
-        x, y, _, _ = self._path(0.0)
+        x, y, _, _ = stroke_target(self.config, self._t_vec, self._n_vec, 0.0)
         target = np.array([x, y])
         return target + weight_force(self.config) / self.config["p_gain"], target
 
     def _targets(self, action: np.ndarray) -> list[tuple[float, float, float, float]]:
         """Target position/velocity at the sub-step boundaries of this step (n_sub + 1)."""
-        ox, oy = (action * self.config["action_scale"]).tolist()
-        dt = self.config["physics_dt"]
+        c, tangent, normal = self.config, self._t_vec, self._n_vec
+        ox, oy = (action * c["action_scale"]).tolist()
+        dt = c["physics_dt"]
         out = []
         for j in range(self._n_sub + 1):
-            x, y, vx, vy = self._path(self._time + j * dt)
+            x, y, vx, vy = stroke_target(c, tangent, normal, self._time + j * dt)
             out.append((x + ox, y + oy, vx, vy))
         return out
 
@@ -556,9 +467,7 @@ class SlidingProbeEnv(EpisodeReplay, gym.Env):
 
     def _render_path(self, cv: Any) -> None:
         """Draw the scripted target path (a hook: SurfaceForce draws none)."""
-        duration = 2 * self.config["hold_duration"] + self.config["stroke_duration"]
-        pts = np.array([self._path(s)[:2] for s in np.linspace(0.0, duration, 80)])
-        draw_probe_path(cv, pts)
+        draw_probe_path(cv, stroke_outline(self.config, self._t_vec, self._n_vec))
 
     def close(self) -> None:
         self._viewer.close()

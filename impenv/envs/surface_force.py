@@ -12,7 +12,8 @@ import numpy as np
 
 from impenv.envs.config import Check, Param, Real, require_choice, require_range
 from impenv.envs.placement import weight_force
-from impenv.envs.sliding_probe import SHARED_CONFIG, SlidingProbeEnv
+from impenv.envs.probe_config import SHARED_CONFIG
+from impenv.envs.sliding_probe import SlidingProbeEnv
 from impenv.envs.surfaces import PRESET_NAMES, PRESETS, Surface, get_surface
 
 

@@ -177,6 +177,34 @@ def test_surface_force_specific_validation() -> None:
 
 
 # ----------------------------------------------------------------------------- physics
+@pytest.mark.parametrize("angle", [0.0, 30.0, -45.0])
+def test_stroke_is_a_semicircle_whose_velocity_is_its_derivative(angle: float) -> None:
+    """The scripted target: -R t during the first hold, -R n at mid-stroke, +R t after the
+    stroke (at rest), on the circle of radius R throughout; the velocity equals the central
+    difference of the position."""
+    from impenv.envs.placement import surface_frame
+    from impenv.envs.probe_stroke import stroke_outline, stroke_target
+
+    c = SlidingProbeEnv.default_config()
+    t_vec, n_vec = surface_frame(angle)
+    radius, hold, stroke = c["path_radius"], c["hold_duration"], c["stroke_duration"]
+
+    def at(t: float) -> np.ndarray:
+        return np.array(stroke_target(c, t_vec, n_vec, t))
+
+    np.testing.assert_allclose(at(0.5 * hold), [*(-radius * t_vec), 0.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(at(hold + 0.5 * stroke)[:2], -radius * n_vec, atol=1e-15)
+    np.testing.assert_allclose(at(2 * hold + stroke), [*(radius * t_vec), 0.0, 0.0], atol=1e-15)
+    h = 1e-6
+    for t in np.linspace(hold + 0.01, hold + stroke - 0.01, 17):
+        fd = (at(t + h)[:2] - at(t - h)[:2]) / (2 * h)
+        np.testing.assert_allclose(at(t)[2:], fd, rtol=1e-6, atol=1e-9)
+    pts = stroke_outline(c, t_vec, n_vec)
+    assert pts.shape == (80, 2)
+    np.testing.assert_allclose(np.linalg.norm(pts, axis=1), radius, rtol=1e-12)
+    assert np.all(pts @ n_vec <= 1e-15)  # the lower half: never above the centre
+
+
 @cache
 def _episode(surface: str, angle: float) -> dict[str, np.ndarray | list]:
     """One full zero-action SlidingProbe episode, sample arrays concatenated."""
