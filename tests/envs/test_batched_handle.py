@@ -289,3 +289,49 @@ def test_two_link_autoreset_does_not_depend_on_object_hashes(monkeypatch):
         return np.array([RecordBatch.of(env.step(a)[-1]).force for a in actions])
 
     assert np.array_equal(run(True), run(False), equal_nan=True)
+
+
+def test_render_view_maps_sub_env_zero_to_where_its_handle_is_drawn():
+    """render_view() is the single env's world-to-pixel map (two-link: the view includes the
+    arm); the handle of sub-env 0, not of sub-env 1, sits at its pixel."""
+    from impenv.envs.rendering import HANDLE_COLORS, HANDLE_RADIUS
+
+    venv = BatchedAdmittanceHandleEnv(num_envs=2, human="none", path="circle")
+    single = gym.make(ID, human="none", path="circle").unwrapped
+    assert venv.render_view() == single.render_view()
+    arm = BatchedAdmittanceHandleEnv(num_envs=1, human="two_link")
+    sx, sy = arm.config["shoulder"]
+    x0, x1, y0, y1 = arm.render_view().bounds
+    assert x0 < sx < x1 and y0 < sy < y1
+
+    venv = BatchedAdmittanceHandleEnv(
+        num_envs=2, human="none", path="circle", render_mode="rgb_array"
+    )
+    venv.reset(seed=0)
+    for _ in range(40):  # no human: the handles go where their (opposite) actions push them
+        obs, *_ = venv.step(np.array([[0.5, 0.5], [-0.5, -0.5]]))
+    view, frame = venv.render_view(), venv.render()
+    assert frame.shape == (view.size[1], view.size[0], 3)
+    pos0, pos1 = obs[0, 0:2].astype(float), obs[1, 0:2].astype(float)
+    assert np.linalg.norm(pos0 - pos1) > 0.05
+    off = 0.6 * HANDLE_RADIUS * np.array([1.0, -1.0]) / np.sqrt(2.0)  # beside the assist arrow
+    for p in (pos0 + off, pos0 - off):
+        col, row = view.pixel(p)
+        assert tuple(frame[row, col]) == HANDLE_COLORS["handle"]
+    col, row = view.pixel(pos1 + off)
+    assert tuple(frame[row, col]) != HANDLE_COLORS["handle"]
+    from agents.video import render_view
+
+    assert render_view(venv) == {"bounds": tuple(view.bounds), "size": tuple(view.size)}
+    venv.close()
+
+
+def test_every_human_has_a_batched_counterpart():
+    """A human added to the registry without a batched class fails here (and the vector env
+    names the missing one instead of failing later)."""
+    from impenv.envs.batched_handle.humans import BATCHED_HUMANS
+    from impenv.envs.humans import HUMANS
+
+    assert set(BATCHED_HUMANS) == set(HUMANS)
+    for name, cls in BATCHED_HUMANS.items():
+        assert cls.kind == name

@@ -69,6 +69,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         self.episodes = Episodes(N, autoreset_mode, max_episode_steps)
         # the single env validates human, preset, path and config and owns path and human model
         self.single = AdmittanceHandleEnv(human=human, preset=preset, path=path, config=config)
+        require_choice("human (batched)", human, tuple(BATCHED_HUMANS))
         cfg = self.single.config
         self.config = cfg
         self.num_envs = N
