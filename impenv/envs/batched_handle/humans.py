@@ -88,7 +88,7 @@ class BatchedHuman(abc.ABC):
         those samples ((n + 1, N or 1, 2)), ``w`` the neural noise's white draws (N, n, 2)."""
         self._zw = np.ascontiguousarray((self.zb * w).transpose(1, 0, 2))  # (n, N, 2)
 
-    def substep(self, j: int, fc: np.ndarray) -> None:  # noqa: B027 (no bodies: nothing)
+    def substep(self, j: int, fc: np.ndarray) -> None:  # noqa: B027 (optional hook)
         """Apply substep ``j``'s forces (``fc`` (N, 2) the grasp force on the handle, whose
         reaction acts on the hand) and advance the human's own bodies by one physics step."""
 
@@ -104,7 +104,7 @@ class BatchedHuman(abc.ABC):
         """Current hand mass (kg), damping (Ns/m), stiffness (N/m) (N, 2, 2) (the single human's
         ``impedance_matrices``) and their diagonals (3, N, 2)."""
 
-    def draw(self, canvas: Any, handle: np.ndarray) -> None:  # noqa: B027
+    def draw(self, canvas: Any, handle: np.ndarray) -> None:  # noqa: B027 (optional hook)
         """Draw sub-env 0's human on the env's canvas (under its handle at ``handle``, m)."""
 
 
