@@ -38,7 +38,7 @@ from impenv.contracts import FeatureLayout, observation_layout
 from impenv.envs.admittance_handle import OBSERVATION_LAYOUT as HANDLE_LAYOUT
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
 from impenv.envs.sliding_probe import OBSERVATION_LAYOUT as PROBE_LAYOUT
-from impenv.envs.sliding_probe import SurfaceForceEnv
+from impenv.envs.surface_force import SurfaceForceEnv
 from impenv.wrappers.human_intention import FEATURES as INTENTION_FEATURES
 from impenv.wrappers.surface_perception import FEATURES as PERCEPTION_FEATURES
 

@@ -471,13 +471,3 @@ class SlidingProbeEnv(EpisodeReplay, gym.Env):
 
     def close(self) -> None:
         self._viewer.close()
-
-
-def __getattr__(name: str) -> Any:
-    """``SurfaceForceEnv`` moved to :mod:`impenv.envs.surface_force`; resolved lazily here for
-    old imports (no import cycle)."""
-    if name == "SurfaceForceEnv":
-        from impenv.envs.surface_force import SurfaceForceEnv
-
-        return SurfaceForceEnv
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

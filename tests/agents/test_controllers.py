@@ -18,7 +18,7 @@ from agents.evaluate import episode_metrics, run_episode
 from agents.policies import PolicyError, build_policy
 from impenv.contracts import FeatureLayout, observation_layout
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
-from impenv.envs.sliding_probe import SurfaceForceEnv
+from impenv.envs.surface_force import SurfaceForceEnv
 from impenv.wrappers.human_intention import HumanIntention
 
 HANDLE = HandleModel(np.array([2.0, 3.0]), np.array([6.0, 4.0]), 20.0, 0.01)

@@ -8,8 +8,8 @@ from typing import Any, ClassVar
 import numpy as np
 import pymunk
 
+import impenv.envs.humans.arm_model as arm_model
 from impenv.envs.config import Param, Real, require_nonnegative
-from impenv.envs.humans import arm_model
 from impenv.envs.humans.arm_model import (
     ARM_COM,
     ARM_DAMPING_RATIO,
