@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -9,6 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from impenv.contracts import SensorBatch, observation_layout
+from impenv.envs.excitation import EXCITATION_DEFAULTS
 from impenv.estimators.gp.estimator import MODELS, IntentionEstimator
 
 __all__ = ["FEATURES", "UPDATE_MODES", "HumanIntention"]
@@ -53,7 +55,12 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     GP. The estimates are evaluated at the estimator's slow state (``last_state``); ``x̂_d − x``
     is relative to the measured handle position. The sample period and the robot admittance
     (``dt``, ``robot_mass``, ``robot_damping``) default to the env's ``config`` (``physics_dt``,
-    ``robot_mass``, ``robot_damping``) when it has one.
+    ``robot_mass``, ``robot_damping``) when it has one. With ``impedance="identify"`` the
+    identifier's ``band`` and ``period`` (``identifier_kwargs``) default to the env's
+    ``config["excitation"]`` as it stands at construction: its band (Hz), and its ``period``
+    (s) when set (excitation lines midway between the task's harmonics; the identifier then
+    differences over that period, which cancels the periodic intention force). Keys given in
+    ``identifier_kwargs`` win (``{"period": None}``: no differencing).
 
     **Copies**: ``pickle`` / ``copy.deepcopy`` copy the estimator's state (compactly: derived
     sparse-GP matrices are rebuilt on load), so a copy of a wrapped env that copies faithfully
@@ -67,9 +74,9 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             with t < ``until_time`` s if given) or ``"frozen"`` (never; needs ``estimator``).
         stride: use every ``stride``-th sensor sample (1 = all, 10 = 100 Hz at 1 kHz). The
             default 10 is deliberate: consecutive 1 kHz samples carry strongly correlated
-            (low-pass neural) noise that the GP's white-noise model over-trusts; on the flower
-            path every sample gave an x̂_d RMSE of 0.53 × the trivial one against 0.33 × at
-            100 Hz, at ten times the cost.
+            (low-pass neural) noise that the GP's white-noise model over-trusts, so absorbing
+            every sample makes x̂_d worse, at ten times the cost
+            (``benchmarks/impedance_gp.py`` compares strides).
         estimator: a (pre-fitted) estimator to use instead of a new one.
         reset_estimator: forget the estimator's data on every ``reset`` (never in "frozen").
         until_phase, until_time: end of the "first_repetition" updates (phase, finite > 0,
@@ -267,9 +274,12 @@ def _probing_defaults(env: gym.Env, stride: int, kwargs: dict[str, Any]) -> dict
         if "robot_damping" in cfg:
             out.setdefault("robot_damping", cfg["robot_damping"])
         excitation = cfg.get("excitation")
-        if isinstance(excitation, dict) and "band" in excitation:
+        if isinstance(excitation, Mapping) and out.get("impedance") == "identify":
+            spec = {**EXCITATION_DEFAULTS, **excitation}
             ident = dict(out.get("identifier_kwargs") or {})
-            ident.setdefault("band", tuple(excitation["band"]))
+            ident.setdefault("band", tuple(float(f) for f in spec["band"]))
+            if spec["period"] is not None:
+                ident.setdefault("period", float(spec["period"]))
             out["identifier_kwargs"] = ident
     out.setdefault("gp_every", int(stride))
     return out

@@ -17,6 +17,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from impenv.contracts import SensorBatch
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
 from impenv.estimators.gp.estimator import IntentionEstimator
+from impenv.estimators.identification import HandImpedanceIdentifier
 from impenv.wrappers.human_intention import HumanIntention
 
 
@@ -307,3 +308,59 @@ def test_clone_after_reset_gives_the_features_of_the_original(kwargs):
     a, b = _run(env, 100, seed=0), _run(clone, 100, seed=0)
     for (oa, _), (ob, _) in zip(a, b, strict=True):
         np.testing.assert_array_equal(oa, ob)
+
+
+def _periodic_excitation(path="paper"):
+    period = AdmittanceHandleEnv(path=path).path.duration
+    exc = {"kind": "multisine", "rms": 1.0, "band": (2.0, 8.0), "lines": 12, "period": period}
+    return {"excitation": exc}, period
+
+
+def test_identifier_takes_band_and_period_from_the_env_excitation_config():
+    cfg, period = _periodic_excitation()
+    env = HumanIntention(AdmittanceHandleEnv(config=cfg), impedance="identify")
+    idf = env.estimator.identifier
+    assert idf.band == (2.0, 8.0)
+    assert idf.period == pytest.approx(period, abs=0.5e-3)  # rounded to whole samples
+    # identifier_kwargs win over the env config
+    env = HumanIntention(
+        AdmittanceHandleEnv(config=cfg),
+        impedance="identify",
+        identifier_kwargs={"period": None, "band": (3.0, 9.0)},
+    )
+    assert env.estimator.identifier.period is None
+    assert env.estimator.identifier.band == (3.0, 9.0)
+    # no period in the env's excitation: no differencing; no excitation: identifier defaults
+    env = HumanIntention(AdmittanceHandleEnv(config=EXCITED), impedance="identify")
+    assert env.estimator.identifier.period is None
+    assert env.estimator.identifier.band == (2.0, 15.0)
+    env = HumanIntention(AdmittanceHandleEnv(), impedance="identify")
+    assert env.estimator.identifier.period is None
+    # given impedance: no identifier at all
+    assert (
+        HumanIntention(AdmittanceHandleEnv(config=cfg), split_excitation=True).estimator.identifier
+        is None
+    )
+
+
+def test_periodic_env_excitation_lets_the_wrapper_identify_the_two_link_arm():
+    """Against the env's ground truth: with the period passed on, K is identified within
+    10 % after 20 s; the same stream without differencing over the period does not give a
+    valid estimate yet."""
+    cfg, _ = _periodic_excitation()
+    env = HumanIntention(
+        AdmittanceHandleEnv(human="two_link", preset="low", config=cfg), impedance="identify"
+    )
+    plain = HandImpedanceIdentifier(2, 1e-3, band=(2.0, 8.0))
+    env.reset(seed=0)
+    stiffness = []
+    for _ in range(2000):
+        _, _, _, _, info = env.step(np.zeros(2, np.float32))
+        s = SensorBatch.of(info)
+        plain.update_batch(s.position, s.velocity, s.acceleration, s.force, s.excitation)
+        stiffness.append(info["human_stiffness_matrix"])
+    truth = np.mean(stiffness, axis=0)
+    est = env.estimator.identifier.estimate()
+    assert est.valid
+    assert np.linalg.norm(est.stiffness - truth) / np.linalg.norm(truth) < 0.1  # measured 0.02
+    assert not plain.estimate().valid

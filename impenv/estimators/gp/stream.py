@@ -91,6 +91,12 @@ class StreamMixin:
         return self._source.estimate
 
     @property
+    def identifier(self):
+        """The :class:`~impenv.estimators.identification.HandImpedanceIdentifier` fed the
+        stream (``"identify"``; its settings, e.g. ``band`` and ``period``), else None."""
+        return self._source.identifier
+
+    @property
     def model_error_scale(self) -> np.ndarray:
         """ρ (dim,) per model axis: the long-run variance of the GP's standardised force
         innovations (1 under the model; ones without ``calibrate``), the factor on the x_d
