@@ -31,10 +31,12 @@ from gymnasium.vector.utils import batch_space
 from scipy.linalg.blas import dger
 
 from impenv.contracts import RecordBatch, observation_layout
+from impenv.estimators.gp.calibration import LongRunVariance
 from impenv.estimators.gp.estimator import IntentionEstimator
+from impenv.estimators.gp.stream import RHO_REFRESH
 from impenv.wrappers.human_intention import HumanIntention
 
-__all__ = ["ENGINES", "BatchedHumanIntention", "BatchedLocalSparseGP"]
+__all__ = ["ENGINES", "BatchedHumanIntention", "BatchedLocalSparseGP", "BatchedModelErrorScale"]
 
 ENGINES = ("auto", "batched", "loop")
 
@@ -68,9 +70,13 @@ class BatchedLocalSparseGP:
         self.forgetting = float(template.forgetting)
         self.noise_var = float(template.noise_var)
         self.axes = np.array([int(m.axis) for m in template.models])
-        self.Q = np.array(template._q)  # K_UU⁻¹ per local model (L, B, B), shared
-        self.beta = ev.beta(self.inducing)  # (L, B)
+        self._template = template
         L, B = self.inducing.shape[:2]
+        # K_UU⁻¹ per local model (L, B, B), shared by the copies; filled lazily like the
+        # template's, the first time a model absorbs data (the template's own factorisation)
+        self.Q = np.zeros((L, B, B))
+        self._ready = np.zeros(L, dtype=bool)
+        self.beta = ev.beta(self.inducing)  # (L, B)
         P = len(template.models)
         self.alpha = np.zeros((self.n, L, B, P))
         self.C = np.zeros((self.n, L, B, B))
@@ -91,6 +97,15 @@ class BatchedLocalSparseGP:
         self.alpha[...] = template.alpha
         self.C[...] = template.C
         self._post = None
+
+    def _prepare(self, models: np.ndarray) -> None:
+        """K_UU⁻¹ of the local models ``models`` that do not have it yet."""
+        todo = np.unique(models)
+        todo = todo[~self._ready[todo]]
+        if todo.size:
+            self._template._prepare(todo)
+            self.Q[todo] = self._template._q[todo]
+            self._ready[todo] = True
 
     def _touched(self, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(row, model, normalised weight) of every used (sample, local model) pair."""
@@ -145,13 +160,19 @@ class BatchedLocalSparseGP:
             out[sel] = k[sel] @ self.Q[l_]
         return out
 
-    def update(self, envs: np.ndarray, Z: np.ndarray, Y: np.ndarray) -> None:
+    def update(self, envs: np.ndarray, Z: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """One observation per listed copy: rows ``Z`` (n, D) = [x, ẋ] (model frame), forces
-        ``Y`` (n, P) N; ``envs`` (n,) distinct copy indices. O(B²) per used local model."""
+        ``Y`` (n, P) N; ``envs`` (n,) distinct copy indices. O(B²) per used local model.
+
+        Returns the standardised one-step-ahead innovations (n, P) of the observations,
+        ``(y − E[y | past]) / sd[y | past]`` of each one's nearest local model (weight 1), as
+        the template's ``pop_innovations``."""
         self._post = None
+        P = self.alpha.shape[-1]
         if envs.size == 0:
-            return
+            return np.empty((0, P))
         rows, models, wn = self._touched(Z)
+        self._prepare(models)
         e = envs[rows]
         k, kzz, c = self._rows(models, Z[rows])
         lam = self.forgetting
@@ -165,7 +186,12 @@ class BatchedLocalSparseGP:
         v = self._times_q(models, k) - ck
         s = self.noise_var + np.maximum(kzz - np.einsum("mi,mi->m", k, ck), 0.0)
         al = self.alpha[e, models]
-        r = (Y[rows] - np.einsum("mi,mip->mp", k, al)) / s[:, None]
+        resid = Y[rows] - np.einsum("mi,mip->mp", k, al)  # y − E[y | past] of each model
+        near = np.flatnonzero(wn == 1.0)  # (row-major pairs: the first per row, as the template)
+        near = near[np.r_[True, rows[near][1:] != rows[near][:-1]]]
+        innov = np.full((envs.size, P), np.nan)
+        innov[rows[near]] = resid[near] / np.sqrt(s[near])[:, None]
+        r = resid / s[:, None]
         al += v[:, :, None] * r[:, None, :]
         self.alpha[e, models] = al
         C = self.C
@@ -176,6 +202,7 @@ class BatchedLocalSparseGP:
         vkc = np.einsum("mi,mir->mr", v, kc) / s[:, None]
         ckc_new = ckc + v[:, :, None] * vkc[:, None, :]
         self._post = (envs, Z.copy(), rows, wn, kzz, k, c, ckc_new, al)
+        return innov
 
     def predict(
         self, envs: np.ndarray, Z: np.ndarray
@@ -234,6 +261,79 @@ class BatchedLocalSparseGP:
         return out[:, :P], f_var, x_mean, x_var
 
 
+class BatchedModelErrorScale:
+    """N copies of the estimator's model-error scale ρ (``model_error_scale``), kept together.
+
+    Per copy: the batch-means long-run variance of its standardised innovations
+    (:class:`~impenv.estimators.gp.calibration.LongRunVariance`: block lengths ``horizons``,
+    ``prior_blocks`` prior blocks at 1, non-finite rows ignored) and the estimator's lazy
+    refresh: ρ is re-read from the accumulated blocks on the first query after a reset and
+    whenever at least ``refresh`` innovations arrived since the last read. Innovations are
+    accumulated into running block sums as they arrive (the same blocks as the estimator's
+    deferred batches, so the same ρ to rounding).
+    """
+
+    def __init__(
+        self, n: int, dim: int, horizons: tuple[int, ...], prior_blocks: float, refresh: int
+    ) -> None:
+        self.n, self.dim = int(n), int(dim)
+        self.horizons = np.asarray(horizons, dtype=np.int64)
+        self.prior_blocks = float(prior_blocks)
+        self.refresh = int(refresh)
+        nh = self.horizons.size
+        self._part = np.zeros((self.n, nh, self.dim))  # sums of the open block per horizon
+        self._part_n = np.zeros((self.n, nh), dtype=np.int64)
+        self._ss = np.zeros((self.n, nh, self.dim))  # Σ_b S_b² / h
+        self._nb = np.zeros((self.n, nh))  # closed blocks
+        self._pending = np.zeros(self.n, dtype=np.int64)
+        self._rho = np.ones((self.n, self.dim))
+        self._valid = np.zeros(self.n, dtype=bool)
+
+    def reset(self, envs: np.ndarray | None = None) -> None:
+        """Forget every innovation (all copies, or copies ``envs``)."""
+        sel = slice(None) if envs is None else envs
+        for a in (self._part, self._part_n, self._ss, self._nb, self._pending):
+            a[sel] = 0
+        self._rho[sel] = 1.0
+        self._valid[sel] = False
+
+    def load(self, rho: np.ndarray) -> None:
+        """Every copy takes the scale ``rho`` (dim,) as read (a pre-fitted, frozen estimator)."""
+        self._rho[...] = rho
+        self._valid[...] = True
+
+    def add(self, envs: np.ndarray, z: np.ndarray) -> None:
+        """One innovation row ``z`` (n, dim) per listed copy ``envs`` (n,) (distinct)."""
+        self._pending[envs] += 1
+        ok = np.all(np.isfinite(z), axis=1)
+        envs, z = envs[ok], z[ok]
+        if envs.size == 0:
+            return
+        part = self._part[envs] + z[:, None, :]
+        count = self._part_n[envs] + 1
+        full = count == self.horizons[None, :]
+        if full.any():
+            e, k = np.nonzero(full)
+            S = part[e, k]
+            self._ss[envs[e], k] += S * S / self.horizons[k, None]
+            self._nb[envs[e], k] += 1.0
+            part[e, k] = 0.0
+            count[e, k] = 0
+        self._part[envs] = part
+        self._part_n[envs] = count
+
+    def scale(self, envs: np.ndarray) -> np.ndarray:
+        """ρ (n, dim) of copies ``envs`` (n,), refreshed where the estimator would be."""
+        todo = envs[~self._valid[envs] | (self._pending[envs] >= self.refresh)]
+        if todo.size:
+            n0 = self.prior_blocks
+            ratio = (n0 + self._ss[todo]) / (n0 + self._nb[todo][:, :, None])
+            self._rho[todo] = ratio.max(axis=1)
+            self._pending[todo] = 0
+            self._valid[todo] = True
+        return self._rho[envs]
+
+
 class _SingleSpaces(gym.Env):
     """A spaces-only stand-in for one sub-env (constructs the per-sub-env wrappers)."""
 
@@ -254,6 +354,8 @@ def _fast_groups(est: IntentionEstimator) -> list | None:
         and not np.any(np.asarray(getattr(est, "impedance_rel_var", 0.0)) > 0)
     ):
         return None
+    if getattr(est, "calibrate", False) and _calibration(est) is None:
+        return None
     modelset = getattr(est, "_set", None)
     groups = getattr(modelset, "groups", None) or getattr(est, "_groups", None)
     if not groups:
@@ -266,6 +368,14 @@ def _fast_groups(est: IntentionEstimator) -> list | None:
         if ev is None or ev.k_hat is not None:
             return None
     return list(groups)
+
+
+def _calibration(est: IntentionEstimator) -> tuple[tuple[int, ...], float] | None:
+    """Block lengths and prior blocks of the estimator's model-error scale, None if unknown."""
+    cal = getattr(est, "_cal", None)
+    if not isinstance(cal, LongRunVariance):
+        return None
+    return tuple(cal.horizons), float(cal.prior_blocks)
 
 
 def _row_evaluator(sp: Any) -> Any:
@@ -340,10 +450,17 @@ class BatchedHumanIntention(VectorWrapper):
         est = proto.estimator
         self.dim = est.dim
         groups = _fast_groups(est) if engine != "loop" else None
+        calibrate = groups is not None and bool(getattr(est, "calibrate", False))
+        if calibrate and estimator is not None and proto.update_mode != "frozen":
+            if not proto.reset_estimator:
+                # ρ of a pre-fitted estimator that keeps learning continues its batch-means
+                # history, which the estimator does not expose
+                groups = None
         if engine == "batched" and groups is None:
             raise ValueError(
                 "engine='batched' needs the local sparse impedance GP with θ = state and a "
-                "given, exact impedance (no identification, split excitation or k_îint); use "
+                "given, exact impedance (no identification, split excitation or k_îint) and, "
+                "with calibrate, a pre-fitted estimator only frozen or reset; use "
                 "engine='loop' or 'auto'"
             )
         self.engine = "batched" if groups is not None else "loop"
@@ -353,9 +470,17 @@ class BatchedHumanIntention(VectorWrapper):
             self._gps = [
                 (g.axes, BatchedLocalSparseGP(g.sparse, N, est.weight_lengthscale)) for g in groups
             ]
+            self._scale = None
+            if calibrate:
+                horizons, prior_blocks = _calibration(est)
+                self._scale = BatchedModelErrorScale(
+                    N, self.dim, horizons, prior_blocks, RHO_REFRESH
+                )
             if estimator is not None:
                 for (_, bgp), g in zip(self._gps, groups, strict=True):
                     bgp.load(g.sparse)
+                if self._scale is not None:
+                    self._scale.load(est.model_error_scale)
         else:
             # fresh estimators (a given, pre-fitted one is copied)
             self._single = [proto] + [
@@ -419,8 +544,11 @@ class BatchedHumanIntention(VectorWrapper):
         if not self.reset_estimator:
             return
         if self.engine == "batched":
+            sel = None if envs.size == self.num_envs else envs
             for _, bgp in self._gps:
-                bgp.reset(None if envs.size == self.num_envs else envs)
+                bgp.reset(sel)
+            if self._scale is not None:
+                self._scale.reset(sel)
         else:
             for i in envs:
                 self._single[i].estimator.reset()
@@ -494,8 +622,11 @@ class BatchedHumanIntention(VectorWrapper):
     def _update(self, envs: np.ndarray, x: np.ndarray, v: np.ndarray, u: np.ndarray) -> None:
         Z = np.concatenate([self._model_frame(x), self._model_frame(v)], axis=1)
         Y = self._model_frame(u)
+        innov = np.empty((envs.size, self.dim))
         for axes, bgp in self._gps:
-            bgp.update(envs, Z, Y[:, axes])
+            innov[:, axes] = bgp.update(envs, Z, Y[:, axes])
+        if self._scale is not None:
+            self._scale.add(envs, innov)
 
     def _estimate(self, envs: np.ndarray, x: np.ndarray, v: np.ndarray) -> np.ndarray:
         n, d = x.shape
@@ -507,6 +638,8 @@ class BatchedHumanIntention(VectorWrapper):
             f_mean, f_var, x_mean, x_var = bgp.predict(envs, Z)
             fm[:, axes], dm[:, axes] = f_mean, x_mean
             fv[:, axes], dv[:, axes] = f_var[:, None], x_var[:, None]
+        if self._scale is not None and ok.any():  # ρ is read for valid queries only
+            dv[ok] *= self._scale.scale(envs[ok])
         if self._rotation is not None:
             R = self._rotation
             fm, dm = fm @ R, dm @ R

@@ -6,8 +6,15 @@ import pytest
 
 import impenv  # noqa: F401
 from impenv.contracts import observation_layout
+from impenv.estimators.gp.calibration import LongRunVariance
 from impenv.estimators.gp.estimator import IntentionEstimator
-from impenv.wrappers.batched import BatchedHumanIntention, BatchedLocalSparseGP, _fast_groups
+from impenv.estimators.gp.stream import RHO_REFRESH
+from impenv.wrappers.batched import (
+    BatchedHumanIntention,
+    BatchedLocalSparseGP,
+    BatchedModelErrorScale,
+    _fast_groups,
+)
 from impenv.wrappers.human_intention import HumanIntention
 
 ID = "impenv/AdmittanceHandle-v0"
@@ -124,31 +131,75 @@ def test_batched_rows_equal_the_models_kernel():
 
 
 def test_batched_gp_update_equals_one_gp_per_copy():
-    """Copies updated together equal independent LocalSparseGPs updated one by one."""
+    """Copies updated together equal independent LocalSparseGPs updated one by one; with the
+    copies' innovations the model-error scale gives the calibrated estimator's x_d variance."""
     est = IntentionEstimator()
     sp = _fast_groups(est)[0].sparse
     n = 3
     bgp = BatchedLocalSparseGP(sp, n, est.weight_lengthscale)
+    scale = BatchedModelErrorScale(n, 2, est._cal.horizons, est._cal.prior_blocks, RHO_REFRESH)
     singles = [IntentionEstimator() for _ in range(n)]
+    raw = [IntentionEstimator(calibrate=False) for _ in range(n)]
     rng = np.random.default_rng(5)
-    for _ in range(30):
+    drift = np.zeros((n, 2))
+    for _ in range(40):
         envs = np.flatnonzero(rng.random(n) < 0.7)
         x = rng.uniform(-0.08, 0.08, (envs.size, 2))
         v = rng.uniform(-0.1, 0.1, (envs.size, 2))
-        u = rng.normal(0, 2, (envs.size, 2))
-        bgp.update(envs, np.concatenate([x, v], 1), u)
+        drift[envs] += rng.normal(0, 1.5, (envs.size, 2))  # correlated force error: ρ > 1
+        u = drift[envs] + rng.normal(0, 0.5, (envs.size, 2))
+        scale.add(envs, bgp.update(envs, np.concatenate([x, v], 1), u))
         for j, e in enumerate(envs):
             singles[e].update(x[j], v[j], None, u[j])
+            raw[e].update(x[j], v[j], None, u[j])
     xq = rng.uniform(-0.08, 0.08, (n, 2))
     vq = rng.uniform(-0.1, 0.1, (n, 2))
     fm, fv, dm, dv = bgp.predict(np.arange(n), np.concatenate([xq, vq], 1))
+    rho = scale.scale(np.arange(n))
+    assert np.all(rho > 1.5)  # the calibration matters here
     for e in range(n):
         m1, v1 = singles[e].predict_force(xq[e : e + 1], vq[e : e + 1])
         m2, v2 = singles[e].predict_desired(xq[e : e + 1], vq[e : e + 1])
+        _, v_raw = raw[e].predict_desired(xq[e : e + 1], vq[e : e + 1])
         np.testing.assert_allclose(fm[e], m1[0], rtol=1e-8, atol=1e-10)
         np.testing.assert_allclose(fv[e], v1[0], rtol=1e-8)
         np.testing.assert_allclose(dm[e], m2[0], rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(dv[e], v2[0], rtol=1e-8)
+        np.testing.assert_allclose(dv[e], v_raw[0], rtol=1e-8)  # the GP's own variance
+        np.testing.assert_allclose(rho[e], singles[e].model_error_scale, rtol=1e-10)
+        np.testing.assert_allclose(dv[e] * rho[e], v2[0], rtol=1e-8)
+        assert not np.allclose(dv[e], v2[0], rtol=0.1)  # the uncalibrated band is not it
+
+
+def test_model_error_scale_equals_long_run_variance_with_lazy_refresh():
+    """Running block sums = LongRunVariance's deferred batches; ρ refreshes on the first
+    read after a reset and after ``refresh`` new innovations, as the estimator's does."""
+    horizons, refresh, n = (1, 2, 4, 8, 12), 5, 3
+    scale = BatchedModelErrorScale(n, 2, horizons, 4.0, refresh)
+    refs = [LongRunVariance(2, horizons) for _ in range(n)]
+    pending, rho_ref = np.zeros(n, int), [None] * n
+    rng = np.random.default_rng(1)
+    walk = np.zeros((n, 2))
+    for step in range(120):
+        if step == 70:  # copy 1 restarts
+            scale.reset(np.array([1]))
+            refs[1].reset()
+            pending[1], rho_ref[1] = 0, None
+        envs = np.flatnonzero(rng.random(n) < 0.8)
+        walk[envs] = 0.8 * walk[envs] + rng.normal(0, 1, (envs.size, 2))  # AR(1): ρ ≈ 9
+        z = walk[envs].copy()
+        if step == 30:
+            z[0, 1] = np.nan  # a non-finite row is counted but not used
+        scale.add(envs, z)
+        for j, e in enumerate(envs):
+            refs[e].add(z[j])
+            pending[e] += 1
+        if step % 3 == 0:
+            got = scale.scale(np.arange(n))
+            for e in range(n):
+                if rho_ref[e] is None or pending[e] >= refresh:
+                    rho_ref[e], pending[e] = refs[e].ratio(), 0
+                np.testing.assert_allclose(got[e], rho_ref[e], rtol=1e-12)
+    assert np.all(got > 2.0)
 
 
 def test_bad_arguments():
