@@ -1,5 +1,7 @@
 """BatchedHumanIntention: every sub-env's features equal the single HumanIntention's."""
 
+import copy
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -31,16 +33,21 @@ def _vec(n, max_steps, autoreset_mode="NextStep", **kw):
     )
 
 
+def _fresh(wrap_kw):
+    """The wrapper arguments with an own copy of a given estimator (wrappers may train it)."""
+    return {k: copy.deepcopy(v) if k == "estimator" else v for k, v in wrap_kw.items()}
+
+
 def _compare(n, steps, max_steps, env_kw, wrap_kw, engine):
     actions = np.random.default_rng(4).uniform(-1, 1, (steps, n, 2)).astype(np.float32)
-    venv = BatchedHumanIntention(_vec(n, max_steps, **env_kw), engine=engine, **wrap_kw)
+    venv = BatchedHumanIntention(_vec(n, max_steps, **env_kw), engine=engine, **_fresh(wrap_kw))
     obs, _ = venv.reset(seed=9)
     vec = [obs]
     for a in actions:
         vec.append(venv.step(a)[0])
     vec = np.array(vec)
     for i in range(n):
-        env = HumanIntention(gym.make(ID, max_episode_steps=max_steps, **env_kw), **wrap_kw)
+        env = HumanIntention(gym.make(ID, max_episode_steps=max_steps, **env_kw), **_fresh(wrap_kw))
         o, _ = env.reset(seed=9 + i)
         single, pending = [o], False
         for a in actions[:, i]:
@@ -86,13 +93,46 @@ def test_loop_engine_for_other_models_equals_single_wrapper():
     assert venv.engine == "loop"
 
 
-def test_frozen_prefitted_estimator_is_copied_to_every_sub_env():
-    rng = np.random.default_rng(0)
+def _prefitted(seed=0):
+    """An estimator fitted to a stiffness law with low-pass force noise (its ρ well above 1)."""
+    rng = np.random.default_rng(seed)
     x = rng.uniform(-0.05, 0.05, (200, 2))
     v = rng.uniform(-0.1, 0.1, (200, 2))
-    u = -300.0 * x + rng.normal(0, 0.1, (200, 2))
-    est = IntentionEstimator().fit(x, v, None, u)
-    _compare(2, 15, 30, {}, {"update": "frozen", "estimator": est}, "batched")
+    noise = np.zeros((200, 2))
+    for i in range(1, 200):
+        noise[i] = 0.9 * noise[i - 1] + rng.normal(0, 0.3, 2)
+    return IntentionEstimator().fit(x, v, None, -300.0 * x + noise)
+
+
+def test_frozen_prefitted_estimator_is_copied_to_every_sub_env():
+    est = _prefitted()
+    rho = est.model_error_scale
+    assert np.all(rho > 2.0)
+    venv, _ = _compare(2, 15, 30, {}, {"update": "frozen", "estimator": est}, "batched")
+    np.testing.assert_allclose(venv._scale.scale(np.arange(2)), [rho, rho])
+
+
+def test_calibrated_band_is_what_the_batched_engine_matches():
+    """The sub-envs' ρ leave 1 within the episode (the x_d std differs from the uncalibrated
+    GP's), and the batched engine follows either setting."""
+    venv, cal = _compare(2, 40, 40, {}, {}, "batched")
+    rho = venv._scale.scale(np.arange(2))
+    assert np.all(np.abs(rho - 1.0) > 0.05)
+    venv, raw = _compare(2, 40, 40, {}, {"calibrate": False}, "batched")
+    assert venv.engine == "batched" and venv._scale is None
+    std = observation_layout(venv).slice("intention_std")
+    assert not np.allclose(cal[-1][:, std], raw[-1][:, std], rtol=0.02)
+
+
+def test_prefitted_estimator_learning_on_without_reset_uses_the_loop():
+    """ρ's batch-means history of a pre-fitted estimator is not public: per-sub-env wrappers."""
+    kw = {"estimator": _prefitted(), "reset_estimator": False}
+    venv, _ = _compare(2, 15, 30, {}, kw, "auto")
+    assert venv.engine == "loop"
+    with pytest.raises(ValueError, match="engine='batched'"):
+        BatchedHumanIntention(_vec(2, 10), engine="batched", **kw)
+    kw["reset_estimator"] = True  # the history is forgotten at the first reset
+    venv, _ = _compare(2, 15, 30, {}, kw, "batched")
 
 
 def test_same_step_final_obs_carry_the_final_features():
