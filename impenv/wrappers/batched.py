@@ -11,9 +11,13 @@ Two engines give the features:
   θ = state, sparse, given impedance without uncertainty, no split excitation, no k_îint term:
   the configuration whose closed-form rows the model offers) stacked and updated together,
   :class:`BatchedLocalSparseGP`: one set of array operations per sample round for all
-  sub-envs instead of N Python loops.
+  sub-envs instead of N Python loops. With ``calibrate`` (the estimator's default) the x_d
+  variance carries each sub-env's model-error scale ρ, :class:`BatchedModelErrorScale`, fed
+  the copies' innovations.
 - ``"loop"``: N single-env ``HumanIntention`` consumers, one per sub-env (every other
-  configuration: naive model, θ = position / time, exact GP, identification, …).
+  configuration: naive model, θ = position / time, exact GP, identification, …, and a
+  pre-fitted calibrated estimator that keeps learning without reset: its ρ continues a
+  batch-means history the estimator does not expose).
 
 ``engine="auto"`` (default) takes ``"batched"`` wherever it applies.
 """
