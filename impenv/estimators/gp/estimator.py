@@ -36,6 +36,8 @@ With ``split_excitation`` (default with ``"identify"``) the GP runs on the slow 
 closed-loop response to the excitation is removed from the state and its force added back
 through the impedance (:mod:`~impenv.estimators.gp.excited`), so θ, θ̇ and x_d stay on the
 intention's time scale while the fast motion keeps the full mass-damping-stiffness model.
+With ``"identify"`` a changed estimate rebuilds the model on the kept samples, re-split with
+the new impedance.
 Honest x_d bands (:mod:`~impenv.estimators.gp.calibration`): uncertain impedance widens the
 x_d posterior by a stiffness mixture (a scale mixture for ``impedance_rel_std``, the
 identifier's full covariance of vech K, i.e. every direction of the matrix, with
@@ -70,10 +72,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from impenv.estimators.gp import validation as check
+from impenv.estimators._validation import check_int, check_positive
 from impenv.estimators.gp.calibration import LongRunVariance, doubling_horizons
 from impenv.estimators.gp.excited import (
     IMPEDANCE_MODES,
+    ExcitationHistory,
     ExcitationSplit,
     ImpedanceSource,
 )
@@ -82,8 +85,8 @@ from impenv.estimators.gp.learning import (
 )
 from impenv.estimators.gp.modelset import AxisParameters
 from impenv.estimators.gp.sparse import columns_to_inputs, make_local_grid
-from impenv.estimators.gp.stream import StreamMixin
-from impenv.estimators.gp.validation import principal_axes
+from impenv.estimators.gp.stream import MAX_RESPLIT_SAMPLES, RESPLIT_MARGIN, StreamMixin
+from impenv.estimators.gp.validation import hyperprior, impedance_matrix, principal_axes
 
 __all__ = ["MODELS", "THETAS", "AxisParameters", "IntentionEstimator", "principal_axes"]
 
@@ -223,8 +226,7 @@ class IntentionEstimator(StreamMixin):
         self.impedance = impedance
         d = self.dim
         prior = tuple(
-            check.impedance_matrix(n, v, d)
-            for n, v in (("mu_m", mu_m), ("mu_d", mu_d), ("mu_k", mu_k))
+            impedance_matrix(n, v, d) for n, v in (("mu_m", mu_m), ("mu_d", mu_d), ("mu_k", mu_k))
         )
         rel = float(impedance_rel_std) if np.isscalar(impedance_rel_std) else np.nan
         if not (np.isfinite(rel) and rel >= 0):
@@ -235,19 +237,19 @@ class IntentionEstimator(StreamMixin):
         if split and model != "impedance":
             raise ValueError("split_excitation and impedance='identify' need model='impedance'")
         self.split_excitation = split
-        self.dt = check.positive("dt", dt)
-        self.gp_every = check.integer("gp_every", gp_every, 1)
+        self.dt = check_positive("dt", dt)
+        self.gp_every = check_int("gp_every", gp_every, 1)
         rm, rd = (np.broadcast_to(np.asarray(v, float), (d,)) for v in (robot_mass, robot_damping))
         if not (np.all(np.isfinite(rm) & (rm > 0)) and np.all(np.isfinite(rd) & (rd >= 0))):
             raise ValueError("robot_mass must be > 0 and robot_damping >= 0 (finite, per axis)")
-        self.rebuild_tolerance = check.positive("rebuild_tolerance", rebuild_tolerance)
-        self._check_every = max(1, round(check.positive("check_time", check_time) / self.dt))
+        self.rebuild_tolerance = check_positive("rebuild_tolerance", rebuild_tolerance)
+        self._check_every = max(1, round(check_positive("check_time", check_time) / self.dt))
         self._source = ImpedanceSource(
             impedance, prior, rel, d, self.dt, identifier_kwargs, self.rebuild_tolerance
         )
         self._split = ExcitationSplit(d, self.dt, rm, rd) if split else None
         self.calibrate = bool(calibrate) and model == "impedance"
-        blocks = check.integer("calibration_blocks", calibration_blocks, 1)
+        blocks = check_int("calibration_blocks", calibration_blocks, 1)
         self._cal = LongRunVariance(d, doubling_horizons(blocks)) if self.calibrate else None
         dvar, dls = _DEFAULT_XD[theta]
         if xd_prior is None:
@@ -255,22 +257,22 @@ class IntentionEstimator(StreamMixin):
         if not (xd_prior == "equilibrium" or (np.isscalar(xd_prior) and np.isfinite(xd_prior))):
             raise ValueError(f"xd_prior must be 'equilibrium' or a finite float, got {xd_prior!r}")
         self.xd_prior = xd_prior if xd_prior == "equilibrium" else float(xd_prior)
-        self.force_scale = check.positive("force_scale", force_scale)
+        self.force_scale = check_positive("force_scale", force_scale)
         self._xd_variance = (
-            None if xd_variance is None else check.positive("xd_variance", xd_variance)
+            None if xd_variance is None else check_positive("xd_variance", xd_variance)
         )
         self._default_xd_variance = dvar
         ls = dls if xd_length_scale is None else tuple(xd_length_scale)
         if len(ls) != len(dls):
             raise ValueError(f"xd_length_scale for theta={theta!r} has {len(dls)} entries")
-        self.xd_length_scale = tuple(check.positive("xd_length_scale", v) for v in ls)
-        self.noise_variance = check.positive("noise_variance", noise_variance)
+        self.xd_length_scale = tuple(check_positive("xd_length_scale", v) for v in ls)
+        self.noise_variance = check_positive("noise_variance", noise_variance)
         self.residual_variance = float(residual_variance)
         if not (np.isfinite(self.residual_variance) and self.residual_variance >= 0):
             raise ValueError(f"residual_variance must be >= 0, got {residual_variance!r}")
-        self.naive_variance = check.positive("naive_variance", naive_variance)
+        self.naive_variance = check_positive("naive_variance", naive_variance)
         self.naive_length_scale = tuple(
-            check.positive("naive_length_scale", v) for v in naive_length_scale
+            check_positive("naive_length_scale", v) for v in naive_length_scale
         )
         if len(self.naive_length_scale) != 2:
             raise ValueError("naive_length_scale is (position m, velocity m/s)")
@@ -280,9 +282,9 @@ class IntentionEstimator(StreamMixin):
             raise ValueError(f"workspace must be (low, high) with low < high, got {workspace!r}")
         if not vlo < vhi:
             raise ValueError(f"velocity_range must be (low, high), low < high: {velocity_range!r}")
-        nc = check.integer("n_centres", n_centres, 1)
-        npos = check.integer("n_position", n_position, 1)
-        nvel = check.integer("n_velocity", n_velocity, 1)
+        nc = check_int("n_centres", n_centres, 1)
+        npos = check_int("n_position", n_position, 1)
+        nvel = check_int("n_velocity", n_velocity, 1)
         size = nc**d * (npos**d * nvel**d) ** 2
         if self.sparse and size > MAX_SPARSE_SIZE:
             raise ValueError(
@@ -298,22 +300,26 @@ class IntentionEstimator(StreamMixin):
         self.weight_lengthscale = (
             0.5 * (hi - lo) / nc
             if weight_lengthscale is None
-            else check.positive("weight_lengthscale", weight_lengthscale)
+            else check_positive("weight_lengthscale", weight_lengthscale)
         )
         if not 0 <= threshold <= 1:
             raise ValueError(f"threshold must be in [0, 1], got {threshold!r}")
         if not 0 < forgetting <= 1:
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
         self.threshold, self.forgetting = float(threshold), float(forgetting)
-        self.max_points = check.integer("max_points", max_points, 1)
-        self.optimize_points = check.integer("optimize_points", optimize_points, 2)
-        self.n_restarts = check.integer("n_restarts", n_restarts, 0)
+        self.max_points = check_int("max_points", max_points, 1)
+        self.optimize_points = check_int("optimize_points", optimize_points, 2)
+        self.n_restarts = check_int("n_restarts", n_restarts, 0)
         self.seed = int(seed)
-        self.hyperprior_std = check.hyperprior(hyperprior_std)
+        self.hyperprior_std = hyperprior(hyperprior_std)
         self.uses_acceleration = model == "impedance" and theta != "state"
         self.uses_time = model == "impedance" and theta == "time"
         self._ncols = (3 if self.uses_acceleration else 2) * d + int(self.uses_time)
         self._to_inputs = self._time_inputs if self.uses_time else columns_to_inputs(d)
+        self._ehist = None  # the excitation kept for re-splitting after a rebuild
+        if split and impedance == "identify":
+            cap = self.max_points * self.gp_every + round(RESPLIT_MARGIN / self.dt)
+            self._ehist = ExcitationHistory(min(cap, MAX_RESPLIT_SAMPLES), d)
         self._set_impedance(*prior)
         self.reset()
 
@@ -355,13 +361,17 @@ class IntentionEstimator(StreamMixin):
         self._rho = None
         if self._split is not None:
             self._split.reset()
+        if self._ehist is not None:
+            self._ehist.reset()
         self._hist = (
             np.empty((0, self._ncols)),
             np.empty((0, self.dim)),
             np.empty((0, 3, self.dim)),
+            np.empty(0, dtype=np.int64),
         )
         self._calls = 0
         self._last: tuple[np.ndarray, ...] | None = None
+        self._last_split: tuple[int, np.ndarray] | None = None  # its sample index and x_f
         self.n_samples = self.n_skipped = self.n_fit_failed = self.n_rebuilds = 0
 
     def update(

@@ -19,7 +19,10 @@ then turns into a slow force error. :class:`ExcitationSplit` instead takes ``x_f
 closed-loop response to the known excitation alone,
 ``(M_r + M̂) ẍ_f + (D_r + D̂) ẋ_f + K̂ x_f = e`` (robot admittance M_r, D_r, the current hand
 estimate, semi-implicit Euler at the sample period): ``x_f`` has no content below the
-excitation band, so the slow motion stays in ``x_s`` untouched.
+excitation band, so the slow motion stays in ``x_s`` untouched. When the impedance in use
+changes (a new identified estimate), the response of the kept samples is recomputed with it
+from the stored excitation (:class:`ExcitationHistory`, :meth:`ExcitationSplit.restart`):
+the slow states the split gave with the old impedance still hold the old response's error.
 
 Impedance source. :class:`ImpedanceSource` supplies the (dim, dim) M, D, K the model uses and
 their relative uncertainty: given matrices with a declared relative standard deviation, or the
@@ -46,7 +49,13 @@ import numpy as np
 from impenv.estimators.gp.calibration import StiffnessMixture
 from impenv.estimators.identification import HandImpedance, HandImpedanceIdentifier, vech_indices
 
-__all__ = ["IMPEDANCE_MODES", "ExcitationSplit", "ImpedanceSource", "scale_mixture_variance"]
+__all__ = [
+    "IMPEDANCE_MODES",
+    "ExcitationHistory",
+    "ExcitationSplit",
+    "ImpedanceSource",
+    "scale_mixture_variance",
+]
 
 IMPEDANCE_MODES = ("given", "identify")
 
@@ -102,11 +111,25 @@ class ExcitationSplit:
 
     def run(self, excitation: np.ndarray) -> np.ndarray:
         """``excitation`` (n, dim) N -> (n, 3, dim): x_f (m), ẋ_f (m/s), ẍ_f (m/s²)."""
+        out, self._x, self._v = self._simulate(excitation, self._x, self._v)
+        return out
+
+    def restart(self, excitation: np.ndarray) -> np.ndarray:
+        """Re-run from rest over ``excitation`` (n, dim) N (the excitation since a time when
+        the response had decayed) with the current impedance: the responses (n, 3, dim) as
+        :meth:`run` gives them, and the state continues from the end of this run."""
+        zero = np.zeros(self.dim)
+        out, self._x, self._v = self._simulate(excitation, zero, zero.copy())
+        return out
+
+    def _simulate(
+        self, excitation: np.ndarray, x: np.ndarray, v: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = excitation.shape[0]
         out = np.zeros((n, 3, self.dim))
         if not self.stable:
-            return out
-        x, v, dt = self._x, self._v, self.dt
+            return out, x, v
+        dt = self.dt
         ge = excitation @ self._gain.T
         ad, ak = self._ad, self._ak
         for i in range(n):
@@ -114,8 +137,43 @@ class ExcitationSplit:
             out[i, 0], out[i, 1], out[i, 2] = x, v, a
             v = v + dt * a
             x = x + dt * v
-        self._x, self._v = x, v
-        return out
+        return out, x, v
+
+
+class ExcitationHistory:
+    """The last ``capacity`` excitation samples (dim,) N of the stream, in a ring buffer, by
+    absolute sample index (0 = first sample since the reset)."""
+
+    def __init__(self, capacity: int, dim: int) -> None:
+        self.capacity = int(capacity)
+        self._buf = np.zeros((self.capacity, int(dim)))
+        self.count = 0
+
+    def reset(self) -> None:
+        """Empty (the next sample is index 0)."""
+        self.count = 0
+
+    @property
+    def first(self) -> int:
+        """Index of the oldest sample held."""
+        return max(0, self.count - self.capacity)
+
+    def append(self, rows: np.ndarray) -> None:
+        """Add (n, dim) samples in order."""
+        n = rows.shape[0]
+        if n >= self.capacity:
+            rows, self.count = rows[-self.capacity :], self.count + n - self.capacity
+            n = self.capacity
+        i = self.count % self.capacity
+        head = min(n, self.capacity - i)
+        self._buf[i : i + head] = rows[:head]
+        self._buf[: n - head] = rows[head:]
+        self.count += n
+
+    def since(self, start: int) -> np.ndarray:
+        """Samples ``start`` .. the latest (``start >= first``), (count − start, dim)."""
+        idx = np.arange(start, self.count) % self.capacity
+        return self._buf[idx]
 
 
 class ImpedanceSource:

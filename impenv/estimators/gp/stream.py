@@ -12,17 +12,23 @@ from typing import Any
 
 import numpy as np
 
-from impenv.estimators.gp import validation as check
+from impenv.estimators._validation import as_batch, as_vector
 from impenv.estimators.gp.inputs import GPInputs
 from impenv.estimators.gp.kernels import SquaredExponential
 from impenv.estimators.gp.learning import fit_impedance_hyperparameters, get_impedance_params
 from impenv.estimators.gp.modelset import AxisParameters, ModelSet, impedance_models
 from impenv.estimators.gp.naive import NaiveModel
+from impenv.estimators.gp.validation import rows_within_limits
 
-__all__ = ["RHO_REFRESH", "StreamMixin"]
+__all__ = ["MAX_RESPLIT_SAMPLES", "RESPLIT_MARGIN", "RHO_REFRESH", "StreamMixin"]
 
 #: innovations after which the model-error scale ρ is re-read (it changes slowly)
 RHO_REFRESH = 16
+#: s of excitation re-run before the oldest kept row when re-splitting (the closed-loop
+#: response to earlier excitation has decayed by then)
+RESPLIT_MARGIN = 2.0
+#: most excitation samples stored for re-splitting (bounds the memory)
+MAX_RESPLIT_SAMPLES = 200_000
 
 
 class StreamMixin:
@@ -160,12 +166,18 @@ class StreamMixin:
     ) -> tuple[np.ndarray, ...]:
         """Validated (n, dim) X, V, A, U, E and (n,) T; ``ValueError`` on a bad shape."""
         d = self.dim
-        X = check.as_sample("x", x, d)[None] if one else check.as_batch("x", x, d)
+        X = (
+            as_vector("x", x, d, allow_row=True)[None]
+            if one
+            else as_batch("x", x, d, allow_single=True)
+        )
         n = X.shape[0]
 
         def rows(name: str, value: Any) -> np.ndarray:
             return (
-                check.as_sample(name, value, d)[None] if one else check.as_batch(name, value, d, n)
+                as_vector(name, value, d, allow_row=True)[None]
+                if one
+                else as_batch(name, value, d, n, allow_single=True)
             )
 
         V = rows("xdot", xdot)
@@ -180,7 +192,7 @@ class StreamMixin:
             if self.uses_time:
                 raise ValueError("theta='time' needs the sample times t (s)")
         else:
-            T = np.zeros(n) if t is None else check.as_batch("t", t, None, n)
+            T = np.zeros(n) if t is None else as_batch("t", t, None, n, allow_single=True)
         return X, V, A, U, E, T
 
     def _cartesian_rows(self, X, V, A, T) -> np.ndarray:
@@ -194,17 +206,19 @@ class StreamMixin:
     # ------------------------------------------------------------------ stream
     def _stream(self, X, V, A, U, E, T) -> int:
         """Absorb validated samples in order; returns how many were accepted."""
-        ok = check.rows_within_limits({"x": X, "xdot": V, "xddot": A, "u": U, "t": T})
+        ok = rows_within_limits({"x": X, "xdot": V, "xddot": A, "u": U, "t": T})
         if not self.split_excitation:  # the GP alone: every accepted sample
             self._absorb_rows(X[ok], V[ok], A[ok], U[ok], T[ok], None)
             self._count(ok, X, V, A, T)
             return int(ok.sum())
-        E = np.where(check.within_limits("excitation", E)[:, None], E, 0.0)
+        E = np.where(rows_within_limits({"excitation": E})[:, None], E, 0.0)
         n, start = X.shape[0], 0
         while start < n:  # chunks end where the identifier is read (same as per sample)
             end = min(n, start + self._check_every - self._calls % self._check_every)
             sl = slice(start, end)
             F = self._split.run(E[sl])
+            if self._ehist is not None:
+                self._ehist.append(E[sl])
             if self._source.identifier is not None:
                 idf = self._source.identifier
                 if end - start == 1:
@@ -214,8 +228,9 @@ class StreamMixin:
             pos = self._calls + np.arange(end - start)
             take = ok[sl] & (pos % self.gp_every == 0)
             Xs, Vs, As = X[sl] - F[:, 0], V[sl] - F[:, 1], A[sl] - F[:, 2]
-            self._absorb_rows(Xs[take], Vs[take], As[take], U[sl][take], T[sl][take], F[take])
-            self._count(ok[sl], Xs, Vs, As, T[sl])
+            rows = (Xs[take], Vs[take], As[take], U[sl][take], T[sl][take], F[take], pos[take])
+            self._absorb_rows(*rows)
+            self._count(ok[sl], Xs, Vs, As, T[sl], F, pos)
             if self._calls % self._check_every == 0 and self._source.refresh():
                 self._rebuild()
             elif self._calls % self._check_every == 0:
@@ -224,7 +239,9 @@ class StreamMixin:
             start = end
         return int(ok.sum())
 
-    def _count(self, ok, X, V, A, T) -> None:
+    def _count(self, ok, X, V, A, T, F=None, P=None) -> None:
+        """Count the samples; the latest accepted one is the state for predictions (with its
+        excitation response ``F`` and sample index ``P`` when split)."""
         self._calls += ok.shape[0]
         self.n_samples += int(ok.sum())
         self.n_skipped += int(ok.shape[0] - ok.sum())
@@ -232,41 +249,76 @@ class StreamMixin:
         if good.size:
             k = good[-1]
             self._last = (X[k].copy(), V[k].copy(), A[k].copy(), float(T[k]))
+            self._last_split = None if F is None else (int(P[k]), F[k].copy())
 
     def _slow_force(self, U: np.ndarray, F: np.ndarray) -> np.ndarray:
         """u_s = u + M ẍ_f + D ẋ_f + K x_f with the matrices in use (N)."""
         M, D, K = self._matrices
         return U + F[:, 2] @ M.T + F[:, 1] @ D.T + F[:, 0] @ K.T
 
-    def _absorb_rows(self, X, V, A, U, T, F) -> None:
+    def _absorb_rows(self, X, V, A, U, T, F, P=None) -> None:
+        """GP rows from slow states; ``F`` the excitation responses removed (None: no split),
+        ``P`` the rows' sample indices (kept with them for rebuilds when identifying)."""
         Z = self._cartesian_rows(X, V, A, T)
         if F is not None:
             if self._source.identifier is not None:  # kept for rebuilds
-                hz, hu, hf = self._hist
+                hz, hu, hf, hp = self._hist
                 m = self.max_points
                 self._hist = (
                     np.vstack([hz, Z])[-m:],
                     np.vstack([hu, U])[-m:],
                     np.concatenate([hf, F])[-m:],
+                    np.concatenate([hp, P])[-m:],
                 )
             U = self._slow_force(U, F)
         self._set.absorb(self._rows_to_model(Z), self._to_model(U))
 
     def _rebuild(self) -> None:
-        """Adopt the identifier's matrices: new models, refilled with the kept samples."""
+        """Adopt the identifier's matrices: new models, refilled with the kept samples, whose
+        slow states are re-split with the new impedance (:meth:`_resplit`)."""
         self._set_impedance(*self._source.matrices)
         self.n_rebuilds += 1
-        hz, hu, hf = self._hist
+        self._resplit()
+        hz, hu, hf, _ = self._hist
         if hz.shape[0]:
             U = self._slow_force(hu, hf)
             self._set.absorb(self._rows_to_model(hz), self._to_model(U))
 
+    def _resplit(self) -> None:
+        """Recompute the excitation response with the impedance now in use over the stored
+        excitation (from rest, :data:`RESPLIT_MARGIN` s before the oldest kept row, or from
+        the stream's start), and move the kept rows' slow states onto it; rows older than
+        the stored excitation allows keep theirs. The split continues from the new run."""
+        hz, hu, hf, hp = self._hist
+        hist = self._ehist
+        if hist is None or hist.count == 0:
+            return
+        margin = round(RESPLIT_MARGIN / self.dt)
+        lo = max(hist.first, int(hp[0]) - margin) if hp.size else hist.first
+        F = self._split.restart(hist.since(lo))
+        if self._last_split is not None and self._last_split[0] >= lo:  # the latest state too
+            pos, old = self._last_split
+            new = F[pos - lo]
+            x, v, a, t = self._last
+            self._last = (x + old[0] - new[0], v + old[1] - new[1], a + old[2] - new[2], t)
+            self._last_split = (pos, new)
+        if not hp.size:
+            return
+        redo = (hp >= lo + margin) | (lo == 0)
+        new = F[hp[redo] - lo]
+        shift = hf[redo] - new  # old response - new response, added to the slow state
+        d = self.dim
+        hz = hz.copy()
+        for j in range(3 if self.uses_acceleration else 2):
+            hz[redo, j * d : (j + 1) * d] += shift[:, j]
+        hf = hf.copy()
+        hf[redo] = new
+        self._hist = (hz, hu, hf, hp)
+
     def _learn(self, X, V, A, U, E, T) -> None:
-        ok = np.ones(X.shape[0], bool)
-        for name, arr in (("x", X), ("xdot", V), ("xddot", A), ("u", U), ("t", T)):
-            ok &= check.within_limits(name, arr)
+        ok = rows_within_limits({"x": X, "xdot": V, "xddot": A, "u": U, "t": T})
         if self._split is not None:  # learn on the slow stream
-            F = self._split.run(np.where(check.within_limits("excitation", E)[:, None], E, 0.0))
+            F = self._split.run(np.where(rows_within_limits({"excitation": E})[:, None], E, 0.0))
             self._split.reset()
             X, V, A, U = X - F[:, 0], V - F[:, 1], A - F[:, 2], self._slow_force(U, F)
         Z = self._rows_to_model(self._cartesian_rows(X, V, A, T))[ok]
@@ -301,12 +353,12 @@ class StreamMixin:
     def _query(self, x, xdot, xddot, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Validated model-frame rows, their finite/in-limits mask and Cartesian x (n, dim)."""
         d = self.dim
-        X = check.as_batch("x", x, d)
+        X = as_batch("x", x, d, allow_single=True)
         n = X.shape[0]
-        V = check.as_batch("xdot", xdot, d, n)
-        A = np.zeros_like(X) if xddot is None else check.as_batch("xddot", xddot, d, n)
+        V = as_batch("xdot", xdot, d, n, allow_single=True)
+        A = np.zeros_like(X) if xddot is None else as_batch("xddot", xddot, d, n, allow_single=True)
         if self.uses_time and t is None:
             raise ValueError("theta='time' needs the sample times t (s)")
-        T = np.zeros(n) if t is None else check.as_batch("t", t, None, n)
-        ok = check.rows_within_limits({"x": X, "xdot": V, "xddot": A, "t": T})
+        T = np.zeros(n) if t is None else as_batch("t", t, None, n, allow_single=True)
+        ok = rows_within_limits({"x": X, "xdot": V, "xddot": A, "t": T})
         return self._rows_to_model(self._cartesian_rows(X, V, A, T)), ok, X

@@ -1,7 +1,10 @@
-"""Argument checks and sample screening of :class:`~impenv.estimators.gp.IntentionEstimator`.
+"""The GP's own checks (pure numpy): impedance priors, model axes, hyperpriors, sample limits.
 
-Pure numpy. Configuration errors raise ``ValueError`` naming the parameter and the allowed
-range; stream samples are screened (:data:`SAMPLE_LIMITS`) and skipped, never raised on.
+The generic boundary checks (scalars, integers, sample shapes, screening against limits) are
+those of :mod:`impenv.estimators._validation`, shared by every estimator; this module holds
+what is specific to :class:`~impenv.estimators.gp.IntentionEstimator`. Configuration errors
+raise ``ValueError`` naming the parameter and the allowed range; stream samples are screened
+(:data:`SAMPLE_LIMITS`) and skipped, never raised on.
 """
 
 from __future__ import annotations
@@ -10,19 +13,15 @@ from typing import Any
 
 import numpy as np
 
+from impenv.estimators._validation import within_limits
 from impenv.estimators.gp.learning import DEFAULT_HYPERPRIOR_KEYS, IMPEDANCE_PARAMS
 
 __all__ = [
     "SAMPLE_LIMITS",
-    "as_batch",
-    "as_sample",
     "hyperprior",
     "impedance_matrix",
-    "integer",
-    "positive",
     "principal_axes",
     "rows_within_limits",
-    "within_limits",
 ]
 
 #: Physically absurd sample thresholds (absolute value per entry): a sample (or prediction row)
@@ -35,24 +34,6 @@ SAMPLE_LIMITS = {
     "t": 1.0e9,  # s
     "excitation": 1.0e4,  # N
 }
-
-
-def positive(name: str, value: Any) -> float:
-    """``value`` as a finite float > 0, else ``ValueError`` naming ``name``."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite value > 0, got {value!r}") from None
-    if not (np.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be a finite value > 0, got {value!r}")
-    return v
-
-
-def integer(name: str, value: Any, low: int) -> int:
-    """``value`` as an int >= ``low`` (bools rejected), else ``ValueError``."""
-    if isinstance(value, bool) or not (isinstance(value, int | np.integer) and value >= low):
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    return int(value)
 
 
 def impedance_matrix(name: str, value: Any, dim: int) -> np.ndarray:
@@ -110,52 +91,11 @@ def hyperprior(std: float | dict[str, float] | None) -> dict[str, float] | None:
     return out
 
 
-def _float_array(name: str, value: Any) -> np.ndarray:
-    try:
-        return np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from None
-
-
-def as_sample(name: str, value: Any, dim: int) -> np.ndarray:
-    """One sample of a (dim,) signal: exactly shape (dim,) (or (1, dim)), else ``ValueError``."""
-    arr = _float_array(name, value)
-    if arr.shape == (1, dim):
-        arr = arr[0]
-    if arr.shape != (dim,):
-        raise ValueError(f"{name} must have shape ({dim},), got {arr.shape}")
-    return arr
-
-
-def as_batch(name: str, value: Any, dim: int | None, n: int | None = None) -> np.ndarray:
-    """Rows of a signal: (n, dim) (a (dim,) array is one row), or (n,) when ``dim`` is None
-    (a scalar is one entry); ``ValueError`` for any other shape or a row count other than n."""
-    arr = _float_array(name, value)
-    if dim is None:
-        arr = arr.reshape(1) if arr.ndim == 0 else arr
-        if arr.ndim != 1:
-            raise ValueError(f"{name} must have shape (n,), got {arr.shape}")
-    else:
-        arr = arr[None] if arr.shape == (dim,) else arr
-        if arr.ndim != 2 or arr.shape[1] != dim:
-            raise ValueError(f"{name} must have shape (n, {dim}) or ({dim},), got {arr.shape}")
-    if n is not None and arr.shape[0] != n:
-        raise ValueError(f"{name} must have {n} rows, got {arr.shape[0]}")
-    return arr
-
-
-def within_limits(name: str, arr: np.ndarray) -> np.ndarray:
-    """Rows (n,) of ``arr`` ((n, d) or (n,)) that are finite and within ``SAMPLE_LIMITS[name]``."""
-    ok = np.isfinite(arr) & (np.abs(arr) <= SAMPLE_LIMITS[name])
-    return ok if ok.ndim == 1 else ok.all(axis=1)
-
-
 def rows_within_limits(arrays: dict[str, np.ndarray]) -> np.ndarray:
-    """Rows (n,) finite and within :data:`SAMPLE_LIMITS` in every named array ((n, d) or (n,));
-    ``|NaN| <= limit`` is False, so one comparison per array screens both."""
+    """Rows (n,) finite and within :data:`SAMPLE_LIMITS` in every named array ((n, d) or (n,),
+    keys of :data:`SAMPLE_LIMITS`); a non-finite entry fails its row."""
     ok = None
     for name, arr in arrays.items():
-        row = np.abs(arr) <= SAMPLE_LIMITS[name]
-        row = row.all(axis=1) if row.ndim > 1 else row
+        row = within_limits(arr, SAMPLE_LIMITS[name])
         ok = row if ok is None else ok & row
     return ok

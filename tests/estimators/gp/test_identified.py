@@ -192,3 +192,41 @@ def test_fit_with_optimize_is_for_given_impedance_only(excited):
         est.fit(X[:100], V[:100], A[:100], U[:100], optimize=True, excitation=E[:100])
     est.fit(X[:5000], V[:5000], A[:5000], U[:5000], excitation=E[:5000])
     assert est.n_samples == 5000
+
+
+def _until_first_rebuild(est, data):
+    """Feed ``data`` in 500-sample batches (the identifier is read every 500 samples) until
+    the first rebuild; returns the samples fed."""
+    _t, X, V, A, U, _xd, E = data
+    n = 0
+    while est.n_rebuilds == 0 and n < N:
+        sl = slice(n, n + 500)
+        est.update_batch(X[sl], V[sl], A[sl], U[sl], excitation=E[sl])
+        n += 500
+    assert est.n_rebuilds == 1
+    return n
+
+
+def test_rebuild_resplits_the_kept_rows_with_the_new_impedance(excited, monkeypatch):
+    """After the rebuild the model equals one given the new matrices from the start and fed
+    the same stream: the kept rows' slow states come from a split with the new impedance.
+    Keeping the slow states of the prior's split (the naive refill) leaves the excitation
+    response of the wrong impedance in θ and in the force."""
+    _t, X, V, A, U, _xd, E = excited
+    est = IntentionEstimator(impedance="identify", gp_every=10)
+    n = _until_first_rebuild(est, excited)
+    M, D, K = est.impedance_matrices
+    ref = IntentionEstimator(split_excitation=True, gp_every=10, mu_m=M, mu_d=D, mu_k=K)
+    ref.update_batch(X[:n], V[:n], A[:n], U[:n], excitation=E[:n])
+    monkeypatch.setattr(IntentionEstimator, "_resplit", lambda self: None)
+    naive = IntentionEstimator(impedance="identify", gp_every=10)
+    assert _until_first_rebuild(naive, excited) == n
+    # queries: slow states along the stream
+    x, v = X[: n : n // 20], V[: n : n // 20]
+    want = ref.predict_desired(x, v)[0]
+    got = est.predict_desired(x, v)[0]
+    off = naive.predict_desired(x, v)[0]
+    scale = np.sqrt(np.mean((want - x) ** 2))
+    assert np.max(np.abs(got - want)) < 1e-6 * scale
+    assert np.max(np.abs(off - want)) > 0.05 * scale
+    np.testing.assert_allclose(est.last_state[0], ref.last_state[0], rtol=0, atol=1e-12)

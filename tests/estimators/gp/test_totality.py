@@ -155,3 +155,41 @@ def test_fuzz_streams_never_raise_and_never_poison(stream, query, mode):
         assert np.all(np.isfinite(mean[good])) and np.all(np.isfinite(var[good]))
         assert np.all(var[good] >= 0)
         assert np.all(np.isnan(mean[~good]))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"dt": "fast"}, "dt"),
+        ({"noise_variance": None}, "noise_variance"),
+        ({"force_scale": True}, "force_scale"),
+        ({"gp_every": "10"}, "gp_every"),
+        ({"n_centres": [5]}, "n_centres"),
+    ],
+)
+def test_non_numbers_are_type_errors_naming_the_parameter(kwargs, name):
+    """The shared boundary checks (impenv.estimators._validation): a non-number is an
+    InvalidParameterError, which callers catch as TypeError or as ValueError."""
+    with pytest.raises(TypeError, match=name):
+        IntentionEstimator(**kwargs)
+    with pytest.raises(ValueError, match=name):
+        IntentionEstimator(**kwargs)
+
+
+def test_integral_floats_are_integers_and_fractions_are_not():
+    assert IntentionEstimator(gp_every=10.0).gp_every == 10
+    with pytest.raises(ValueError, match="gp_every"):
+        IntentionEstimator(gp_every=2.5)
+
+
+@pytest.mark.parametrize("bad", [np.array(["a", "b"]), [None, 0.0], np.array([True, False])])
+def test_non_numeric_samples_raise_before_touching_state(data, bad):
+    _t, X, V, A, U, _ = data
+    est = IntentionEstimator()
+    est.update(X[0], V[0], A[0], U[0])
+    before = _state(est)
+    with pytest.raises(TypeError, match="u"):
+        est.update(X[1], V[1], A[1], bad)
+    with pytest.raises(TypeError, match="xdot"):
+        est.predict_force(X[:2], [bad, bad])
+    assert _state(est) == before
