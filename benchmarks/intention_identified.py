@@ -1,13 +1,31 @@
 """Intention without oracle knowledge (issue 9): identified vs given ±20 % vs true impedance.
 
-Run: ``python benchmarks/intention_identified.py [--quick]``.
+Run: ``python benchmarks/intention_identified.py [--paths paper flower] [--designs periodic
+legacy] [--seconds 30] [--quick]``.
 
 For the impedance and two-link humans × low/high presets, zero-assist AdmittanceHandle
-episodes on the flower path, with the env's excitation on (``excitation`` config: 1 N rms
-multisine, 12 lines per axis in 2–15 Hz, whole episode) and off. Every 1 kHz sensor sample
-(with ``SensorBatch.excitation``) goes to an :class:`IntentionEstimator` with the excitation
-split on (the GP absorbs every 10th sample, as the wrapper does); x̂_d is evaluated every step
-at the estimator's slow state and scored after the first third of the episode:
+episodes (seed 0) on each of ``--paths`` (default both: the paper path, T = 9.6 s, on which
+``benchmarks/hand_identification.py`` identifies, and the flower, T = 12 s, this benchmark's
+earlier path), with the env's excitation on (1 N rms multisine per axis, 12 lines per axis,
+whole episode) and off. Excitation designs (``--designs``):
+
+- ``periodic`` (default): 2–8 Hz, ``excitation["period"]`` = the path's period
+  (``env.path.duration``: lines midway between its harmonics), and the identifier
+  differences over that period (``identifier_kwargs={"band": (2, 8), "period": T}``, what
+  ``HumanIntention(impedance="identify")`` passes on from such an env config);
+- ``legacy``: the earlier design, 2–15 Hz, random lines, no differencing.
+
+Every 1 kHz sensor sample (with ``SensorBatch.excitation``) goes to an
+:class:`IntentionEstimator` with the excitation split on (the GP absorbs every 10th sample, as
+the wrapper does); x̂_d is evaluated every 10 ms step at the estimator's slow state.
+
+What is scored: the window starts at the first step at which the identifier's estimate is
+valid on that human's excited episode of that design (``t_valid``, what a user of the
+identified estimate waits for; before it the estimate runs on the vague prior) and runs to the
+end of the episode; every row of that human and design (identified, given, true, and the
+unexcited episode) is scored on the same window. The identified rows also show the ratio and
+coverage before ``t_valid`` (what the user sees meanwhile). If the identifier is never valid,
+or valid less than ``MIN_WINDOW`` s before the end, the last two thirds are scored (marked).
 
 - identified: ``impedance="identify"`` (default priors 3 kg / 15 Ns/m / 300 N/m as the
   identifier's vague prior);
@@ -16,11 +34,13 @@ at the estimator's slow state and scored after the first third of the episode:
 
 Targets (yes/no): identified and given with excitation: x_d RMSE ≤ 0.35 × trivial (impedance
 human) / 0.45 × (two-link), 2σ coverage in [0.85, 0.99]; given without excitation: the same;
-no knowledge (identified) without excitation: coverage ≥ 0.85. Timing: update +
-predict_desired per 1 kHz sample with identification, strict (GP and x_d on every sample) and
-deployed (GP every 10th sample, x_d once per 10 ms step, as the rows above), against the
-given-impedance strict path in the same run, interleaved blocks, median of repeats; budget
-0.25 ms (CPU, one thread).
+no knowledge (identified) without excitation: coverage ≥ 0.85. Identified rows also give the
+relative Frobenius error of the K in use at the end and the ratio of its smallest eigenvalue
+(the compliant direction, which sets |x_d − x| ≈ |K⁻¹ u|) to the truth's. Timing: update +
+predict_desired per 1 kHz sample with identification (the first path and design), strict (GP
+and x_d on every sample) and deployed (GP every 10th sample, x_d once per 10 ms step, as the
+rows above), against the given-impedance strict path in the same run, interleaved blocks, median of
+repeats; budget 0.25 ms (CPU, one thread).
 """
 
 from __future__ import annotations
@@ -33,6 +53,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -41,8 +62,12 @@ from impenv.envs.admittance_handle import AdmittanceHandleEnv
 from impenv.estimators.gp import IntentionEstimator
 
 HUMANS = (("impedance", "low"), ("impedance", "high"), ("two_link", "low"), ("two_link", "high"))
-EXCITATION = {"kind": "multisine", "rms": 1.0, "band": (2.0, 15.0), "lines": 12}
+#: excitation band (Hz) and whether the lines avoid the path's harmonics (+ differencing)
+DESIGNS = {"periodic": ((2.0, 8.0), True), "legacy": ((2.0, 15.0), False)}
+LINES = 12
 FACTORS = (1.2, 0.8, 1.2)  # (mass, damping, stiffness): priors within ±20 % of the truth
+MODES = ("identified", "given ±20 %", "true")
+MIN_WINDOW = 5.0  # s, shortest scored window after the first valid identification
 
 
 @dataclass
@@ -52,37 +77,93 @@ class Episode:
     batches: list[SensorBatch]
     xd: list[np.ndarray]  # true x_d at the step's last sample
     truth: tuple[np.ndarray, np.ndarray, np.ndarray]  # episode-mean M, D, K (2, 2)
+    config: dict[str, Any]  # the env's config (robot admittance, excitation)
 
 
-def simulate(human: str, preset: str, seconds: float, excited: bool, seed: int = 0) -> Episode:
-    cfg = {"excitation": dict(EXCITATION)} if excited else None
-    env = AdmittanceHandleEnv(human=human, preset=preset, path="flower", config=cfg)
+@dataclass
+class Trace:
+    """Per-step x̂_d error, trivial error, 2σ hit and time; the first valid identification."""
+
+    err: np.ndarray  # (n, 2) m
+    triv: np.ndarray  # (n, 2) m
+    hit: np.ndarray  # (n, 2) bool
+    t: np.ndarray  # (n,) s
+    t_valid: float | None  # s, None: never valid (or not identified)
+
+    def score(self, lo: float, hi: float = np.inf) -> tuple[float, float]:
+        """(RMSE / trivial RMSE, 2σ coverage) over the steps with lo <= t < hi."""
+        w = (self.t >= lo) & (self.t < hi)
+        if not w.any():
+            return float("nan"), float("nan")
+        e, tr = self.err[w], self.triv[w]
+        return float(np.sqrt(np.mean(e**2) / np.mean(tr**2))), float(np.mean(self.hit[w]))
+
+
+def path_period(path: str) -> float:
+    """The path's repetition period (s)."""
+    env = AdmittanceHandleEnv(path=path)
+    period = env.path.duration
+    env.close()
+    return float(period)
+
+
+def excitation(design: str, period: float) -> dict[str, Any]:
+    band, periodic = DESIGNS[design]
+    out = {"kind": "multisine", "rms": 1.0, "band": band, "lines": LINES}
+    if periodic:
+        out["period"] = period
+    return out
+
+
+def simulate(
+    human: str, preset: str, path: str, seconds: float, exc: dict | None, seed: int = 0
+) -> Episode:
+    cfg = {"excitation": dict(exc)} if exc else None
+    env = AdmittanceHandleEnv(human=human, preset=preset, path=path, config=cfg)
     _, info = env.reset(seed=seed)
     batches, xd, mats = [SensorBatch.of(info)], [HandleTruth.of(info).x_d[-1]], []
     zero = np.zeros(2, dtype=np.float32)
-    for _ in range(round(seconds / 0.01)):
+    for _ in range(round(seconds / env.config["agent_dt"])):
         _, _, _, _, info = env.step(zero)
         batches.append(SensorBatch.of(info))
         xd.append(HandleTruth.of(info).x_d[-1])
         mats.append([info[f"human_{n}_matrix"] for n in ("mass", "damping", "stiffness")])
+    config = dict(env.config)
     env.close()
     m, d, k = (np.mean([x[i] for x in mats], axis=0) for i in range(3))
-    return Episode(batches, xd, (m, d, k))
+    return Episode(batches, xd, (m, d, k), config)
 
 
-def estimator(mode: str, truth: tuple[np.ndarray, ...]) -> IntentionEstimator:
+def identifier_kwargs(exc: dict | None) -> dict[str, Any]:
+    """What ``HumanIntention`` passes on from the env's excitation config: band, period."""
+    if not exc:
+        return {}
+    out: dict[str, Any] = {"band": tuple(exc["band"])}
+    if exc.get("period") is not None:
+        out["period"] = exc["period"]
+    return out
+
+
+def estimator(mode: str, ep: Episode, ident: dict[str, Any]) -> IntentionEstimator:
+    cfg = ep.config
+    common = {
+        "gp_every": 10,
+        "dt": cfg["physics_dt"],
+        "robot_mass": cfg["robot_mass"],
+        "robot_damping": cfg["robot_damping"],
+    }
     if mode == "identified":
-        return IntentionEstimator(impedance="identify", gp_every=10)
+        return IntentionEstimator(impedance="identify", identifier_kwargs=ident, **common)
     f = FACTORS if mode == "given ±20 %" else (1.0, 1.0, 1.0)
-    mu = {n: c * t for n, c, t in zip(("mu_m", "mu_d", "mu_k"), f, truth, strict=True)}
+    mu = {n: c * t for n, c, t in zip(("mu_m", "mu_d", "mu_k"), f, ep.truth, strict=True)}
     rel = 0.2 if mode == "given ±20 %" else 0.0
-    return IntentionEstimator(split_excitation=True, gp_every=10, impedance_rel_std=rel, **mu)
+    return IntentionEstimator(split_excitation=True, impedance_rel_std=rel, **mu, **common)
 
 
-def score(ep: Episode, est: IntentionEstimator) -> tuple[float, float]:
-    """(x̂_d RMSE / trivial RMSE, 2σ coverage) over the last two thirds of the steps."""
-    err, triv, hit = [], [], []
-    start = len(ep.batches) // 3
+def trace(ep: Episode, est: IntentionEstimator) -> Trace:
+    """Feed the episode; x̂_d error and 2σ hit at the slow state after every step."""
+    err, triv, hit, ts = [], [], [], []
+    t_valid = None
     for i, s in enumerate(ep.batches):
         est.update_batch(
             s.position,
@@ -92,7 +173,10 @@ def score(ep: Episode, est: IntentionEstimator) -> tuple[float, float]:
             t=s.t,
             excitation=s.excitation_or_zeros(),
         )
-        if i < start or est.last_state is None:
+        h = est.impedance_estimate
+        if t_valid is None and h is not None and h.valid:
+            t_valid = float(s.t[-1])
+        if est.last_state is None:
             continue
         x, v, _, _ = est.last_state
         m, var = est.predict_desired(x, v)
@@ -100,8 +184,8 @@ def score(ep: Episode, est: IntentionEstimator) -> tuple[float, float]:
         err.append(e)
         triv.append(s.position[-1] - ep.xd[i])
         hit.append(np.abs(e) <= 2.0 * np.sqrt(var[0]))
-    err, triv = np.array(err), np.array(triv)
-    return float(np.sqrt(np.mean(err**2) / np.mean(triv**2))), float(np.mean(hit))
+        ts.append(float(s.t[-1]))
+    return Trace(np.array(err), np.array(triv), np.array(hit), np.array(ts), t_valid)
 
 
 def target(mode: str, excited: bool, human: str, ratio: float, cover: float) -> str:
@@ -134,7 +218,7 @@ def _per_sample(est, X, V, A, U, E, lo: int, n: int, every: int) -> float:
     return (time.process_time() - c0) / n
 
 
-def timing(ep: Episode, repeats: int) -> list[list[str]]:
+def timing(ep: Episode, ident: dict[str, Any], repeats: int) -> list[list[str]]:
     """CPU time per 1 kHz sample of update + predict_desired with identification, interleaved
     blocks of 500 samples against the given-impedance reference, median over repeats:
 
@@ -150,9 +234,12 @@ def timing(ep: Episode, repeats: int) -> list[list[str]]:
     E = np.concatenate([b.excitation_or_zeros() for b in s])
     mu = dict(zip(("mu_m", "mu_d", "mu_k"), ep.truth, strict=True))
     cases = {
-        "strict": (IntentionEstimator(impedance="identify"), 1),
+        "strict": (IntentionEstimator(impedance="identify", identifier_kwargs=ident), 1),
         "reference": (IntentionEstimator(**mu), 1),
-        "deployed": (IntentionEstimator(impedance="identify", gp_every=10), 10),
+        "deployed": (
+            IntentionEstimator(impedance="identify", identifier_kwargs=ident, gp_every=10),
+            10,
+        ),
     }
     per = {k: [] for k in cases}
     n0 = 500
@@ -176,52 +263,111 @@ def timing(ep: Episode, repeats: int) -> list[list[str]]:
     ]
 
 
+def _k_errors(est: IntentionEstimator, k_true: np.ndarray) -> str:
+    k_hat = est.impedance_matrices[2]
+    rel = np.linalg.norm(k_hat - k_true) / np.linalg.norm(k_true)
+    soft = np.linalg.eigvalsh(k_hat)[0] / np.linalg.eigvalsh(k_true)[0]
+    return f"K err {rel:.2f}, soft {soft:.2f}"
+
+
+def human_rows(
+    human: str, preset: str, path: str, seconds: float, designs: list[str]
+) -> tuple[list[list[str]], tuple[Episode, dict[str, Any]]]:
+    """Rows of one human × preset: per design the excited episode, then the unexcited one,
+    all scored on that design's window (from its first valid identification)."""
+    period = path_period(path)
+    rows: list[list[str]] = []
+    keep = None
+    quiet = simulate(human, preset, path, seconds, None)
+    quiet_given = {m: trace(quiet, estimator(m, quiet, {})) for m in MODES[1:]}
+    for design in designs:
+        exc = excitation(design, period)
+        ident = identifier_kwargs(exc)
+        ep = simulate(human, preset, path, seconds, exc)
+        keep = keep or (ep, ident)
+        runs = {}
+        for excited, episode in ((True, ep), (False, quiet)):
+            for mode in MODES:
+                if not excited and mode != "identified":
+                    runs[excited, mode] = (None, quiet_given[mode])
+                    continue
+                est = estimator(mode, episode, ident)
+                runs[excited, mode] = (est, trace(episode, est))
+        t_valid = runs[True, "identified"][1].t_valid
+        lo, note = t_valid, ""
+        if t_valid is None or seconds - t_valid < MIN_WINDOW:
+            lo = seconds / 3
+            note = " (never valid)" if t_valid is None else f" (valid only at {t_valid:.1f} s)"
+        window = f"{lo:.1f}-{seconds:g} s{note}"
+        for (excited, mode), (est, tr) in runs.items():
+            ratio, cover = tr.score(lo)
+            extra = ""
+            if mode == "identified" and excited:
+                b_ratio, b_cover = tr.score(0.0, lo)
+                extra = f"{_k_errors(est, ep.truth[2])}; before {b_ratio:.2f}/{b_cover:.2f}"
+            elif mode == "identified":
+                extra = "valid" if tr.t_valid is not None else "never valid"
+            rows.append(
+                [
+                    f"{human}/{preset}",
+                    design,
+                    "on" if excited else "off",
+                    mode,
+                    window,
+                    f"{ratio:.3f}",
+                    f"{cover:.3f}",
+                    target(mode, excited, human, ratio, cover),
+                    extra,
+                ]
+            )
+        print(f"[{human}/{preset} {design} done]", flush=True)
+    assert keep is not None
+    return rows, keep
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="20 s episodes instead of 30 s")
-    args = parser.parse_args()
-    seconds = 20.0 if args.quick else 30.0
-    t_all = time.perf_counter()
-    rows = []
-    keep = None
-    for human, preset in HUMANS:
-        for excited in (True, False):
-            ep = simulate(human, preset, seconds, excited)
-            if keep is None and excited:
-                keep = ep
-            for mode in ("identified", "given ±20 %", "true"):
-                est = estimator(mode, ep.truth)
-                ratio, cover = score(ep, est)
-                extra = ""
-                if mode == "identified":
-                    h = est.impedance_estimate
-                    k_true = ep.truth[2]
-                    k_err = np.linalg.norm(est.impedance_matrices[2] - k_true) / np.linalg.norm(
-                        k_true
-                    )
-                    extra = f"{'valid' if h.valid else 'invalid'}, K err {k_err:.2f}"
-                rows.append(
-                    [
-                        f"{human}/{preset}",
-                        "on" if excited else "off",
-                        mode,
-                        f"{ratio:.3f}",
-                        f"{cover:.3f}",
-                        target(mode, excited, human, ratio, cover),
-                        extra,
-                    ]
-                )
-            print(f"[{human}/{preset} excitation {'on' if excited else 'off'} done]", flush=True)
-    table(
-        f"Intention (flower path, {seconds:g} s, scored on the last two thirds; x_d RMSE / "
-        "trivial x_hat_d = x, 2 sigma coverage)",
-        ["human", "excitation", "impedance", "RMSE/trivial", "2sigma cov", "target", "identified"],
-        rows,
+    parser.add_argument(
+        "--paths", nargs="+", choices=("paper", "flower"), default=["paper", "flower"]
     )
+    parser.add_argument(
+        "--designs", nargs="+", choices=tuple(DESIGNS), default=["periodic", "legacy"]
+    )
+    parser.add_argument("--seconds", type=float, default=30.0, help="episode length (s)")
+    parser.add_argument("--quick", action="store_true", help="20 s episodes, 3 timing repeats")
+    args = parser.parse_args()
+    seconds = 20.0 if args.quick else args.seconds
+    t_all = time.perf_counter()
+    keep = None
+    header = [
+        "human",
+        "design",
+        "excitation",
+        "impedance",
+        "scored",
+        "RMSE/trivial",
+        "2sigma cov",
+        "target",
+        "identified",
+    ]
+    for path in args.paths:
+        rows: list[list[str]] = []
+        for human, preset in HUMANS:
+            r, k = human_rows(human, preset, path, seconds, args.designs)
+            rows += r
+            keep = keep or k
+        table(
+            f"Intention ({path} path, period {path_period(path):.2f} s, {seconds:g} s episodes, "
+            "seed 0; scored from the first valid identification of that design to the end; "
+            "x_d RMSE / trivial x_hat_d = x, 2 sigma coverage)",
+            header,
+            rows,
+        )
+    assert keep is not None
     table(
         "Timing (CPU, one BLAS thread; ms per 1 kHz sample, ratio to the reference in this run)",
         ["measurement", "ms", "ratio", "budget ms", "met"],
-        timing(keep, 3 if args.quick else 5),
+        timing(*keep, 3 if args.quick else 5),
     )
     print(f"\ntotal runtime {time.perf_counter() - t_all:.1f} s")
 

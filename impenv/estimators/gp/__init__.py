@@ -16,7 +16,8 @@ Physical Interaction" (sections III–V), with the errata of ``shared/papers/NOT
   (given or identified) with the impedance-scale mixture of the x_d variance.
 - :mod:`~impenv.estimators.gp.modelset`: the per-axis models and their GPs.
 - :mod:`~impenv.estimators.gp.stream`: the estimator's sample pipeline (screening, split, rows).
-- :mod:`~impenv.estimators.gp.validation`: argument checks and sample limits.
+- :mod:`~impenv.estimators.gp.validation`: the GP's own checks (impedance priors, model axes,
+  hyperpriors, sample limits); the generic ones are :mod:`impenv.estimators._validation`.
 - :mod:`~impenv.estimators.gp.estimator`: the :class:`IntentionEstimator` facade.
 """
 
