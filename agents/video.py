@@ -18,6 +18,7 @@ import numpy as np
 
 from agents.metrics import Episode
 from impenv.contracts import HandleTruth, ProbeTruth, SensorBatch
+from impenv.envs.rendering import HANDLE_COLORS, PROBE_COLORS
 
 __all__ = [
     "annotate_frames",
@@ -31,15 +32,13 @@ __all__ = [
 PANEL_WIDTH = 260  # px, the legend panel right of the scene
 ARROW_TARGET = 0.04  # m, drawn length of a large (99th percentile) force arrow
 _NICE = (1.0, 2.0, 2.5, 5.0)
+#: overlay colours: the env renderer's own (so the legend matches the scene), plus the estimate
 COLORS = {
-    "handle": (40, 90, 220),
-    "x_d": (220, 40, 40),
+    **{k: HANDLE_COLORS[k] for k in ("handle", "x_d", "u_int", "u_assist")},
     "estimate": (250, 150, 0),
-    "u_int": (200, 30, 160),
-    "u_assist": (30, 160, 60),
-    "probe": (30, 30, 30),
-    "target": (220, 40, 40),
-    "force": (20, 120, 20),
+    "probe": PROBE_COLORS["probe_outline"],
+    "target": PROBE_COLORS["target"],
+    "force": PROBE_COLORS["force"],
 }
 
 
