@@ -75,7 +75,7 @@ def test_stored_episode_equals_the_live_run(handle_run):
     assert all(b == SensorBatch.of(i) for b, i in zip(batches, first.infos, strict=True))
     truths = D.truths(ep)
     assert all(isinstance(t, HandleTruth) for t in truths)
-    assert all(t == i["truth"] for t, i in zip(truths, first.infos, strict=True))
+    assert all(t == HandleTruth.of(i) for t, i in zip(truths, first.infos, strict=True))
 
 
 def _intention_features(batches, stride):

@@ -15,6 +15,7 @@ from agents import plotting, video
 from agents.evaluate import describe_variant, evaluate, run_episode
 from agents.metrics import handle_samples
 from agents.policies import build_policy
+from impenv.contracts import HandleTruth, SensorBatch
 
 HANDLE = "impenv/AdmittanceHandle-v0"
 UNIT = re.compile(r"\(([^()]+)\)\s*$")
@@ -115,7 +116,7 @@ def test_trajectory_shows_the_deviation_in_mm(intention_episode):
 def test_long_passive_episode_is_split_per_repetition():
     ep, config = _episode(HANDLE, "passive", 1100, {"path": "circle"})
     period = ep.infos[0]["path_duration"]
-    n_rep = int(np.ceil(ep.infos[-1]["sensor"].t[-1] / period - 0.05))
+    n_rep = int(np.ceil(SensorBatch.of(ep.infos[-1]).t[-1] / period - 0.05))
     assert n_rep >= 2, "the test needs an episode over more than one repetition"
     figs = plotting.episode_figures(ep, config)
     assert set(figs) == {"trajectory.png", "forces.png"}  # no estimator, no estimates figure
@@ -186,7 +187,7 @@ def test_video_frames_show_panel_and_x_d_above_the_handle(tmp_path):
     view = ep.meta["view"]
     x0, x1, y0, y1 = view["bounds"]
     scale = min(view["size"][0] / (x1 - x0), view["size"][1] / (y1 - y0))
-    xd = ep.infos[8]["truth"].x_d[-1]
+    xd = HandleTruth.of(ep.infos[8]).x_d[-1]
     px, py = round((xd[0] - x0) * scale + 6), round((y1 - xd[1]) * scale)
     assert tuple(frames[2][py, px]) == video.COLORS["x_d"]
     paths = video.write_videos(ep, tmp_path, fps=25.0, config=config)
