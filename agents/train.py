@@ -311,14 +311,9 @@ def check_spaces(env: gym.Env, env_id: str) -> None:
 
 
 def _batched_factory() -> Callable[..., Any]:
-    """``agents.vector.make_training_vec_env`` (engineer-owned module), or ``ValueError``."""
-    try:
-        from agents.vector import make_training_vec_env
-    except ImportError as exc:
-        raise ValueError(
-            f"--vector batched needs agents.vector.make_training_vec_env ({exc}); use --vector "
-            "subproc"
-        ) from None
+    """``agents.vector.make_training_vec_env``, imported only when batched training is asked for."""
+    from agents.vector import make_training_vec_env
+
     return make_training_vec_env
 
 

@@ -1,7 +1,5 @@
 """impenv-train: saved policies act exactly as the live model did; every bad input exits 2 first."""
 
-import importlib
-import importlib.util
 import inspect
 import json
 
@@ -259,22 +257,6 @@ def test_sb3_legacy_zip_needs_trust_and_its_statistics(tmp_path):
         build_policy(f"sb3:{tmp_path / 'nothing'}", gym.make(ENV_ID))
 
 
-def _has_vector() -> bool:
-    if importlib.util.find_spec("agents.vector") is None:
-        return False
-    return hasattr(importlib.import_module("agents.vector"), "make_training_vec_env")
-
-
-HAS_VECTOR = _has_vector()
-
-
-@pytest.mark.skipif(HAS_VECTOR, reason="agents.vector.make_training_vec_env is available")
-def test_batched_vector_without_its_module_exits_2(tmp_path, capsys):
-    assert train.main(["--vector", "batched", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
-    assert "agents.vector.make_training_vec_env" in capsys.readouterr().err
-
-
-@pytest.mark.skipif(not HAS_VECTOR, reason="agents.vector.make_training_vec_env not available")
 def test_batched_vector_checks_its_env_before_any_work(tmp_path, capsys):
     args = ["--vector", "batched", "--env", "impenv/SlidingProbe-v0", "--out", str(tmp_path / "x")]
     assert train.main([*args, "--no-progress"]) == 2
@@ -284,7 +266,6 @@ def test_batched_vector_checks_its_env_before_any_work(tmp_path, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not HAS_VECTOR, reason="agents.vector.make_training_vec_env not available")
 def test_batched_vector_trains_and_saves(tmp_path):
     out = tmp_path / "batched"
     train.train(
