@@ -322,7 +322,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--policy",
         default="passive",
         metavar="SPEC",
-        help="passive | intention | oracle (AdmittanceHandle) | surface_force (SurfaceForce) | "
+        help="passive | intention | probing | oracle (AdmittanceHandle) | surface_force "
+        "(SurfaceForce) | "
         "sb3:PATH (an impenv-train output directory or its model zip) | zoo:PATH (an rl-zoo3 "
         "model)",
     )
