@@ -47,8 +47,11 @@ class SingleMeter:
 
     ``sample``: a random action is drawn from the action space every step (the convention of
     ``gymnasium.utils.performance.benchmark_step``, which the Pendulum-v1 reference of this
-    benchmark has always used); otherwise 256 pre-drawn actions are cycled (pure step cost).
+    benchmark has always used); otherwise ``n_actions`` pre-drawn actions are cycled (pure step
+    cost).
     """
+
+    n_actions = 256
 
     def __init__(self, make: Callable[[], gym.Env], sample: bool = True) -> None:
         self.env = make()
@@ -56,17 +59,20 @@ class SingleMeter:
         self.env.action_space.seed(0)
         self.sample = sample
 
+    def _step(self, action) -> int:
+        """One step; the number of env steps it counts."""
+        _, _, te, tr, _ = self.env.step(action)
+        if te or tr:
+            self.env.reset()
+        return 1
+
     def run(self, seconds: float) -> float:
-        env = self.env
-        space = env.action_space
-        actions = [space.sample() for _ in range(256)]
+        space = self.env.action_space
+        actions = [space.sample() for _ in range(self.n_actions)]
         steps, t0 = 0, time.perf_counter()
         while True:
             for a in actions:
-                _, _, te, tr, _ = env.step(space.sample() if self.sample else a)
-                if te or tr:
-                    env.reset()
-            steps += len(actions)
+                steps += self._step(space.sample() if self.sample else a)
             dt = time.perf_counter() - t0
             if dt >= seconds:
                 return steps / dt
@@ -75,31 +81,15 @@ class SingleMeter:
         self.env.close()
 
 
-class VectorMeter:
+class VectorMeter(SingleMeter):
     """Sub-env steps/s of a vector env (autoreset); ``sample`` as :class:`SingleMeter` (one
     draw of the batched action space per vector step)."""
 
-    def __init__(self, make: Callable[[], gym.vector.VectorEnv], sample: bool = True) -> None:
-        self.env = make()
-        self.env.reset(seed=0)
-        self.env.action_space.seed(0)
-        self.sample = sample
+    n_actions = 16
 
-    def run(self, seconds: float) -> float:
-        env = self.env
-        space = env.action_space
-        actions = [space.sample() for _ in range(16)]
-        steps, t0 = 0, time.perf_counter()
-        while True:
-            for a in actions:
-                env.step(space.sample() if self.sample else a)
-            steps += len(actions) * env.num_envs
-            dt = time.perf_counter() - t0
-            if dt >= seconds:
-                return steps / dt
-
-    def close(self) -> None:
-        self.env.close()
+    def _step(self, action) -> int:
+        self.env.step(action)
+        return self.env.num_envs
 
 
 def _batched(**kwargs):
