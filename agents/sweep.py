@@ -1,10 +1,13 @@
 """Sweeps on Ray Tune with rliable statistics: the ``impenv-sweep`` command.
 
 ``impenv-sweep CONFIG.yaml [--address ADDR] [--out DIR] [--max-concurrent N] [--policies NAME...]
-[--envs NAME...] [--timesteps N] [--dry-run]`` runs the grid (policy × env variant × seed) of a
-YAML sweep file as Ray Tune trials (one CPU each; ``train.n_envs`` CPUs for a policy trained on
-subprocess envs), then aggregates the evaluation metrics over seeds. ``--policies``, ``--envs``
-and ``--timesteps`` run a reduced version of the file (a subset of its grid, a smaller budget).
+[--envs NAME...] [--timesteps N] [--time-budget SECONDS] [--dry-run]`` runs the grid (policy ×
+env variant × seed) of a YAML sweep file as Ray Tune trials (one CPU each; ``train.n_envs`` CPUs
+for a policy trained on subprocess envs), then aggregates the evaluation metrics over seeds.
+``--policies``, ``--envs`` and ``--timesteps`` run a reduced version of the file (a subset of
+its grid, a smaller budget);
+``--time-budget`` replaces ``train.time_budget``, the wall-clock seconds after which each trial's
+training stops (``agents.train``'s ``--time-budget``).
 The policies are the scripted controllers (zero-training trials) and every (algorithm ×
 training-wrapper) pair. Without ``--address`` a local Ray is started in-process (``num_cpus`` =
 ``--max-concurrent`` or the machine's cores) and shut down at the end; with it the sweep runs on
@@ -49,6 +52,7 @@ The YAML file (unknown keys and bad values exit 2 before Ray starts)::
       checkpoint_freq: 50000
       max_episode_steps: null
       vector: subproc                    # or batched (agents.vector; one CPU per trial)
+      time_budget: null                  # s of training wall time per trial (null: none)
     evaluation: {episodes: 3, seed: 100000, max_steps: null}
     statistics: {metrics: [human_effort, deviation], reps: 5000, confidence: 0.95, seed: 0}
 """
@@ -71,7 +75,7 @@ from typing import Any
 import gymnasium as gym
 
 from agents import metrics as M
-from agents.policies import ALGOS, SCRIPTED, WRAPPERS
+from agents.policies import ALGOS, CONFIG_NAME, SCRIPTED, WRAPPERS
 
 #: Environment variables set (unless already set) before Ray is imported: no usage reporting,
 #: no ``uv run`` runtime-env hook (the machine may have no network).
@@ -132,6 +136,7 @@ class TrainSpec:
     checkpoint_freq: int = 50_000
     max_episode_steps: int | None = None
     vector: str = "subproc"  # agents.train vector mode: "subproc" or "batched"
+    time_budget: float | None = None  # s of training wall time per trial (None: no budget)
 
 
 @dataclass(frozen=True)
@@ -224,6 +229,15 @@ def _int(value: Any, path: str, minimum: int, optional: bool = False) -> int | N
         what = f"an integer >= {minimum}" + (" or null" if optional else "")
         raise SweepError(f"{path} must be {what}, got {value!r}")
     return value
+
+
+def _budget(value: Any, path: str) -> float | None:
+    if value is None:
+        return None
+    ok = isinstance(value, int | float) and not isinstance(value, bool)
+    if not (ok and math.isfinite(value) and value > 0):
+        raise SweepError(f"{path} must be a finite number of seconds > 0 or null, got {value!r}")
+    return float(value)
 
 
 def _name(value: Any, path: str) -> str:
@@ -326,6 +340,7 @@ def _train(value: Any) -> tuple[list[PolicySpec], TrainSpec]:
     if vector not in ("subproc", "batched"):
         raise SweepError(f"train.vector must be 'subproc' or 'batched', got {vector!r}")
     spec = TrainSpec(
+        time_budget=_budget(d.get("time_budget"), "train.time_budget"),
         timesteps=_int(d.get("timesteps", TrainSpec.timesteps), "train.timesteps", 1),
         n_envs=_int(d.get("n_envs", TrainSpec.n_envs), "train.n_envs", 1),
         hyperparams={a: dict(kw) for a, kw in hyper.items()},
@@ -441,9 +456,11 @@ def restrict(
     policies: Sequence[str] | None = None,
     envs: Sequence[str] | None = None,
     timesteps: int | None = None,
+    time_budget: float | None = None,
 ) -> SweepConfig:
     """``cfg`` reduced to the named policies (folder names, e.g. ``ppo-none``) and env
-    variants, with ``train.timesteps`` replaced; ``None`` keeps an axis whole."""
+    variants, with ``train.timesteps`` / ``train.time_budget`` replaced; ``None`` keeps an axis
+    whole (or the file's value)."""
     kept = cfg.policies
     if policies is not None:
         known = [p.key for p in cfg.policies]
@@ -462,6 +479,8 @@ def restrict(
         if timesteps < 1:
             raise SweepError(f"--timesteps must be >= 1, got {timesteps}")
         train = replace(train, timesteps=timesteps)
+    if time_budget is not None:
+        train = replace(train, time_budget=_budget(time_budget, "--time-budget"))
     return replace(cfg, policies=kept, env_variants=variants, train=train)
 
 
@@ -563,9 +582,13 @@ def execute_trial(payload: Mapping[str, Any]) -> dict[str, Any]:
             max_episode_steps=tr.max_episode_steps,
             progress_bar=False,
             vector=tr.vector,
+            time_budget=tr.time_budget,
         )
+        run_cfg = json.loads((out / CONFIG_NAME).read_text())
+        training = {k: run_cfg[k] for k in ("trained_timesteps", "stopped_by")}
         policy_spec, policy_kwargs, wrapper_kwargs = f"sb3:{model_dir}", None, None
     else:
+        training = {}
         policy_spec = policy.policy
         policy_kwargs, wrapper_kwargs = policy.policy_kwargs, policy.wrapper_kwargs
     trained = time.perf_counter()
@@ -598,6 +621,7 @@ def execute_trial(payload: Mapping[str, Any]) -> dict[str, Any]:
         "episodes": len(evaluation.records),
         "train_time_s": round(trained - start, 3),
         "eval_time_s": round(done - trained, 3),
+        **training,
         **{k: float(v["mean"]) for k, v in evaluation.summary.items()},
     }
 
@@ -957,6 +981,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--timesteps", type=int, default=None, help="override train.timesteps (reduced budgets)"
     )
     p.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="override train.time_budget: each trial's training stops after this much "
+        "wall-clock time",
+    )
+    p.add_argument(
         "--dry-run", action="store_true", help="validate and list the trials; start nothing"
     )
     return p
@@ -997,7 +1029,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.max_concurrent is not None and args.max_concurrent < 1:
             raise SweepError(f"--max-concurrent must be >= 1, got {args.max_concurrent}")
-        cfg = restrict(load_config(args.config), args.policies, args.envs, args.timesteps)
+        cfg = restrict(
+            load_config(args.config), args.policies, args.envs, args.timesteps, args.time_budget
+        )
         out = args.out if args.out is not None else Path("runs/sweep") / cfg.name
         check_buildable(cfg, out)
         trials = cfg.trials()

@@ -2,9 +2,13 @@
 
 ``impenv-train --env ID [--wrappers intention|perception ...] [--wrapper-kwargs JSON]
 [--env-kwargs JSON] --algo ppo|sac --timesteps N --seed S --n-envs K [--vector subproc|batched]
---out DIR`` trains on ``K`` environments (``SubprocVecEnv`` when K > 1, or the batched vector
-env of :mod:`agents.vector`), with observation/reward normalisation (``VecNormalize``, disable
-with ``--no-normalize``), a progress bar, TensorBoard logs, periodic evaluation and checkpoints.
+[--time-budget SECONDS] --out DIR`` trains on ``K`` environments (``SubprocVecEnv`` when
+K > 1, or the batched vector env of :mod:`agents.vector`), with observation/reward
+normalisation (``VecNormalize``, disable with ``--no-normalize``), a progress bar,
+TensorBoard logs, periodic evaluation and checkpoints.
+``--time-budget`` stops training after that much wall-clock time (or at ``--timesteps``,
+whichever comes first); the final policy is saved as usual and ``config.json`` records the steps
+reached (``trained_timesteps``), the wall time and why training stopped (``stopped_by``).
 
 Every saved policy (final, best, checkpoints) is a policy directory in the safe format of
 :mod:`agents.model_io` (JSON + safetensors, no pickle) holding its *own* normalisation
@@ -269,6 +273,18 @@ def check_hyperparams(algo: str, overrides: Mapping[str, Any] | None) -> dict[st
 
 
 # ------------------------------------------------------------------------------ input checks
+def check_time_budget(seconds: Any) -> float | None:
+    """``seconds`` of training wall time: a finite number > 0, or None (no budget)."""
+    if seconds is None:
+        return None
+    ok = isinstance(seconds, int | float) and not isinstance(seconds, bool)
+    if not (ok and math.isfinite(seconds) and seconds > 0):
+        raise ValueError(
+            f"time_budget must be a finite number of seconds > 0 (or unset), got {seconds!r}"
+        )
+    return float(seconds)
+
+
 def check_out_dir(out: Path) -> Path:
     """``out`` must be a directory or creatable as one, and writable; ``ValueError`` else."""
     out = Path(out)
@@ -353,6 +369,7 @@ class TrainSpec:
     progress_bar: bool
     vector: str
     observation_layout: list
+    time_budget: float | None = None
 
 
 def validate(
@@ -372,6 +389,7 @@ def validate(
     max_episode_steps: int | None = None,
     progress_bar: bool = True,
     vector: str = "subproc",
+    time_budget: float | None = None,
 ) -> TrainSpec:
     """Check every input of :func:`train` (cheap: one env is built and closed, one model is
     constructed on it); ``ValueError``/``TypeError`` naming the argument and the fix."""
@@ -397,6 +415,7 @@ def validate(
         raise ValueError(f"max_episode_steps must be >= 1 or None, got {max_episode_steps!r}")
     if vector not in VECTOR_MODES:
         raise ValueError(f"vector must be one of {VECTOR_MODES}, got {vector!r}")
+    time_budget = check_time_budget(time_budget)
     out = check_out_dir(out)
     check_env_id(env_id)
     if not isinstance(env_kwargs or {}, dict):
@@ -421,7 +440,7 @@ def validate(
     return TrainSpec(
         env_id, algo, timesteps, out, seed, n_envs, env_kwargs, wrappers, params,
         bool(normalize), eval_freq, eval_episodes, checkpoint_freq, max_episode_steps,
-        bool(progress_bar), vector, layout,
+        bool(progress_bar), vector, layout, time_budget,
     )  # fmt: skip
 
 
@@ -466,6 +485,27 @@ class SavePolicyCallback(BaseCallback):
         return True
 
 
+class TimeBudgetCallback(BaseCallback):
+    """Stop ``learn`` once ``seconds`` of wall-clock time have passed since training started.
+
+    Checked after every vector step; ``stopped`` tells whether the budget ended the run.
+    """
+
+    def __init__(self, seconds: float, clock: Callable[[], float] = time.perf_counter) -> None:
+        super().__init__(verbose=0)
+        self.seconds, self.clock = check_time_budget(seconds), clock
+        self.start = 0.0
+        self.stopped = False
+
+    def _on_training_start(self) -> None:
+        self.start = self.clock()
+
+    def _on_step(self) -> bool:
+        if self.clock() - self.start >= self.seconds:
+            self.stopped = True
+        return not self.stopped
+
+
 # ------------------------------------------------------------------------------- training
 def train(
     env_id: str,
@@ -485,16 +525,18 @@ def train(
     progress_bar: bool = True,
     vector: str = "subproc",
     callback: Any = None,
+    time_budget: float | None = None,
 ) -> Path:
     """Validate, train and save; returns the final policy directory ``out/model``.
 
     ``vector="batched"`` trains on ``agents.vector.make_training_vec_env``; ``callback`` (an SB3
-    callback or list) runs after the built-in evaluation and checkpoint callbacks.
+    callback or list) runs after the built-in evaluation and checkpoint callbacks;
+    ``time_budget`` (s) stops training after that much wall-clock time.
     """
     spec = validate(
         env_id, algo, timesteps, Path(out), seed, n_envs, env_kwargs, wrappers, hyperparams,
         normalize, eval_freq, eval_episodes, checkpoint_freq, max_episode_steps, progress_bar,
-        vector,
+        vector, time_budget,
     )  # fmt: skip
     return run(spec, callback)
 
@@ -562,6 +604,9 @@ def run(spec: TrainSpec, callback: Any = None) -> Path:
             out / CHECKPOINT_DIR, spec.algo, meta, every=max(1, spec.checkpoint_freq // per_env)
         ),
     ]
+    budget = None if spec.time_budget is None else TimeBudgetCallback(spec.time_budget)
+    if budget is not None:
+        callbacks.append(budget)
     if callback is not None:
         callbacks += list(callback) if isinstance(callback, list | tuple) else [callback]
     model = _construct(spec.algo, venv, params, spec.seed, tensorboard_log=str(out / "tb"))
@@ -573,6 +618,9 @@ def run(spec: TrainSpec, callback: Any = None) -> Path:
         )
         completed = True
     finally:
+        stopped_by = "error"
+        if completed:
+            stopped_by = "time_budget" if budget is not None and budget.stopped else "timesteps"
         wall = time.perf_counter() - start
         model_io.save_policy_dir(
             model, out / MODEL_DIR, spec.algo, venv if spec.normalize else None, meta
@@ -583,6 +631,8 @@ def run(spec: TrainSpec, callback: Any = None) -> Path:
             "timesteps": spec.timesteps,
             "trained_timesteps": int(model.num_timesteps),
             "completed": completed,
+            "stopped_by": stopped_by,
+            "time_budget_s": spec.time_budget,
             "n_envs": spec.n_envs,
             "vector": spec.vector,
             "hyperparams": params,
@@ -665,6 +715,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-normalize", action="store_true", help="disable VecNormalize (obs and reward)"
     )
     p.add_argument("--no-progress", action="store_true", help="disable the progress bar")
+    p.add_argument(
+        "--time-budget",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="stop training after this much wall-clock time (or at --timesteps, whichever "
+        "comes first); the final policy is saved as usual",
+    )
     return p
 
 
@@ -696,6 +754,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_episode_steps=args.max_episode_steps,
             progress_bar=not args.no_progress,
             vector=args.vector,
+            time_budget=args.time_budget,
         )
     except (ValueError, TypeError, KeyError, FileNotFoundError, gym.error.Error) as exc:
         msg = " ".join(str(exc).split()) or type(exc).__name__

@@ -161,6 +161,10 @@ def test_parse_config_grid_and_names():
     assert trials[-1].relpath == Path("trials/sac-intention/imp/seed_2")
     reduced = sweep.restrict(cfg, ["ppo-none"], ["imp"], timesteps=64)
     assert [p.key for p in reduced.policies] == ["ppo-none"] and reduced.train.timesteps == 64
+    assert cfg.train.time_budget is None and reduced.train.time_budget is None
+    assert sweep.restrict(cfg, time_budget=90).train.time_budget == 90.0
+    timed = sweep.parse_config(base_config(train={"algos": ["ppo"], "time_budget": 1800}))
+    assert timed.train.time_budget == 1800.0
 
 
 @pytest.mark.parametrize(
@@ -182,6 +186,10 @@ def test_parse_config_grid_and_names():
         ({"train": {"algos": ["ppo"], "timesteps": 0}}, "train.timesteps must be an integer"),
         ({"train": {"algos": ["ppo"], "timesteps": True}}, "train.timesteps must be an integer"),
         ({"train": {"algos": ["ppo"], "wrappers": ["x"]}}, r"train.wrappers\[0\]"),
+        *(
+            ({"train": {"algos": ["ppo"], "time_budget": v}}, "train.time_budget must be a finite")
+            for v in (0, -1.0, float("inf"), "long", True)
+        ),
         ({"train": {"algos": ["ppo"], "hyperparams": {"sac": {}}}}, "not in train.algos"),
         ({"train": {"algos": ["ppo"], "wrapper_kwargs": {"intention": {}}}}, "used by no"),
         ({"train": {"algos": ["ppo"], "normalize": "yes"}}, "train.normalize"),
@@ -237,6 +245,8 @@ def write_yaml(path: Path, data) -> Path:
         (base_config(), ["--envs", "nope"], r"--envs \['nope'\]"),
         (base_config(), ["--max-concurrent", "0"], "--max-concurrent must be >= 1"),
         (base_config(), ["--timesteps", "0"], "--timesteps must be >= 1"),
+        (base_config(), ["--time-budget", "0"], "--time-budget must be a finite number"),
+        (base_config(), ["--time-budget", "nan"], "--time-budget must be a finite number"),
         (base_config(), ["--out", "FILE/sub"], "--out .*cannot create"),
         (base_config(), ["--address", "127.0.0.1:1"], "--address 127.0.0.1:1: cannot connect"),
         (base_config(), ["--address", "nohost"], "expected host:port"),
@@ -316,6 +326,7 @@ def test_execute_trained_trial_matches_train_then_evaluate(tmp_path):
                 "eval_episodes": 1,
                 "checkpoint_freq": 64,
                 "max_episode_steps": 40,
+                "time_budget": 1000,
             },
             evaluation={"episodes": 2, "max_steps": 30, "seed": 500},
         )
@@ -344,6 +355,8 @@ def test_execute_trained_trial_matches_train_then_evaluate(tmp_path):
         64,
         {"human": "impedance"},
     )
+    assert config["time_budget_s"] == 1000.0  # passed through to agents.train
+    assert (row["trained_timesteps"], row["stopped_by"]) == (64, "timesteps")
     metrics = json.loads((folder / "metrics.json").read_text())
     assert [e["seed"] for e in metrics["episodes"]] == [502, 503]  # 500 + seed * episodes + i
     assert metrics["trial"] == {"policy": "ppo", "wrapper": "none", "env": "imp", "seed": 1}

@@ -198,6 +198,11 @@ def _bad_inputs(tmp_path):
         (["--n-envs", "100000"], "n_envs must be <= 256"),
         (["--eval-episodes", "0"], "eval_episodes must be an integer >= 1"),
         (["--max-episode-steps", "0"], "max_episode_steps must be >= 1"),
+        *(
+            (["--time-budget", v], "time_budget must be a finite number of seconds > 0")
+            for v in ("0", "-5", "nan", "inf")
+        ),
+        (["--time-budget", "soon"], "invalid float value"),
         (["--wrappers", "magic"], "unknown or unused wrapper"),
         (["--wrapper-kwargs", "{bad"], "not valid JSON"),
         (["--wrappers", "intention", "--wrapper-kwargs", '{"intention": {"stride": 0}}'], "stride"),
@@ -289,3 +294,50 @@ def test_batched_vector_trains_and_saves(tmp_path):
     assert env.observation_space.shape == (14,)
     assert env.action_space.contains(policy.predict(env.reset(seed=0)[0])[0])
     assert model_io.read_policy_config(out / "model")["num_timesteps"] >= 256
+
+
+class _TickingBudget(train.TimeBudgetCallback):
+    """The budget callback on a fake clock that advances 1 s per reading."""
+
+    def __init__(self, seconds):
+        ticks = iter(range(10**9))
+        super().__init__(seconds, clock=lambda: float(next(ticks)))
+
+
+def test_time_budget_stops_training_saves_the_model_and_records_steps(tmp_path, monkeypatch):
+    monkeypatch.setattr(train, "TimeBudgetCallback", _TickingBudget)
+    common = ["--n-envs", "1", "--no-progress", "--eval-freq", "100000", "--checkpoint-freq",
+              "100000", "--max-episode-steps", "50", "--hyperparams",
+              '{"n_steps": 16, "batch_size": 16, "n_epochs": 1}']  # fmt: skip
+    # clock 0 at the start, 1 s per step: the 7th step reads 7 s >= 7 s and stops learn
+    out = tmp_path / "budget"
+    assert (
+        train.main([*common, "--timesteps", "100000", "--time-budget", "7", "--out", str(out)]) == 0
+    )
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["trained_timesteps"] == 7 and cfg["timesteps"] == 100000
+    assert cfg["stopped_by"] == "time_budget" and cfg["completed"] is True
+    assert cfg["time_budget_s"] == 7.0 and cfg["wall_time_s"] >= 0
+    assert model_io.read_policy_config(out / "model")["num_timesteps"] == 7
+    policy, env = build_policy(f"sb3:{out}", gym.make(ENV_ID))  # the final model is usable
+    assert env.action_space.contains(policy.predict(env.reset(seed=0)[0])[0])
+    # a budget larger than the run: the step count ends it, the budget is only recorded
+    out = tmp_path / "steps"
+    assert (
+        train.main([*common, "--timesteps", "32", "--time-budget", "1000", "--out", str(out)]) == 0
+    )
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["trained_timesteps"] == 32 and cfg["stopped_by"] == "timesteps"
+    assert cfg["time_budget_s"] == 1000.0
+
+
+def test_time_budget_on_the_real_clock_ends_a_run_too_long_to_finish(tmp_path):
+    out = tmp_path / "real"
+    train.train(ENV_ID, "ppo", 10**7, out, n_envs=1, eval_freq=10**6, checkpoint_freq=10**6,
+                hyperparams={"n_steps": 64, "batch_size": 64, "n_epochs": 1},
+                progress_bar=False, time_budget=1.5)  # fmt: skip
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["stopped_by"] == "time_budget" and 0 < cfg["trained_timesteps"] < 10**7
+    assert cfg["wall_time_s"] >= 1.5
+    with pytest.raises(ValueError, match="time_budget must be"):
+        train.TimeBudgetCallback(float("nan"))
