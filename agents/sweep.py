@@ -1,13 +1,13 @@
 """Sweeps on Ray Tune with rliable statistics: the ``impenv-sweep`` command.
 
 ``impenv-sweep CONFIG.yaml [--address ADDR] [--out DIR] [--max-concurrent N] [--policies NAME...]
-[--envs NAME...] [--timesteps N] [--time-budget SECONDS] [--dry-run]`` runs the grid (policy ×
-env variant × seed) of a YAML sweep file as Ray Tune trials (one CPU each; ``train.n_envs`` CPUs
-for a policy trained on subprocess envs), then aggregates the evaluation metrics over seeds.
-``--policies``, ``--envs`` and ``--timesteps`` run a reduced version of the file (a subset of
-its grid, a smaller budget);
-``--time-budget`` replaces ``train.time_budget``, the wall-clock seconds after which each trial's
-training stops (``agents.train``'s ``--time-budget``).
+[--envs NAME...] [--seeds S...] [--timesteps N] [--time-budget SECONDS] [--dry-run]`` runs the
+grid (policy × env variant × seed) of a YAML sweep file as Ray Tune trials (one CPU each;
+``train.n_envs`` CPUs for a policy trained on subprocess envs), then aggregates the evaluation
+metrics over seeds. ``--policies``, ``--envs``, ``--seeds`` and ``--timesteps`` run a reduced
+version of the file (a subset of its grid, other seeds, a smaller budget); ``--time-budget``
+replaces ``train.time_budget``, the wall-clock seconds after which each trial's training stops
+(``agents.train``'s ``--time-budget``).
 The policies are the scripted controllers (zero-training trials) and every (algorithm ×
 training-wrapper) pair. Without ``--address`` a local Ray is started in-process (``num_cpus`` =
 ``--max-concurrent`` or the machine's cores) and shut down at the end; with it the sweep runs on
@@ -257,15 +257,15 @@ def _kwargs(value: Any, path: str) -> dict:
     return dict(value)
 
 
-def _seeds(value: Any) -> tuple[int, ...]:
+def _seeds(value: Any, path: str = "seeds") -> tuple[int, ...]:
     if isinstance(value, int) and not isinstance(value, bool):
-        return tuple(range(_int(value, "seeds", 1)))
+        return tuple(range(_int(value, path, 1)))
     if isinstance(value, list) and value:
-        seeds = tuple(_int(s, f"seeds[{i}]", 0) for i, s in enumerate(value))
+        seeds = tuple(_int(s, f"{path}[{i}]", 0) for i, s in enumerate(value))
         if len(set(seeds)) != len(seeds):
-            raise SweepError(f"seeds must be distinct, got {list(seeds)}")
+            raise SweepError(f"{path} must be distinct, got {list(seeds)}")
         return seeds
-    raise SweepError(f"seeds must be a count >= 1 or a non-empty list of ints, got {value!r}")
+    raise SweepError(f"{path} must be a count >= 1 or a non-empty list of ints, got {value!r}")
 
 
 def _scripted(value: Any) -> list[PolicySpec]:
@@ -457,10 +457,11 @@ def restrict(
     envs: Sequence[str] | None = None,
     timesteps: int | None = None,
     time_budget: float | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> SweepConfig:
     """``cfg`` reduced to the named policies (folder names, e.g. ``ppo-none``) and env
-    variants, with ``train.timesteps`` / ``train.time_budget`` replaced; ``None`` keeps an axis
-    whole (or the file's value)."""
+    variants, with ``seeds``, ``train.timesteps`` / ``train.time_budget`` replaced; ``None`` keeps
+    an axis whole (or the file's value)."""
     kept = cfg.policies
     if policies is not None:
         known = [p.key for p in cfg.policies]
@@ -481,7 +482,8 @@ def restrict(
         train = replace(train, timesteps=timesteps)
     if time_budget is not None:
         train = replace(train, time_budget=_budget(time_budget, "--time-budget"))
-    return replace(cfg, policies=kept, env_variants=variants, train=train)
+    kept_seeds = cfg.seeds if seeds is None else _seeds(list(seeds), "--seeds")
+    return replace(cfg, policies=kept, env_variants=variants, train=train, seeds=kept_seeds)
 
 
 def check_buildable(cfg: SweepConfig, out: Path) -> None:
@@ -978,6 +980,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--envs", nargs="+", default=None, metavar="NAME", help="run only these env variants"
     )
     p.add_argument(
+        "--seeds",
+        nargs="+",
+        type=int,
+        default=None,
+        metavar="S",
+        help="run these seeds instead of the file's (distinct ints >= 0)",
+    )
+    p.add_argument(
         "--timesteps", type=int, default=None, help="override train.timesteps (reduced budgets)"
     )
     p.add_argument(
@@ -1030,7 +1040,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.max_concurrent is not None and args.max_concurrent < 1:
             raise SweepError(f"--max-concurrent must be >= 1, got {args.max_concurrent}")
         cfg = restrict(
-            load_config(args.config), args.policies, args.envs, args.timesteps, args.time_budget
+            load_config(args.config),
+            args.policies,
+            args.envs,
+            args.timesteps,
+            args.time_budget,
+            args.seeds,
         )
         out = args.out if args.out is not None else Path("runs/sweep") / cfg.name
         check_buildable(cfg, out)

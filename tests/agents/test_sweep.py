@@ -163,6 +163,8 @@ def test_parse_config_grid_and_names():
     assert [p.key for p in reduced.policies] == ["ppo-none"] and reduced.train.timesteps == 64
     assert cfg.train.time_budget is None and reduced.train.time_budget is None
     assert sweep.restrict(cfg, time_budget=90).train.time_budget == 90.0
+    other = sweep.restrict(cfg, seeds=[2, 5])
+    assert other.seeds == (2, 5) and other.trials()[0].relpath.name == "seed_2"
     timed = sweep.parse_config(base_config(train={"algos": ["ppo"], "time_budget": 1800}))
     assert timed.train.time_budget == 1800.0
 
@@ -246,6 +248,8 @@ def write_yaml(path: Path, data) -> Path:
         (base_config(), ["--max-concurrent", "0"], "--max-concurrent must be >= 1"),
         (base_config(), ["--timesteps", "0"], "--timesteps must be >= 1"),
         (base_config(), ["--time-budget", "0"], "--time-budget must be a finite number"),
+        (base_config(), ["--seeds", "1", "1"], "--seeds must be distinct"),
+        (base_config(), ["--seeds", "-1"], r"--seeds\[0\] must be an integer >= 0"),
         (base_config(), ["--time-budget", "nan"], "--time-budget must be a finite number"),
         (base_config(), ["--out", "FILE/sub"], "--out .*cannot create"),
         (base_config(), ["--address", "127.0.0.1:1"], "--address 127.0.0.1:1: cannot connect"),
