@@ -90,15 +90,15 @@ class ActuatorRipple:
         require_positive("ripple_cutoff", cutoff_hz)
         self.std = float(std)
         self.axes = int(axes)
-        self._filter = ButterworthLowPass(2, cutoff_hz, sample_rate_hz, channels=axes)
+        self.filter = ButterworthLowPass(2, cutoff_hz, sample_rate_hz, channels=axes)
         # stationary output std for unit white input = sqrt(sum of squared impulse response)
-        energy = impulse_energy(self._filter.sos, int(20 * sample_rate_hz / cutoff_hz) + 64)
+        energy = impulse_energy(self.filter.sos, int(20 * sample_rate_hz / cutoff_hz) + 64)
         self._gain = self.std / float(np.sqrt(energy))
         self._burn_in = int(5 * sample_rate_hz / cutoff_hz)
 
     def reset(self, rng: np.random.Generator) -> None:
         """Restart in the stationary regime (burn-in of five cutoff periods, in chunks)."""
-        self._filter.reset(0.0)
+        self.filter.reset(0.0)
         if self.std > 0.0:
             left = self._burn_in
             while left > 0:
@@ -109,7 +109,12 @@ class ActuatorRipple:
         """Next ``n`` ripple samples (n, axes) in N."""
         if self.std == 0.0:
             return np.zeros((n, self.axes))
-        return self._filter(rng.standard_normal((n, self.axes))) * self._gain
+        return self.shape(rng.standard_normal((n, self.axes)))
+
+    def shape(self, white: np.ndarray) -> np.ndarray:
+        """The ripple (n, axes) N of given standard normal draws ``white`` (n, axes), continuing
+        the filter state (what :meth:`sample` does with its own draws)."""
+        return self.filter(white) * self._gain
 
 
 class ProbeSensors:
