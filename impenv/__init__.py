@@ -38,6 +38,7 @@ register(
 register(
     id="impenv/SurfaceForce-v0",
     entry_point="impenv.envs.surface_force:SurfaceForceEnv",
+    vector_entry_point="impenv.envs.batched_surface:BatchedSurfaceForceEnv",
     max_episode_steps=500,  # 5 s at 10 ms agent steps
     # the scripted force controller's mean return, measured once with
     # `impenv-eval --env impenv/SurfaceForce-v0 --policy surface_force --episodes 5` (random
