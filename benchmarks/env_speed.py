@@ -1,6 +1,7 @@
 """Env steps per second, batched vector env and PPO throughput, as ratios measured in one run.
 
-Run: ``python benchmarks/env_speed.py [--window 0.1] [--rounds 11] [--ppo-rounds 4] [--no-ppo]``.
+Run: ``python benchmarks/env_speed.py [--window 0.1] [--rounds 11] [--ppo-rounds 4] [--no-ppo]
+[--only TEXT]`` (``--only``: just the rows whose label contains TEXT).
 
 Method (robust on a shared, noisy machine): in every round each ratio row is measured as
 reference, candidate, candidate, reference (short windows back to back, so that a load
@@ -15,7 +16,8 @@ comparison with pre-drawn actions (the pure step cost of both).
 
 Budgets: AdmittanceHandle impedance human ≥ 5,000 steps/s and two-link ≥ 2,000 (one core),
 SlidingProbe and SurfaceForce ≥ 2,000; the batched AdmittanceHandle (N = 64, impedance human)
-≥ 10× the single env and ≥ 2× Pendulum-v1; batched env + batched HumanIntention ≥ 5× the
+≥ 10× the single env and ≥ 2× Pendulum-v1; the batched SurfaceForce (N = 64) ≥ 10× the
+single SurfaceForce; batched env + batched HumanIntention ≥ 5× the
 single wrapped env; PPO + HumanIntention trained on the batched env (``agents.vector``,
 64 sub-envs) ≥ 5× the subprocess path of ``impenv-train`` (2 ``SubprocVecEnv`` workers), same
 PPO hyperparameters and rollout size.
@@ -39,6 +41,7 @@ import numpy as np
 import impenv  # noqa: F401  (registers the envs)
 
 HANDLE = "impenv/AdmittanceHandle-v0"
+SURFACE = "impenv/SurfaceForce-v0"
 N_BATCH = 64
 
 
@@ -92,9 +95,9 @@ class VectorMeter(SingleMeter):
         return self.env.num_envs
 
 
-def _batched(**kwargs):
+def _batched(env_id: str = HANDLE, **kwargs):
     return lambda: gym.make_vec(
-        HANDLE, num_envs=N_BATCH, vectorization_mode="vector_entry_point", **kwargs
+        env_id, num_envs=N_BATCH, vectorization_mode="vector_entry_point", **kwargs
     )
 
 
@@ -121,9 +124,10 @@ ENV_METERS: dict[str, tuple[type, Callable] | tuple[type, Callable, bool]] = {
     "arm_low": (SingleMeter, _single(HANDLE, human="two_link")),
     "arm_high": (SingleMeter, _single(HANDLE, human="two_link", preset="high")),
     "probe": (SingleMeter, _single("impenv/SlidingProbe-v0")),
-    "surface": (SingleMeter, _single("impenv/SurfaceForce-v0")),
+    "surface": (SingleMeter, _single(SURFACE)),
     "batched_imp": (VectorMeter, _batched()),
     "batched_arm": (VectorMeter, _batched(human="two_link")),
+    "batched_surface": (VectorMeter, _batched(SURFACE)),
     "single_intention": (SingleMeter, _single_intention),
     "batched_intention": (VectorMeter, _batched_intention),
     # pure step cost: pre-drawn actions
@@ -153,6 +157,7 @@ ROWS = [
     Row(f"batched N={N_BATCH} impedance / single", "batched_imp", "imp_low", 10.0),
     Row(f"batched N={N_BATCH} impedance / Pendulum", "batched_imp", "pendulum", 2.0),
     Row(f"batched N={N_BATCH} two_link / single", "batched_arm", "arm_low", None),
+    Row(f"batched N={N_BATCH} SurfaceForce / single", "batched_surface", "surface", 10.0),
     Row("batched + HumanIntention / single wrapped", "batched_intention", "single_intention", 5.0),
     Row("  same, pre-drawn actions: batched / Pendulum", "batched_imp_pre", "pendulum_pre", None),
 ]
@@ -176,12 +181,12 @@ def _abba(ref: Any, cand: Any, window: float) -> float:
     return (b1 + b2) / (a1 + a2)
 
 
-def _measure(meters: dict, rounds: int, window: float) -> dict[str, list[float]]:
+def _measure(meters: dict, rows: list[Row], rounds: int, window: float) -> dict[str, list[float]]:
     """Per round: every absolute row's meter once, every ratio row as one ABBA sequence."""
-    out: dict[str, list[float]] = {row.label: [] for row in ROWS}
+    out: dict[str, list[float]] = {row.label: [] for row in rows}
     for r in range(rounds):
-        rows = ROWS[r % len(ROWS) :] + ROWS[: r % len(ROWS)]
-        for row in rows:
+        k = r % len(rows)
+        for row in rows[k:] + rows[:k]:
             cand = meters[row.candidate]
             if row.reference is None:
                 out[row.label].append(cand.run(window))
@@ -266,21 +271,26 @@ def main() -> None:
     parser.add_argument("--ppo-rounds", type=int, default=4, help="interleaved PPO rounds")
     parser.add_argument("--ppo-updates", type=int, default=2, help="PPO updates per PPO run")
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO throughput row")
+    parser.add_argument("--only", default="", help="only the env rows whose label has this")
     args = parser.parse_args()
     start = time.perf_counter()
     import torch
 
     torch.set_num_threads(1)
-    meters = {name: spec[0](*spec[1:]) for name, spec in ENV_METERS.items()}
+    rows = [row for row in ROWS if args.only in row.label]
+    if not rows:
+        parser.error(f"--only {args.only!r} matches no row")
+    used = {name for row in rows for name in (row.candidate, row.reference) if name}
+    meters = {name: spec[0](*spec[1:]) for name, spec in ENV_METERS.items() if name in used}
     for m in meters.values():  # warm-up (caches, first allocations)
         m.run(0.05)
-    results = _measure(meters, args.rounds, args.window)
+    results = _measure(meters, rows, args.rounds, args.window)
     for m in meters.values():
         m.close()
     header = f"{'row':46s} {'median':>11s} {'spread (rounds)':>20s} {'budget':>8s} {'ok':>4s}"
     print(header)
     print("-" * len(header))
-    for row in ROWS:
+    for row in rows:
         ratio = row.reference is not None
         values = results[row.label]
         med, spread = _fmt(values, ratio)
