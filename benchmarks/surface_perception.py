@@ -10,7 +10,11 @@ the targets it misses.
 
 Speed: per-sample update, one surface search in 2-D and 3-D, and wrapped-env steps/s, each
 interleaved with a reference operation measured in the same run (repeated; medians and the
-spread of the ratio), next to the real-time budgets with a yes/no column. Times are CPU time
+spread of the ratio), next to the real-time budgets with a yes/no column. The vector row runs
+the batched SurfaceForce env (N = 64, ``vectorization_mode="vector_entry_point"``) under
+``BatchedSurfacePerception`` against the single SurfaceForce env under ``SurfacePerception``,
+both on a pressing slide (a constant PD-target velocity into the surface, so the estimates are
+valid most of the time); its budget is the median ratio of env-steps/s, ≥ 5×. Times are CPU time
 of this process (``time.process_time``), so other processes on a shared machine inflate them
 less than wall time; the budget is judged on the best repeat.
 
@@ -28,12 +32,15 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 
+import impenv  # noqa: F401  (registers the envs)
 from impenv.contracts import SensorBatch
 from impenv.envs.sliding_probe import SlidingProbeEnv
 from impenv.estimators.perception import ImpedancePerception
 from impenv.estimators.perception.synthetic import sliding_contact
+from impenv.wrappers.batched_perception import BatchedSurfacePerception
 from impenv.wrappers.surface_perception import SurfacePerception
 
 CASES = [(s, a) for s in ("acrylic", "file", "sponge") for a in (0.0, 30.0)]
@@ -44,6 +51,9 @@ EVENT_TOL = 0.03  # s, latest accepted detection after a true event
 # the noise level while the penetration is still vanishing)
 EVENT_EARLY = 2e-3
 SETTLE = 0.2  # s excluded after each detected contact
+VECTOR_ENVS = 64  # sub-envs of the batched row
+VECTOR_SPEEDUP = 5.0  # budget: batched env-steps/s over the single wrapped env's
+PRESS = np.array([0.2, -0.1])  # SurfaceForce action of the speed rows: slide while pressing
 
 # (column, label, test on the pooled metric)
 TARGETS: list[tuple[str, str, Callable[[float], bool]]] = [
@@ -368,8 +378,44 @@ def speed(repeats: int = 7) -> bool:
     rows.append(
         _timing_row("wrapped SlidingProbe steps/s", *times, "unwrapped env", 1000.0, rate=True)
     )
+    rows.append(_vector_row(max(3, repeats // 2)))
     print("\n".join(line for line, _ in rows))
     return all(ok for _, ok in rows)
+
+
+def _vector_row(repeats: int) -> tuple[str, bool]:
+    """Batched SurfaceForce (N = 64) + BatchedSurfacePerception against the single wrapped env,
+    interleaved: env-steps/s; ratio = speed-up (median, min-max), budget ≥ 5× on the median."""
+
+    def run(env, n: int, steps: int) -> Callable[[], float]:
+        action = np.tile(PRESS, (n, 1)) if n > 1 else PRESS
+
+        def timed() -> float:
+            env.reset(seed=0)
+            t0 = time.process_time()
+            for _ in range(steps):
+                env.step(action)
+            return (time.process_time() - t0) / (steps * n)
+
+        return timed
+
+    n = VECTOR_ENVS
+    batched = BatchedSurfacePerception(
+        gym.make_vec("impenv/SurfaceForce-v0", num_envs=n, vectorization_mode="vector_entry_point")
+    )
+    single = SurfacePerception(gym.make("impenv/SurfaceForce-v0"))
+    cand, ref = _interleaved(run(batched, n, 150), run(single, 1, 300), repeats)
+    speedup = ref / cand
+    med = float(np.median(speedup))
+    ok = med >= VECTOR_SPEEDUP
+    name = f"batched N={n} + batched SurfacePerception / single wrapped, env-steps/s"
+    line = (
+        f"{name}\n{'':>30} {1.0 / cand.min():9.0f}/s {1.0 / np.median(cand):9.0f}/s "
+        f"{'≥ ' + format(VECTOR_SPEEDUP, 'g') + '×':>9} {_yes(ok):>4}   "
+        f"{'single wrapped: ' + format(1.0 / np.median(ref), '.0f') + ' /s':>34} "
+        f"{med:8.2f}× {f'{speedup.min():.2f}-{speedup.max():.2f}':>12}"
+    )
+    return line, ok
 
 
 def figure(recs: list[dict], path: Path, setting: str = DEFAULT):
