@@ -169,6 +169,17 @@ class SlidingProbeEnv(EpisodeReplay, gym.Env):
         )
         bounded_ratio("agent_dt", c["agent_dt"], c["sensor_dt"], _MAX_SUBSTEPS)
         self._n_samples = self._n_sub // self._n_per_sample
+        # the ripple and sensor filters depend on the config only: designed once, reset per episode
+        self._ripple = ActuatorRipple(
+            c["ripple_std"], c["ripple_cutoff"], 1.0 / c["physics_dt"], axes=2
+        )
+        self._sensors = ProbeSensors(
+            c["encoder_resolution"],
+            c["force_noise_std"],
+            c["filter_cutoff"],
+            1.0 / c["sensor_dt"],
+            order=c["filter_order"],
+        )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = spaces.Box(-_OBS_HIGH, _OBS_HIGH, dtype=np.float32)
         self.observation_layout = OBSERVATION_LAYOUT
@@ -267,17 +278,7 @@ class SlidingProbeEnv(EpisodeReplay, gym.Env):
         space.add(body, shape)
         self._space, self._body = space, body
         self._comp = c["probe_mass"] * c["gravity"] if c["gravity_compensation"] else 0.0
-        self._ripple = ActuatorRipple(
-            c["ripple_std"], c["ripple_cutoff"], 1.0 / c["physics_dt"], axes=2
-        )
         self._ripple.reset(self.np_random)
-        self._sensors = ProbeSensors(
-            c["encoder_resolution"],
-            c["force_noise_std"],
-            c["filter_cutoff"],
-            1.0 / c["sensor_dt"],
-            order=c["filter_order"],
-        )
         self._gap = float(self._n_vec @ (p0 - self._q)) - c["probe_radius"]
         self._force_true = np.zeros(2)
         sensor = self._sensors.reset(p0, self._force_true, self.np_random)
