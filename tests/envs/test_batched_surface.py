@@ -10,6 +10,7 @@ import impenv  # noqa: F401
 from impenv.contracts import ProbeTruth, RecordBatch, SensorBatch, observation_layout
 from impenv.envs.batched_surface import BatchedSurfaceForceEnv
 from impenv.envs.config import NonFiniteStateError
+from impenv.envs.surfaces import Surface
 
 ID = "impenv/SurfaceForce-v0"
 
@@ -130,16 +131,18 @@ def test_other_autoreset_modes_match_sync_vector_env(mode):
 
 
 @pytest.mark.parametrize(
-    "config",
+    "kw",
     [
-        {"ripple_std": 0.0, "force_noise_std": 0.0, "encoder_resolution": 0.0},  # no step noise
-        {"gravity_compensation": False, "probe_mass": 0.3},  # sag and weight in the placement
-        {"sensor_dt": 1e-2, "filter_cutoff": 20.0},  # one sample per agent step
-        {"physics_dt": 5e-4, "filter_order": 2, "materials": ("sponge",)},
+        {"config": {"ripple_std": 0.0, "force_noise_std": 0.0, "encoder_resolution": 0.0}},
+        {"config": {"gravity_compensation": False, "probe_mass": 0.3}},  # the weight acts
+        {"config": {"sensor_dt": 1e-2, "filter_cutoff": 20.0}},  # one sample per agent step
+        {"config": {"physics_dt": 5e-4, "filter_order": 2, "materials": ("sponge",)}},
+        {"config": {"angle_range": (-80.0, 80.0)}},  # steep surfaces, drawn per episode
+        {"surface": Surface(friction=0.8, stiffness=1500.0, damping=2.0), "angle": 40.0},
     ],
 )
-def test_config_variants_match_sync_vector_env(config):
-    _run_both(2, 25, 10, seed=2, config=config)
+def test_variants_match_sync_vector_env(kw):
+    _run_both(4, 25, 10, seed=2, **kw)
 
 
 def test_unseeded_resets_continue_the_generators_like_the_single_env():
