@@ -11,10 +11,12 @@ copies' sums at once (stacked LAPACK calls) and runs the section III search for 
 together (:func:`.batched_surface.search_surfaces`).
 
 Each copy's outputs equal a single ``ImpedancePerception`` fed the same samples to float
-rounding: the stacked products round differently from the single estimator's BLAS calls
-(differences of the order of 1e-12 relative, which the search's convergence tolerance can
-widen to about 1e-7 relative in the reported numbers); events and contact/validity flags are
-the same unless a statistic lies within rounding of its threshold.
+rounding: the stacked products round differently from the single estimator's BLAS calls, and
+the search's polish, which stops within its convergence tolerance, can widen that rounding to
+the size of the tolerance in the reported numbers (tests/estimators/test_perception_batched.py
+states the tolerances); events and contact/validity flags are the same unless a statistic lies
+within rounding of its threshold. The rare per-copy branches (:meth:`_alarm`, :meth:`_accept`)
+and :meth:`_fit` (:func:`.rls.solve_sums` on stacks) restate the single code for arrays.
 
 Pure numpy/scipy.
 """
@@ -35,6 +37,7 @@ from impenv.estimators.perception.detector import (
     NO_EVENT,
     SEPARATION,
     DetectedEvent,
+    change_basis,
 )
 from impenv.estimators.perception.perception import _RECENTRE_LIMIT, ImpedancePerception
 from impenv.estimators.perception.rls import (
@@ -321,12 +324,7 @@ class BatchedImpedancePerception:
         """Copy ``i``: move p_ref by ``shift`` (m), the sums and the RLS model with it."""
         m, d = self.m, self.dim
         recentre(self._g[i], d, shift)
-        c_inv = recentre_map(m, d, -shift)
-        block = self._block[i]
-        p = c_inv.T @ block[:, :m] @ c_inv
-        th = c_inv.T @ block[:, m:]
-        block[:, :m] = 0.5 * (p + p.T)
-        block[:, m:] = th
+        change_basis(self._block[i], m, recentre_map(m, d, -shift))
         self._set_reference(np.array([i]), (self._p_ref[i] + shift)[None])
 
     # ------------------------------------------------------- residual (CUSUM) test

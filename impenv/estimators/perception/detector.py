@@ -120,6 +120,15 @@ class DetectorConfig:
             check_int(f"DetectorConfig.{name}", getattr(self, name), 1, 100_000)
 
 
+def change_basis(block: np.ndarray, m: int, c_inv: np.ndarray) -> None:
+    """In place on an RLS block [P, Θ̂] (m × (m + d)): the model for regressors x' = C x,
+    Θ ← C⁻ᵀ Θ, P ← C⁻ᵀ P C⁻¹ (re-symmetrised), given C⁻¹ (m × m)."""
+    p = c_inv.T @ block[:, :m] @ c_inv
+    th = c_inv.T @ block[:, m:]
+    block[:, :m] = 0.5 * (p + p.T)
+    block[:, m:] = th
+
+
 class DiscontinuityDetector:
     """RLS-residual CUSUM test (see module docstring) for ``m`` regressors and ``d`` outputs."""
 
@@ -160,10 +169,7 @@ class DiscontinuityDetector:
         m = self.m
         if np.shape(c) != (m, m) or np.shape(c_inv) != (m, m):
             raise ValueError(f"c and c_inv must have shape ({m}, {m})")
-        p = c_inv.T @ self._block[:, :m] @ c_inv
-        th = c_inv.T @ self._block[:, m:]
-        self._block[:, :m] = 0.5 * (p + p.T)
-        self._block[:, m:] = th
+        change_basis(self._block, m, c_inv)
 
     def step(self, x: np.ndarray, y: np.ndarray, lam: float) -> int:
         """Test sample (x (m,), y (d,)) against the model, then absorb it with forgetting
