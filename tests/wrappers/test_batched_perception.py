@@ -190,3 +190,12 @@ def test_on_the_batched_surface_force_env(mode: AutoresetMode) -> None:
                 _assert_features_equal(i1["final_obs"][k][None], i2["final_obs"][k][None], layout)
         valid += int(o1[:, layout.slice("estimate_valid")].sum())
     assert valid > n * steps  # most steps of the pressing slide compare valid estimates
+
+
+def test_sensor_period_comes_from_the_sub_envs_config() -> None:
+    cfg = {"sensor_dt": 1e-3}
+    venv = SyncVectorEnv([lambda: SlidingProbeEnv(config=cfg)] * 2)
+    batched = BatchedSurfacePerception(venv)
+    single = SurfacePerception(SlidingProbeEnv(config=cfg))
+    assert single.estimator.dt == batched.estimator.dt == 1e-3
+    assert BatchedSurfacePerception(venv, dt=4e-3).estimator.dt == 4e-3
