@@ -45,12 +45,14 @@ acceleration zeroed and deterministic impedance); models that return None use th
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 from scipy.linalg import cho_solve, solve_triangular
+from scipy.linalg.blas import dger
 
 from impenv.estimators._linalg import cholesky_jitter, jittered_inverse
 from impenv.estimators.gp.inputs import GPInputs
@@ -116,6 +118,14 @@ class RowEvaluator(Protocol):
     ) -> tuple[np.ndarray, float, np.ndarray]:
         """``(cov(U, z), cov(z, z), cross_xd(U, z))`` for rows ``U`` and one sample ``z1``."""
         ...
+
+
+def _ger(alpha: float, x: np.ndarray, y: np.ndarray, a: np.ndarray) -> None:
+    """``a += alpha x yᵀ`` in place (BLAS ``dger``; in place for a Fortran-ordered float64
+    ``a``, copied back otherwise)."""
+    out = dger(alpha, x, y, a=a, overwrite_a=True)
+    if out is not a:
+        a[...] = out
 
 
 class columns_to_inputs:
@@ -257,7 +267,10 @@ class LocalSparseGP:
         self.jitter = float(jitter)
         self._prior_matrices()
         self.n_updates = np.zeros(L, dtype=np.int64)
-        self._cache: tuple[bytes, np.ndarray, np.ndarray, np.ndarray] | None = None
+        #: the last fast update's input key, used models, weights and the x_d posterior mean
+        #: (nt, P) and variance (nt,) of each used model at that input
+        self._cache: tuple | None = None
+        self._kc = np.empty((self.inducing.shape[1], 2))  # scratch columns [k, c]
         self.record_innovations = False
         #: a one-entry cache ``[key, idx, w, U, geometry]`` shared with other GPs that have the
         #: same grid, weights and kernel weights (:meth:`share_rows_with`); None: not shared
@@ -274,6 +287,7 @@ class LocalSparseGP:
         self._qc = np.zeros((L, 2 * B, B))
         self._ready = np.zeros(L, dtype=bool)
         self._be = self._fast.beta(self.inducing) if self._fast is not None else None
+        self._rows_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
     def _prepare(self, idx: np.ndarray) -> None:
         """K_UU and Q of the local models ``idx`` that do not have them yet."""
@@ -299,7 +313,7 @@ class LocalSparseGP:
     def __getstate__(self) -> dict[str, Any]:
         """Pickle the data-dependent state only: α, and C of the models that were updated."""
         state = self.__dict__.copy()
-        for key in ("_kuu", "_qc", "_be"):
+        for key in ("_kuu", "_qc", "_be", "_rows_cache"):
             del state[key]
         state["_ready"] = self._ready.copy()
         used = np.flatnonzero(np.any(self.C != 0.0, axis=(1, 2)))
@@ -391,26 +405,34 @@ class LocalSparseGP:
             self._shared = other._shared
         return ok
 
-    def _touched_rows(
-        self, z: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
-        """Used models, weights and (k, k_zz, c) rows of one sample ``z`` (1, D)."""
+    def _touched_rows(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """Used models, weights, rows ``[k, c]`` (nt, B, 2) and k_zz of one sample ``z`` (1, D)
+        (closed-form rows; the kernel geometry shared with :meth:`share_rows_with` GPs)."""
         sh = self._shared
-        if sh is None:
-            idx, w = self._touched(z[0])
-            k, kzz, c = self._rows(idx, z, need_k=True, need_c=True)
-            return idx, w, k, kzz, c
-        key = z.tobytes()
-        if sh[0] == key:
+        if sh is not None and sh[0] == z.tobytes():
             _, idx, w, U, geom = sh
         else:
             idx, w = self._touched(z[0])
-            U = self.inducing[idx].reshape(-1, self.inducing.shape[2])
-            geom = self._fast.geometry(U, z[0], self._be[idx].reshape(-1))
-            sh[:] = [key, idx, w, U, geom]
+            U, be = self._inducing_rows(idx)
+            geom = self._fast.geometry(U, z[0], be)
+            if sh is not None:
+                sh[:] = [z.tobytes(), idx, w, U, geom]
         k, kzz, c = self._fast.combine(geom, U, z[0])
-        B = self.inducing.shape[1]
-        return idx, w, k.reshape(idx.size, B), kzz, c.reshape(idx.size, B)
+        return idx, w, np.stack((k, c), axis=1).reshape(idx.size, -1, 2), kzz
+
+    def _inducing_rows(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Inducing rows (nt·B, D) and their precomputed β of the models ``idx`` (cached per
+        set of models: a sample touches one of few neighbourhoods)."""
+        key = idx.tobytes()
+        hit = self._rows_cache.get(key)
+        if hit is None:
+            if len(self._rows_cache) >= 4096:
+                self._rows_cache.clear()
+            hit = self._rows_cache[key] = (
+                self.inducing[idx].reshape(-1, self.inducing.shape[2]),
+                self._be[idx].reshape(-1),
+            )
+        return hit
 
     def _rows(
         self, idx: np.ndarray, z: np.ndarray, need_k: bool, need_c: bool
@@ -418,9 +440,6 @@ class LocalSparseGP:
         """Kernel rows (nt, B), prior variance and x_d cross rows (nt, B) of one sample z (1, D)."""
         B, D = self.inducing.shape[1:]
         U = self.inducing[idx].reshape(-1, D)
-        if self._fast is not None:
-            k, kzz, c = self._fast.rows(U, z[0], self._be[idx].reshape(-1))
-            return k.reshape(idx.size, B), kzz, c.reshape(idx.size, B)
         model = self.models[0]
         Ui, zi = self.to_inputs(U), self.to_inputs(z)
         k = model.cov(Ui, zi).reshape(idx.size, B) if need_k else None
@@ -430,21 +449,22 @@ class LocalSparseGP:
 
     # ----------------------------------------------------------------- update
     def update(self, z: np.ndarray, y: np.ndarray) -> None:
-        """One observation: ``z`` (D,), ``y`` (P,) in N. O(B²) per used local model."""
+        """One observation: ``z`` (D,), ``y`` (P,) in N. O(B²) per used local model.
+
+        With closed-form rows the x_d posterior at ``z`` after the update is computed on the
+        way (``[Q; C] [k, c]`` in one product, then O(B) per model) and kept for a
+        ``predict_desired`` at the same input."""
         z = np.asarray(z, dtype=float).reshape(1, -1)
         y = np.asarray(y, dtype=float).reshape(-1)
+        self._cache = None
         if self._fast is not None:
-            idx, w, k, kzz, c = self._touched_rows(z)
-        else:
-            idx, w = self._touched(z[0])
-            k, kzz, c = self._rows(idx, z, need_k=True, need_c=False)
-        if c is not None:  # reused by predict_desired at the same input
-            self._cache = (z.tobytes(), idx, w, c)
-        if self._axes is None:
-            zi = self.to_inputs(z)
-            r0 = y - np.array([float(m.mean(zi)[0]) for m in self.models])
-        else:
-            r0 = y
+            idx, w, kc, kzz = self._touched_rows(z)
+            self._update_fast(z, y, idx, w, kc, kzz)
+            return
+        idx, w = self._touched(z[0])
+        k, kzz, _ = self._rows(idx, z, need_k=True, need_c=False)
+        zi = self.to_inputs(z)
+        r0 = y - np.array([float(m.mean(zi)[0]) for m in self.models])
         self._prepare(idx)
         lam = self.forgetting
         B = k.shape[1]
@@ -462,12 +482,55 @@ class LocalSparseGP:
             s = self.noise_var + max(kzz - kj @ ck, 0.0)
             e = r0 - kj @ al  # innovation: y − E[y | past] of this model
             if record and w[j] == 1.0:  # the nearest model's
-                self._innov.append((e / np.sqrt(s))[None])
-                self.n_pending_innovations += 1
+                self._record((e / np.sqrt(s))[None])
                 record = False
             al += v[:, None] * (e / s)
             C += v[:, None] * (v / s)
         self.n_updates[idx] += 1
+
+    def _record(self, z: np.ndarray) -> None:
+        self._innov.append(z)
+        self.n_pending_innovations += 1
+
+    def _update_fast(
+        self, z: np.ndarray, y: np.ndarray, idx: np.ndarray, w: np.ndarray, kc: np.ndarray,
+        kzz: float,
+    ) -> None:  # fmt: skip
+        """:meth:`update` with closed-form rows ``kc`` (nt, B, 2) = [k, c] (zero prior force
+        mean). Per used model one product ``[Q; C] [k, c]`` and one of its blocks with
+        ``[k, c]ᵀ`` give every scalar of the update and the x_d posterior at ``z`` after it
+        (``cᵀα + (cᵀv) e / s``, ``k_xd − cᵀCc − (cᵀv)² / s``, kept for ``predict_desired``);
+        the rank-one updates are in place (BLAS ``dger``)."""
+        self._prepare(idx)
+        lam = self.forgetting
+        B = kc.shape[1]
+        pv, noise = self._fast.var, self.noise_var
+        record = self.record_innovations
+        means = np.empty((idx.size, self.n_outputs))
+        varis = np.empty(idx.size)
+        qcs, alpha = self._qc, self.alpha
+        for j, l_ in enumerate(idx.tolist()):
+            al = alpha[l_]
+            kcj = kc[j]
+            if lam < 1.0:
+                qcs[l_, B:] *= lam
+                al *= math.sqrt(lam)
+            qc = qcs[l_] @ kcj  # [Q k, Q c; C k, C c]
+            _, _, cqk, _, kck, _, cck, ccc = (kcj.T @ qc.reshape(2, B, 2)).ravel().tolist()
+            ka = kcj.T @ al  # [kᵀα; cᵀα]
+            s = noise + max(kzz - kck, 0.0)
+            e = y - ka[0]  # innovation: y − E[y | past] of this model
+            if record and w[j] == 1.0:  # the nearest model's
+                self._record((e / math.sqrt(s))[None])
+                record = False
+            v = qc[:B, 0] - qc[B:, 0]  # Q k − C k
+            _ger(1.0 / s, e, v, al.T)  # α ← α + v eᵀ / s
+            _ger(1.0 / s, v, v, qcs[l_, B:].T)  # C ← C + v vᵀ / s (symmetric: Cᵀ = C)
+            cv = cqk - cck
+            means[j] = ka[1] + (cv / s) * e
+            varis[j] = pv - (ccc + cv * cv / s)
+        self.n_updates[idx] += 1
+        self._cache = (z.tobytes(), idx, w, means, varis)
 
     def update_batch(self, Z: np.ndarray, Y: np.ndarray, chunk: int = 256) -> None:
         """Observations ``Z`` (n, D), ``Y`` (n, P) in order; equal to :meth:`update` per row.
@@ -535,10 +598,15 @@ class LocalSparseGP:
                 prior_mean = np.array([float(m.prior_mean_xd(zi)[0]) for m in self.models])
                 pv = float(self.models[0].prior_var_xd(zi)[0])
             hit = self._cache is not None and self._cache[0] == z.tobytes()
-            if hit:
-                _, idx, w, k = self._cache
-            elif self._fast is not None:
-                idx, w, _, _, k = self._touched_rows(z)
+            if hit:  # the posterior at the last update's input, computed by that update
+                _, idx, w, means, varis = self._cache
+                wsum = float(np.sum(w))
+                var = max(float(w @ varis) / wsum, 1e-12 * max(pv, 1e-300))
+                mean = prior_mean + (w @ means) / wsum
+                return mean.reshape(1, -1), np.full((1, self.n_outputs), var)
+            if self._fast is not None:
+                idx, w, kc, _ = self._touched_rows(z)
+                k = kc[..., 1]
             else:
                 idx, w = self._touched(z[0])
                 k = self._rows(idx, z, need_k=False, need_c=True)[2]
@@ -548,7 +616,8 @@ class LocalSparseGP:
             else:
                 prior_mean = np.array([float(m.mean(zi)[0]) for m in self.models])
             if self._fast is not None:
-                idx, w, k, pv, _ = self._touched_rows(z)
+                idx, w, kc, pv = self._touched_rows(z)
+                k = kc[..., 0]
             else:
                 idx, w = self._touched(z[0])
                 k, pv, _ = self._rows(idx, z, need_k=True, need_c=False)

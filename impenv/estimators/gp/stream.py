@@ -18,9 +18,9 @@ from impenv.estimators.gp.kernels import SquaredExponential
 from impenv.estimators.gp.learning import fit_impedance_hyperparameters, get_impedance_params
 from impenv.estimators.gp.modelset import AxisParameters, ModelSet, impedance_models
 from impenv.estimators.gp.naive import NaiveModel
-from impenv.estimators.gp.validation import rows_within_limits
+from impenv.estimators.gp.validation import SAMPLE_LIMITS, rows_within_limits
 
-__all__ = ["MAX_RESPLIT_SAMPLES", "RESPLIT_MARGIN", "RHO_REFRESH", "StreamMixin"]
+__all__ = ["MAX_RESPLIT_SAMPLES", "RESPLIT_MARGIN", "RHO_REFRESH", "RowLog", "StreamMixin"]
 
 #: innovations after which the model-error scale ρ is re-read (it changes slowly)
 RHO_REFRESH = 16
@@ -31,8 +31,64 @@ RESPLIT_MARGIN = 2.0
 MAX_RESPLIT_SAMPLES = 200_000
 
 
+class RowLog:
+    """The latest ``capacity`` rows of aligned arrays (same row count), appended in order.
+
+    Amortised O(rows appended): rows go into spare room at the end of the buffers, which are
+    compacted (or grown, up to ``2 · capacity`` rows) only when full. :meth:`arrays` returns
+    views of the kept rows, valid until the next :meth:`append`.
+    """
+
+    def __init__(self, arrays: tuple[np.ndarray, ...], capacity: int) -> None:
+        self.capacity = max(1, int(capacity))
+        self._bufs = [np.array(a[-self.capacity :]) for a in arrays]
+        self._lo, self._hi = 0, self._bufs[0].shape[0]
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """The kept rows, oldest first (views)."""
+        return tuple(b[self._lo : self._hi] for b in self._bufs)
+
+    def append(self, *rows: np.ndarray) -> None:
+        """Add rows (k, ...) to every array, in the arrays' order."""
+        k, m = rows[0].shape[0], self.capacity
+        if k >= m:
+            self._bufs = [np.array(r[-m:]) for r in rows]
+            self._lo, self._hi = 0, m
+            return
+        if self._hi + k > self._bufs[0].shape[0]:
+            keep = min(self._hi - self._lo, m - k)
+            size = min(2 * m, max(64, 2 * (keep + k)))
+            new = []
+            for b in self._bufs:
+                nb = np.empty((size, *b.shape[1:]), dtype=b.dtype)
+                nb[:keep] = b[self._hi - keep : self._hi]
+                new.append(nb)
+            self._bufs, self._lo, self._hi = new, 0, keep
+        for b, r in zip(self._bufs, rows, strict=True):
+            b[self._hi : self._hi + k] = r
+        self._hi += k
+        self._lo = max(self._lo, self._hi - m)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"capacity": self.capacity, "arrays": tuple(a.copy() for a in self.arrays())}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(state["arrays"], state["capacity"])
+
+
 class StreamMixin:
     """Pipeline and state of the estimator; the attributes are set by its constructor."""
+
+    @property
+    def _hist(self) -> tuple[np.ndarray, ...]:
+        """Rows kept for rebuilds (``"identify"``): model rows Z (n, ncols) in the Cartesian
+        frame, forces (n, dim), excitation responses (n, 3, dim), sample indices (n,); the
+        latest ``max_points`` (:class:`RowLog` views)."""
+        return self._hist_log.arrays()
+
+    @_hist.setter
+    def _hist(self, value: tuple[np.ndarray, ...]) -> None:
+        self._hist_log = RowLog(value, self.max_points)
 
     def _default_models(self) -> list:
         d = self.dim
@@ -150,8 +206,13 @@ class StreamMixin:
         if not self.rotated:
             return Z
         d = self.dim
+        nb = (self._ncols - int(self.uses_time)) // d
+        if Z.shape[0] == 1:  # one product for the blocks of a single row
+            out = Z.copy()
+            out[0, : nb * d] = (Z[0, : nb * d].reshape(nb, d) @ self.rotation.T).ravel()
+            return out
         out = Z.copy()
-        for j in range((self._ncols - int(self.uses_time)) // d):
+        for j in range(nb):
             out[:, j * d : (j + 1) * d] = Z[:, j * d : (j + 1) * d] @ self.rotation.T
         return out
 
@@ -201,11 +262,13 @@ class StreamMixin:
             + ([A] if self.uses_acceleration else [])
             + ([T[:, None]] if self.uses_time else [])
         )
-        return np.hstack(cols)
+        return np.concatenate(cols, axis=1)
 
     # ------------------------------------------------------------------ stream
     def _stream(self, X, V, A, U, E, T) -> int:
         """Absorb validated samples in order; returns how many were accepted."""
+        if X.shape[0] == 1:
+            return self._stream_one(X, V, A, U, E, T)
         ok = rows_within_limits({"x": X, "xdot": V, "xddot": A, "u": U, "t": T})
         if not self.split_excitation:  # the GP alone: every accepted sample
             self._absorb_rows(X[ok], V[ok], A[ok], U[ok], T[ok], None)
@@ -239,6 +302,56 @@ class StreamMixin:
             start = end
         return int(ok.sum())
 
+    def _one_within_limits(self, X, V, A, U, T) -> bool:
+        """``rows_within_limits`` of one sample ((1, dim) each, T (1,)), in one comparison."""
+        lim = self.__dict__.get("_sample_limits")
+        if lim is None:
+            names = ("x", "xdot", "xddot", "u")
+            lim = np.repeat([SAMPLE_LIMITS[k] for k in names], self.dim)
+            lim = self._sample_limits = np.append(lim, SAMPLE_LIMITS["t"])
+        row = np.concatenate((X[0], V[0], A[0], U[0], T))
+        return bool(np.all(np.abs(row) <= lim))
+
+    def _stream_one(self, X, V, A, U, E, T) -> int:
+        """:meth:`_stream` for one sample (X, V, A, U, E (1, dim), T (1,)): the same steps
+        without the chunk bookkeeping."""
+        ok = self._one_within_limits(X, V, A, U, T)
+        if not self.split_excitation:
+            if ok:
+                self._absorb_rows(X, V, A, U, T, None)
+            self._count_one(ok, X, V, A, T)
+            return int(ok)
+        if not np.all(np.abs(E) <= SAMPLE_LIMITS["excitation"]):
+            E = np.zeros_like(E)
+        F = self._split.run(E)
+        if self._ehist is not None:
+            self._ehist.append(E)
+        idf = self._source.identifier
+        if idf is not None:
+            idf.update(X[0], V[0], A[0], U[0], E[0])
+        pos = self._calls
+        Xs, Vs, As = X - F[:, 0], V - F[:, 1], A - F[:, 2]
+        if ok and pos % self.gp_every == 0:
+            self._absorb_rows(Xs, Vs, As, U, T, F, np.array([pos]))
+        self._count_one(ok, Xs, Vs, As, T, F, pos)
+        if self._calls % self._check_every == 0:
+            if self._source.refresh():
+                self._rebuild()
+            else:
+                self._s2 = self._source.stiffness_rel_var(self.rotation)
+                self._mixture = self._source.mixture()
+        return int(ok)
+
+    def _count_one(self, ok: bool, X, V, A, T, F=None, pos: int = 0) -> None:
+        """:meth:`_count` of one sample (``F`` (1, 3, dim) and its index ``pos`` if split)."""
+        self._calls += 1
+        if not ok:
+            self.n_skipped += 1
+            return
+        self.n_samples += 1
+        self._last = (X[0].copy(), V[0].copy(), A[0].copy(), float(T[0]))
+        self._last_split = None if F is None else (int(pos), F[0].copy())
+
     def _count(self, ok, X, V, A, T, F=None, P=None) -> None:
         """Count the samples; the latest accepted one is the state for predictions (with its
         excitation response ``F`` and sample index ``P`` when split)."""
@@ -262,14 +375,7 @@ class StreamMixin:
         Z = self._cartesian_rows(X, V, A, T)
         if F is not None:
             if self._source.identifier is not None:  # kept for rebuilds
-                hz, hu, hf, hp = self._hist
-                m = self.max_points
-                self._hist = (
-                    np.vstack([hz, Z])[-m:],
-                    np.vstack([hu, U])[-m:],
-                    np.concatenate([hf, F])[-m:],
-                    np.concatenate([hp, P])[-m:],
-                )
+                self._hist_log.append(Z, U, F, P)
             U = self._slow_force(U, F)
         self._set.absorb(self._rows_to_model(Z), self._to_model(U))
 
@@ -360,5 +466,8 @@ class StreamMixin:
         if self.uses_time and t is None:
             raise ValueError("theta='time' needs the sample times t (s)")
         T = np.zeros(n) if t is None else as_batch("t", t, None, n, allow_single=True)
-        ok = rows_within_limits({"x": X, "xdot": V, "xddot": A, "t": T})
+        if n == 1:  # u is not screened: zero
+            ok = np.array([self._one_within_limits(X, V, A, np.zeros_like(X), T)])
+        else:
+            ok = rows_within_limits({"x": X, "xdot": V, "xddot": A, "t": T})
         return self._rows_to_model(self._cartesian_rows(X, V, A, T)), ok, X
