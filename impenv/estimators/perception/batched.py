@@ -73,6 +73,7 @@ class BatchedSurfaceEstimate:
 
     @classmethod
     def invalid(cls, n: int, dim: int) -> BatchedSurfaceEstimate:
+        """N uninformative estimates (zeros, ``valid`` False)."""
         z = np.zeros(n)
         f = np.zeros(n, dtype=bool)
         return cls(
@@ -82,7 +83,7 @@ class BatchedSurfaceEstimate:
 
 
 def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return np.sum(x * y, axis=-1)
+    return np.einsum("...i,...i->...", x, y)
 
 
 def _tr(a: np.ndarray) -> np.ndarray:

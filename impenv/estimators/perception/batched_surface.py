@@ -32,7 +32,7 @@ _KEYS = ("kappa", "gamma", "v11", "v12", "v22", "distance", "log_phi")
 
 def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Dot products over the last axis."""
-    return np.sum(x * y, axis=-1)
+    return np.einsum("...i,...i->...", x, y)
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -96,7 +96,7 @@ class _Criteria:
         gamma = v12 * h1 + v22 * h2
         x = (kappa[..., None] * n + gamma[..., None] * t) @ self.la[sel]
         r = self.k_white[sel][:, None] - x[..., :, None] * (n @ self.lb[sel])[..., None, :]
-        dist = np.sum(r * r, axis=(-2, -1))
+        dist = np.einsum("...ij,...ij->...", r, r)
         ok &= kappa > 0.0
         with np.errstate(divide="ignore", invalid="ignore"):
             log_phi = (
