@@ -149,7 +149,7 @@ def test_bad_input_is_rejected() -> None:
         env._consume({"sensor": {"position": np.zeros((1, 2))}}, np.arange(1))
 
 
-@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize("mode", list(AutoresetMode))
 def test_on_the_batched_surface_force_env(mode: AutoresetMode) -> None:
     """On the SurfaceForce vector entry point (RecordBatch sensors, drawn materials and angles)
     the features equal SyncVectorEnv of single SurfaceForce envs under SurfacePerception."""
@@ -180,10 +180,15 @@ def test_on_the_batched_surface_force_env(mode: AutoresetMode) -> None:
     valid = 0
     for _ in range(2 * steps + 20):  # through two autoresets
         a = np.array([0.2, -0.1]) + rng.uniform(-0.1, 0.1, (n, 2))
-        o1, r1, _, _, i1 = ref.step(a)
-        o2, r2, _, _, i2 = venv.step(a)
+        o1, r1, _, tr1, i1 = ref.step(a)
+        o2, r2, _, tr2, i2 = venv.step(a)
         np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(tr1, tr2)
         _assert_features_equal(o1, o2, layout)
+        if mode == AutoresetMode.DISABLED and tr1.any():  # the caller resets the ended ones
+            o1, _ = ref.reset(options={"reset_mask": tr1})
+            o2, _ = venv.reset(options={"reset_mask": tr2})
+            _assert_features_equal(o1, o2, layout)
         assert list(i1["detected_events"]) == list(i2["detected_events"])
         if "final_obs" in i1:
             for k in np.flatnonzero(i1["_final_obs"]):
