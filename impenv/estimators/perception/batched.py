@@ -15,8 +15,10 @@ rounding: the stacked products round differently from the single estimator's BLA
 the search's polish, which stops within its convergence tolerance, can widen that rounding to
 the size of the tolerance in the reported numbers (tests/estimators/test_perception_batched.py
 states the tolerances); events and contact/validity flags are the same unless a statistic lies
-within rounding of its threshold. The rare per-copy branches (:meth:`_alarm`, :meth:`_accept`)
-and :meth:`_fit` (:func:`.rls.solve_sums` on stacks) restate the single code for arrays.
+within rounding of its threshold. The rare per-copy branches (accepting or rejecting an alarm,
+recording an event) run :class:`~.detector.ContactStateMachine`'s own methods on a per-copy
+view of the stacked state; :meth:`BatchedImpedancePerception._fit` restates
+:func:`.rls.solve_sums` for stacks.
 
 Pure numpy/scipy.
 """
@@ -36,6 +38,7 @@ from impenv.estimators.perception.detector import (
     CONTACT,
     NO_EVENT,
     SEPARATION,
+    ContactStateMachine,
     DetectedEvent,
     change_basis,
 )
@@ -112,7 +115,7 @@ class BatchedImpedancePerception:
         self._contact_force = t.contacts.contact_force
         self._holdoff_samples = t.contacts.holdoff_samples
         self._ring = t.contacts.ring
-        self._bounce_samples = self._holdoff_samples + int(self._cfg.arm_samples)
+        self._bounce_samples = t.contacts._bounce_samples
         self._map_t = t._map.T.copy()
         f = t._finger
         self._finger = (f.alpha, f.beta0, f.beta1)
@@ -293,7 +296,7 @@ class BatchedImpedancePerception:
                 i = int(full[j])
                 g = self._g[i]
                 mean = g[0, m:] / g[0, 0] if g[0, 0] > 0.0 else None
-                event = self._alarm(i, int(alarm[j]), z[j, m:], mean)
+                event = self._contacts(i).alarm(int(self._k[i]), int(alarm[j]), z[j, m:], mean)
                 if event != NO_EVENT:
                     self._clear_sums(np.array([i]))
                     out[i] = event
@@ -427,7 +430,8 @@ class BatchedImpedancePerception:
         self._released[sel[rel]] = True
         for j in np.flatnonzero(pend | sep | recon):
             kind = SEPARATION if sep[j] else CONTACT
-            out[j] = self._accept(int(sel[j]), kind, y[j])
+            i = int(sel[j])
+            out[j] = self._contacts(i)._accept(int(self._k[i]), kind, y[j])
         return out
 
     def _follow(self, sel: np.ndarray, mean_force: np.ndarray) -> None:
@@ -435,49 +439,8 @@ class BatchedImpedancePerception:
         go = (self._state[sel] == CONTACT) & (nf > 0.0)
         self._u[sel[go]] = mean_force[go] * (1.0 / nf[go])[:, None]
 
-    def _alarm(self, i: int, event: int, y: np.ndarray, mean_force: np.ndarray | None) -> int:
-        """:meth:`.detector.ContactStateMachine.alarm` for copy ``i``."""
-        yy = float(y @ y)
-        if mean_force is not None:
-            event = CONTACT if yy > float(mean_force @ mean_force) else SEPARATION
-        kind = "contact" if event == CONTACT else "separation"
-        cf2 = self._contact_force**2
-        if event == CONTACT:
-            ok = yy > cf2
-        else:
-            ok = mean_force is not None and float(mean_force @ mean_force) > cf2
-        events = self.events[i]
-        repeated = bool(events) and events[-1].kind == kind
-        if not ok or repeated:
-            if event == CONTACT and not repeated:
-                self._pending_until[i] = self._k[i] + self._cfg.arm_samples + 1
-            self._reset_detector(np.array([i]))
-            return NO_EVENT
-        return self._accept(i, event, y)
-
-    def _accept(self, i: int, event: int, y: np.ndarray) -> int:
-        """:meth:`.detector.ContactStateMachine._accept` for copy ``i``."""
-        cfg = self._cfg
-        k = int(self._k[i])
-        self.events[i].append(
-            DetectedEvent(k * self.dt, "contact" if event == CONTACT else "separation")
-        )
-        self._holdoff_until[i] = k + self._holdoff_samples + 1
-        self._reset_detector(np.array([i]))
-        self._pending_until[i] = -1
-        self._released[i] = float(self._u[i] @ y) < cfg.release_force
-        self._state[i] = event
-        self._below[i] = 0
-        if event == CONTACT:
-            ny = math.sqrt(float(y @ y))
-            self._u[i] = y * (1.0 / ny)
-            self._peak[i] = ny
-        else:
-            self._bounce_until[i] = k + self._bounce_samples + 1
-            self._recontact[i] = max(
-                self._contact_force, cfg.recontact_margin * self._ring * self._peak[i]
-            )
-        return event
+    def _contacts(self, i: int) -> _CopyContacts:
+        return _CopyContacts(self, i)
 
     # ---------------------------------------------------------------- outputs
     def _fit(self, sel: np.ndarray) -> dict[str, np.ndarray]:
@@ -615,3 +578,53 @@ class BatchedImpedancePerception:
         out.distance[idx] = res.distance[j]
         out.gate[idx] = res.gate[j]
         return out
+
+
+def _row(name: str) -> property:
+    """Attribute of a per-copy view: row ``i`` of the owner's array ``name`` (read/write)."""
+
+    def get(view: _CopyContacts) -> Any:
+        return getattr(view._owner, name)[view._i]
+
+    def put(view: _CopyContacts, value: Any) -> None:
+        getattr(view._owner, name)[view._i] = value
+
+    return property(get, put)
+
+
+class _CopyDetector:
+    """The residual test of copy ``i`` as the state machine sees it (``reset`` only)."""
+
+    def __init__(self, owner: BatchedImpedancePerception, i: int) -> None:
+        self._owner, self._i = owner, i
+        self.d = owner.dim
+
+    def reset(self) -> None:
+        self._owner._reset_detector(np.array([self._i]))
+
+
+class _CopyContacts(ContactStateMachine):
+    """Copy ``i`` of a batched estimator's contact state machine: the single class's methods
+    (``alarm``, ``_accept``) running on rows of the stacked arrays. Its state lives in the
+    owner, so the base initialiser (which allocates state) is not run."""
+
+    state = _row("_state")
+    _u = _row("_u")
+    _peak = _row("_peak")
+    _below = _row("_below")
+    _bounce_until = _row("_bounce_until")
+    _released = _row("_released")
+    _pending_until = _row("_pending_until")
+    _recontact_force = _row("_recontact")
+    _holdoff_until = _row("_holdoff_until")
+
+    def __init__(self, owner: BatchedImpedancePerception, i: int) -> None:
+        self._owner, self._i = owner, i
+        self.config = owner._cfg
+        self.dt = owner.dt
+        self.contact_force = owner._contact_force
+        self.holdoff_samples = owner._holdoff_samples
+        self.ring = owner._ring
+        self._bounce_samples = owner._bounce_samples
+        self.events = owner.events[i]
+        self.cusum = _CopyDetector(owner, i)
