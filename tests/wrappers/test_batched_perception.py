@@ -193,6 +193,7 @@ def test_on_the_batched_surface_force_env(mode: AutoresetMode) -> None:
         if "final_obs" in i1:
             for k in np.flatnonzero(i1["_final_obs"]):
                 _assert_features_equal(i1["final_obs"][k][None], i2["final_obs"][k][None], layout)
+        assert venv.observation_space.contains(o2)
         valid += int(o1[:, layout.slice("estimate_valid")].sum())
     assert valid > n * steps  # most steps of the pressing slide compare valid estimates
 
