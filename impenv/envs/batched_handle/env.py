@@ -16,7 +16,12 @@ from impenv.envs.batched_handle.autoreset import Episodes, add_final, remask
 from impenv.envs.batched_handle.humans import BATCHED_HUMANS
 from impenv.envs.batched_handle.path_table import PathTable, rows_of
 from impenv.envs.batched_handle.physics import HandleBatch
-from impenv.envs.batched_handle.randomness import SubEnvRandom, seed_list
+from impenv.envs.batched_handle.randomness import (
+    DRAWS_PER_PHYSICS_STEP,
+    NOISE_CHUNK,
+    SubEnvRandom,
+    seed_list,
+)
 from impenv.envs.config import check_action, require_choice
 from impenv.envs.rendering import RenderView
 
@@ -103,7 +108,9 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
             )
             self._excitations = [Excitation(ex_cfg, self._dt) for _ in range(N)]
             per_step = ex_cfg.kind == "noise"  # it draws from the sub-env's generator too
-        self._random = SubEnvRandom(N, self._n, per_step)
+        self._random = SubEnvRandom(
+            N, (self._n, DRAWS_PER_PHYSICS_STEP), chunk=1 if per_step else NOISE_CHUNK
+        )
         self._humans = BATCHED_HUMANS[human](self.human, N, cfg, self._x0, self._v0, self._dt)
         self._handles = HandleBatch(cfg, N, self._dt)
         self._path_table = PathTable(self.path, self._dt, self._humans.table)
@@ -285,7 +292,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         k = self._k
         tab = self._path_table.rows(k, n + 1)
         xd, vd, ad = (rows_of(t, N) for t in tab[:3])
-        rnd = self._random.step_noise(active)
+        rnd = self._random.step(active)
         ex = np.zeros((N, n, 2)) if self._excite else None
         if self._excite:
             for i in active:

@@ -1,11 +1,12 @@
 """Sub-env generators of the batched handle, each drawing what the single env's ``np_random``
 draws, in the same order.
 
-Step noise (the humans' neural noise and the F/T sensor noise, four standard normal draws per
-physics step) is drawn :data:`NOISE_CHUNK` agent steps ahead per sub-env (fewer numpy calls);
-the generator's state at a chunk's start is kept, so that a reset rewinds the generator to
-exactly the draws used. When something else draws from the same generator during a step (the
-"noise" excitation), the step noise is drawn step by step instead.
+Step noise (for the handle: the humans' neural noise and the F/T sensor noise, four standard
+normal draws per physics step; for SurfaceForce: the ripple's and the sensor's draws) is drawn
+:data:`NOISE_CHUNK` agent steps ahead per sub-env (fewer numpy calls); the generator's state at
+a chunk's start is kept, so that a reset rewinds the generator to exactly the draws used. When
+something else draws from the same generator during a step (the "noise" excitation), the step
+noise is drawn step by step instead.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 from gymnasium.utils import seeding
 
 NOISE_CHUNK = 64  # agent steps of step noise drawn at once per sub-env
-_DRAWS = 4  # standard normal draws per physics step: 2 neural noise, 2 sensor noise
+DRAWS_PER_PHYSICS_STEP = 4  # standard normal draws: 2 neural noise, 2 sensor noise
 
 
 def seed_list(seed: int | Sequence[int | None] | None, num_envs: int) -> list[int | None]:
@@ -33,53 +34,48 @@ def seed_list(seed: int | Sequence[int | None] | None, num_envs: int) -> list[in
 
 
 class SubEnvRandom:
-    """The generators of ``num_envs`` sub-envs and their step noise for agent steps of
-    ``n_sub`` physics steps (drawn step by step if ``per_step``, see the module docstring)."""
+    """The generators of ``num_envs`` sub-envs and their standard normal step noise, ``shape``
+    draws per agent step, pre-drawn ``chunk`` agent steps ahead (``chunk=1``: drawn each step,
+    for when something else draws from the same generator during the step; see the module
+    docstring)."""
 
-    def __init__(self, num_envs: int, n_sub: int, per_step: bool) -> None:
-        self.num_envs, self.n_sub = num_envs, n_sub
+    def __init__(self, num_envs: int, shape: tuple[int, ...], chunk: int = NOISE_CHUNK) -> None:
+        self.num_envs, self.shape, self.chunk = num_envs, tuple(shape), int(chunk)
         self.rngs: list[np.random.Generator | None] = [None] * num_envs
-        self.seeds: list[int | None] = [None] * num_envs
-        self._chunk_len = n_sub * (1 if per_step else NOISE_CHUNK)
-        self._noise = np.zeros((num_envs, self._chunk_len, _DRAWS))
-        self._pos = np.full(num_envs, self._chunk_len, dtype=np.int64)
-        self._state: list[dict | None] = [None] * num_envs
+        self._buf = np.zeros((num_envs, self.chunk, *self.shape))
+        self._pos = np.full(num_envs, self.chunk, dtype=np.int64)  # next unused agent step
+        self._state: list[dict | None] = [None] * num_envs  # generator state at the chunk start
 
     def generator(self, i: int, seed: int | None) -> np.random.Generator:
         """Sub-env ``i``'s generator at an episode start, positioned where the single env's
         would be: a new one for a seed (or the first reset), else the old one rewound past
         the unused pre-drawn step noise."""
         if seed is not None or self.rngs[i] is None:
-            self.rngs[i], self.seeds[i] = seeding.np_random(seed)
+            self.rngs[i], _ = seeding.np_random(seed)
         elif self._state[i] is not None:
             rng = self.rngs[i]
             rng.bit_generator.state = self._state[i]
             if self._pos[i]:
-                rng.standard_normal((int(self._pos[i]), _DRAWS))  # the draws actually used
+                rng.standard_normal((int(self._pos[i]), *self.shape))  # the draws actually used
         self._state[i] = None
-        self._pos[i] = self._chunk_len
+        self._pos[i] = self.chunk
         return self.rngs[i]
 
-    def step_noise(self, active: np.ndarray) -> np.ndarray:
-        """The (N, n_sub, 4) standard normal draws of this step for the ``active`` sub-envs
-        (zeros for the others), each from its generator in the single env's order."""
-        N, n = self.num_envs, self.n_sub
-        if self._chunk_len == n:  # drawn step by step
-            rnd = np.zeros((N, n, _DRAWS))
-            for i in active:
-                self.rngs[i].standard_normal(out=rnd[i])
-            return rnd
-        pos, buf = self._pos, self._noise
-        for i in active[pos[active] + n > self._chunk_len]:
+    def step(self, active: np.ndarray) -> np.ndarray:
+        """This agent step's (N, *shape) draws for the ``active`` sub-envs (index array; zeros
+        for the others), each from its sub-env's generator in the single env's order."""
+        N, pos, buf = self.num_envs, self._pos, self._buf
+        for i in active[pos[active] >= self.chunk]:
             rng = self.rngs[i]
-            self._state[i] = rng.bit_generator.state
+            # with chunk=1 every draw is used at once: nothing to rewind, and later draws of
+            # the same step (the noise excitation) must not be undone by a reset
+            self._state[i] = rng.bit_generator.state if self.chunk > 1 else None
             rng.standard_normal(out=buf[i])
             pos[i] = 0
         if active.size == N and np.all(pos == pos[0]):
-            p = int(pos[0])
-            rnd = buf[:, p : p + n]
+            out = buf[:, int(pos[0])].copy()
         else:
-            rnd = np.zeros((N, n, _DRAWS))
-            rnd[active] = buf[active[:, None], pos[active, None] + np.arange(n)]
-        pos[active] += n
-        return rnd
+            out = np.zeros((N, *self.shape))
+            out[active] = buf[active, pos[active]]
+        pos[active] += 1
+        return out

@@ -14,7 +14,7 @@ One module per job:
   2N and 4N channels).
 - :mod:`.physics`: the N probes' PD control, penalty contact with Coulomb friction and
   pymunk's free-body update in numpy, operation for operation as the single env.
-- :mod:`.randomness`: per-sub-env generators and their step noise.
+- per-sub-env generators and step noise: :mod:`impenv.envs.batched_handle.randomness`.
 
 Randomness. Sub-env ``i`` owns a generator that draws exactly what the single env's
 ``np_random`` draws, in the same order (its step noise is drawn a chunk of steps ahead and the

@@ -12,9 +12,8 @@ from gymnasium.vector.utils import batch_space
 
 from impenv.contracts import ProbeTruth, RecordBatch, SensorBatch
 from impenv.envs.batched_handle.autoreset import Episodes, add_final, remask
-from impenv.envs.batched_handle.randomness import seed_list
+from impenv.envs.batched_handle.randomness import SubEnvRandom, seed_list
 from impenv.envs.batched_surface.physics import ProbeBatch
-from impenv.envs.batched_surface.randomness import StepNormals
 from impenv.envs.config import NonFiniteStateError, check_action, require_choice
 from impenv.envs.rendering import RenderView
 from impenv.envs.sensors import ActuatorRipple, ButterworthLowPass, quantise
@@ -115,7 +114,7 @@ class BatchedSurfaceForceEnv(VectorEnv):
         n, ns = self._n, self._ns
         self._ripple_draws = 2 * n if cfg["ripple_std"] > 0.0 else 0
         noise_draws = 2 * ns if cfg["force_noise_std"] > 0.0 else 0
-        self._random = StepNormals(N, self._ripple_draws + noise_draws)
+        self._random = SubEnvRandom(N, (self._ripple_draws + noise_draws,))
         self._probes = ProbeBatch(cfg, N)
         # the N ripples and sensor filters as one filter each, channels sub-env-major
         self._ripple = ActuatorRipple(
