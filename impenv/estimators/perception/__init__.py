@@ -4,6 +4,8 @@ discontinuity detection, and surface normal / stiffness / friction with uncertai
 Pure numpy/scipy; no gymnasium or pymunk import.
 """
 
+from impenv.estimators.perception.batched import BatchedImpedancePerception, BatchedSurfaceEstimate
+from impenv.estimators.perception.batched_surface import search_surfaces
 from impenv.estimators.perception.detector import (
     ContactStateMachine,
     DetectedEvent,
@@ -15,6 +17,8 @@ from impenv.estimators.perception.rls import ImpedanceFit, solve_sums
 from impenv.estimators.perception.surface import SearchResult, SurfaceEstimate, search_surface
 
 __all__ = [
+    "BatchedImpedancePerception",
+    "BatchedSurfaceEstimate",
     "ContactStateMachine",
     "DetectedEvent",
     "DetectorConfig",
@@ -24,5 +28,6 @@ __all__ = [
     "SearchResult",
     "SurfaceEstimate",
     "search_surface",
+    "search_surfaces",
     "solve_sums",
 ]
