@@ -9,7 +9,11 @@ low/high presets, the env adds a 1 N rms multisine per axis (``config["excitatio
 lines per axis placed midway between the harmonics of the desired path's period
 (``excitation["period"]``), and the identifier differences over that period
 (``period=``), which cancels the human's periodic intention force. ``--design legacy``: the
-earlier setting (2–15 Hz, random lines, no differencing), for comparison. After 5, 10 and 20 s
+earlier setting (2–15 Hz, random lines, no differencing), for comparison. ``--model posture``
+(default): the identifier's posture model (``posture=True``: M, D, K affine in the handle
+position, returned as their average over the visited positions, which is what the
+time-averaged truth is); ``--model constant``: one constant M, D, K, which on the two-link arm
+weights the compliant postures and sits below the time average. After 5, 10 and 20 s
 the table gives the relative Frobenius error of K, D, M against the env's ground-truth matrices
 (``human_*_matrix``, averaged over the elapsed steps) and whether every entry of the truth lies
 within 2 reported standard errors. Targets at 20 s, 1 N: K ≤ 10 %, D ≤ 15 %, M ≤ 20 %, the
@@ -85,6 +89,7 @@ def run_episode(
     seconds: float = 20.0,
     trace_every: float = 0.5,
     design: str = "periodic",
+    posture: bool = True,
 ) -> Run:
     """Passive episode with the excitation on; the identifier fed every sensor batch."""
     band, periodic = DESIGNS[design]
@@ -96,7 +101,9 @@ def run_episode(
         "impenv/AdmittanceHandle-v0", human=human, preset=preset, config={"excitation": excitation}
     )
     _, info = env.reset(seed=seed)
-    idf = HandImpedanceIdentifier(2, env.unwrapped.config["physics_dt"], band=band, period=period)
+    idf = HandImpedanceIdentifier(
+        2, env.unwrapped.config["physics_dt"], band=band, period=period, posture=posture
+    )
     steps_per_trace = round(trace_every / env.unwrapped.config["agent_dt"])
     sums = [np.zeros((2, 2)) for _ in range(3)]
     run = Run(human, preset, seed, rms)
@@ -140,7 +147,7 @@ def identification(args: argparse.Namespace) -> bool:
         for human, preset in CASES:
             for seed in seeds:
                 runs[(human, preset, seed, rms)] = run_episode(
-                    human, preset, seed, rms, design=args.design
+                    human, preset, seed, rms, design=args.design, posture=args.model == "posture"
                 )
     wall = time.perf_counter() - t0
     band, periodic = DESIGNS[args.design]
@@ -153,7 +160,7 @@ def identification(args: argparse.Namespace) -> bool:
             if periodic
             else ", random lines, no differencing"
         )
-        + f" (env wall time {wall:.0f} s)"
+        + f"; identifier model {args.model!r} (env wall time {wall:.0f} s)"
     )
     print("relative Frobenius error vs the time-averaged ground truth; '2SE': every entry of the")
     print("truth within 2 reported standard errors\n")
@@ -348,7 +355,7 @@ def timing(args: argparse.Namespace) -> bool:
     ]
     n = len(cols[0])
     phi = np.hstack([-cols[2], -cols[1], -cols[0], np.ones((n, 1))])
-    idf = HandImpedanceIdentifier(band=BAND, period=period)
+    idf = HandImpedanceIdentifier(band=BAND, period=period, posture=args.model == "posture")
     rows = [tuple(c[i] for c in cols) for i in range(n // 4)]
     steps = [tuple(c[i : i + 10] for c in cols) for i in range(0, n, 10)]
 
@@ -427,6 +434,12 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=5, help="timing repeats (default 5)")
     parser.add_argument("--out", type=Path, default=Path("out/hand_identification.png"))
+    parser.add_argument(
+        "--model",
+        choices=("posture", "constant"),
+        default="posture",
+        help="identifier model: posture-dependent (default) or constant M, D, K",
+    )
     parser.add_argument(
         "--design",
         choices=sorted(DESIGNS),

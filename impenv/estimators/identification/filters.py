@@ -80,12 +80,15 @@ class InstrumentFilters:
         self._hist_pos = 0
         self._last_valid = np.zeros(5 * d)
 
-    def run(self, v: np.ndarray, ok: np.ndarray) -> tuple[int, np.ndarray, np.ndarray] | None:
+    def run(
+        self, v: np.ndarray, ok: np.ndarray
+    ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray] | None:
         """Filter input rows ``v`` (m, 5 dim) with screening flags ``ok`` (m,).
 
-        Returns ``(s, y, z)``: ``s`` leading rows that precede the first accepted row ever were
-        dropped, ``y`` (m − s, 4 dim) and ``z`` (m − s, n_instruments dim) are the outputs of
-        the others; None when no row has been accepted yet.
+        Returns ``(s, y, z, x)``: ``s`` leading rows that precede the first accepted row ever
+        were dropped, ``y`` (m − s, 4 dim) and ``z`` (m − s, n_instruments dim) are the outputs
+        of the others and ``x`` (m − s, dim) their unfiltered positions (m; a rejected row's is
+        the last accepted one); None when no row has been accepted yet.
         """
         s = 0
         if not self.started:
@@ -106,13 +109,15 @@ class InstrumentFilters:
             src = np.maximum.accumulate(np.where(ok, np.arange(m), -1))
             v = np.where((src >= 0)[:, None], v[np.maximum(src, 0)], self._last_valid)
         self._last_valid = v[-1].copy()
+        d = self.dim
+        x = v[:, 2 * d : 3 * d].copy()
         if self.n_period:
             v = self._comb(v)
         if m < _LOOP_ROWS:
             y, z = self._filter_loop(v)
         else:
             y, z = self._filter_sos(v)
-        return s, y, z
+        return s, y, z, x
 
     def _comb(self, v: np.ndarray) -> np.ndarray:
         """``v(k) − v(k − period)`` through the ring buffer of the last period's rows."""

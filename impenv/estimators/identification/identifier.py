@@ -32,6 +32,17 @@ standard error of every diagonal entry of M, D and K is at most ``max_relative_s
 the estimate is the documented vague ``prior`` with its wide standard errors, never the
 (possibly weak-instrument) data value.
 
+Posture (``posture=True``): the impedance of an arm changes with its posture as the hand moves
+over the workspace, and a constant M, D, K fitted to such data is not their time average: the
+excitation moves the handle most where the hand is compliant, so those postures dominate the
+moments (a constant fit sits below the time average). The posture model makes each matrix an
+affine function of the handle position, ``X(x) = X_0 + Σ_i X_i (x_i − c_i) / POSTURE_SCALE``
+(``c`` the first accepted position): the regressors and instruments are multiplied by the
+features ``h = [1, (x − c) / POSTURE_SCALE]``. The returned M, D, K are the model averaged over
+the positions of the accepted samples (with the forgetting's weights): the time average of the
+posture-varying impedance, with its covariance. Where the features do not vary (a hand held at
+one posture) the affine fit is not identified and the constant fit on the same sums is used.
+
 Signs: ``u`` is the force the human applies TO the handle (positive accelerates the handle in
 +x); ``excitation`` is the known robot force on the handle (N). The returned M, D, K are the
 hand's, as in ``u = M (ẍ_d − ẍ) + D (ẋ_d − ẋ) + K (x_d − x)``.
@@ -64,12 +75,13 @@ from impenv.estimators.identification.parameters import HandImpedance, Parameter
 from impenv.estimators.identification.screening import SettlingGate
 from impenv.estimators.identification.solve import solve_moments
 
-__all__ = ["DEFAULT_LIMITS", "MAX_PERIOD", "HandImpedanceIdentifier"]
+__all__ = ["DEFAULT_LIMITS", "MAX_PERIOD", "POSTURE_SCALE", "HandImpedanceIdentifier"]
 
 #: Screening thresholds (absolute value per entry): x m, ẋ m/s, ẍ m/s², u N, excitation N.
 DEFAULT_LIMITS = (10.0, 10.0, 1.0e3, 1.0e3, 1.0e3)
 MAX_PERIOD = 120.0  # s, longest task period (bounds the ring buffer of the differencing)
 _CHUNK = 256  # single-sample updates buffered before they are processed together
+POSTURE_SCALE = 0.1  # m, position scale of the posture features (conditioning only)
 
 
 class HandImpedanceIdentifier:
@@ -105,6 +117,8 @@ class HandImpedanceIdentifier:
         misfit_scale: multiply the covariance by ``max(1, R)``, ``R`` the over-identification
             misfit ratio (:mod:`.solve`): errors that grow when the moments disagree, i.e. when
             the constant M, D, K model does not explain the data.
+        posture: M, D, K affine in the handle position, returned as their average over the
+            visited positions (see the module doc); False: constant M, D, K.
     """
 
     def __init__(
@@ -125,6 +139,7 @@ class HandImpedanceIdentifier:
         limits: Sequence[float] = DEFAULT_LIMITS,
         period: float | None = None,
         misfit_scale: bool = True,
+        posture: bool = False,
     ) -> None:
         self.dim = check_int("dim", dim, 1, 6)
         self.dt = check_positive("dt", dt, unit="s")
@@ -152,6 +167,9 @@ class HandImpedanceIdentifier:
         lim = check_limits("limits", limits, ("x", "ẋ", "ẍ", "u", "e"))
         self.limits = tuple(float(v) for v in lim)
         self.misfit_scale = bool(misfit_scale)
+        if not isinstance(posture, bool):
+            raise ValueError(f"posture must be True or False, got {posture!r}")
+        self.posture = posture
         per = check_optional_range(
             "period", period, 4.0 * self.block_time, MAX_PERIOD, unit="s", note="4 block_time"
         )
@@ -179,8 +197,16 @@ class HandImpedanceIdentifier:
             if self.forgetting_time is None
             else math.exp(-block * self.dt / self.forgetting_time)
         )
-        self._sums = MomentSums(4 * d, self._filters.n_instrument_columns, block, lag, decay)
-        self._layout = ParameterLayout(d)
+        self._sample_decay = decay ** (1.0 / block)  # the same forgetting per sample
+        nh = 1 + d if posture else 1  # features: 1 (and the scaled position)
+        nz = self._filters.n_instrument_columns
+        self._sums = MomentSums((3 * nh + 1) * d, nh * nz, block, lag, decay)
+        self._layout = ParameterLayout(d, nh)
+        self._layout_constant = ParameterLayout(d)
+        ny = self._layout.ny
+        # the constant model's moments inside the posture model's sums (fallback)
+        rows = np.r_[0 : 3 * d, ny - d : ny]
+        self._sub = (rows, np.arange(nz), (np.arange(nz)[:, None] * ny + rows).ravel())
         self.reset()
 
     # --- state ------------------------------------------------------------------------------
@@ -192,6 +218,9 @@ class HandImpedanceIdentifier:
         self._pending: list[np.ndarray] = []
         self._pending_flags: list[tuple[bool, bool]] = []
         self._cache: tuple[tuple[int, int, int], HandImpedance] | None = None
+        self._center: np.ndarray | None = None  # position of the posture features' origin (m)
+        self._feature_sum = np.zeros(1 + self.dim if self.posture else 1)  # Σ weighted h
+        self._feature_weight = 0.0  # Σ weights
 
     @property
     def n_samples(self) -> int:
@@ -254,9 +283,34 @@ class HandImpedanceIdentifier:
 
     def _process(self, v: np.ndarray, ok: np.ndarray, used: np.ndarray) -> None:
         out = self._filters.run(v, ok)
-        if out is not None:
-            s, y, z = out
-            self._sums.add(y, z, used[s:])
+        if out is None:
+            return
+        s, y, z, x = out
+        if self.posture:
+            y, z = self._posture_terms(y, z, x, ok[s:])
+        self._sums.add(y, z, used[s:])
+
+    def _posture_terms(
+        self, y: np.ndarray, z: np.ndarray, x: np.ndarray, ok: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Regressors and instruments times the posture features; the features' running mean
+        over the accepted rows."""
+        if self._center is None:
+            self._center = x[0].copy()
+        h = np.hstack([np.ones((len(x), 1)), (x - self._center) / POSTURE_SCALE])
+        w = ok.astype(np.float64)
+        if self._sample_decay < 1.0:
+            lam = self._sample_decay
+            w = w * lam ** np.arange(len(w) - 1, -1, -1, dtype=np.float64)
+            self._feature_sum *= lam ** len(w)
+            self._feature_weight *= lam ** len(w)
+        self._feature_sum += w @ h
+        self._feature_weight += float(w.sum())
+        d = self.dim
+        motion = y[:, : 3 * d]
+        y_h = np.hstack([motion * h[:, j : j + 1] for j in range(h.shape[1])] + [y[:, 3 * d :]])
+        z_h = np.hstack([z * h[:, j : j + 1] for j in range(h.shape[1])])
+        return y_h, z_h
 
     # --- estimate -----------------------------------------------------------------------------
     def estimate(self) -> HandImpedance:
@@ -269,10 +323,32 @@ class HandImpedanceIdentifier:
         self._cache = (key, est)
         return est
 
+    def _fit(
+        self, Y: np.ndarray, Z: np.ndarray, Q: np.ndarray, n_blocks: float
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(θ, cov)`` of the reported M, D, K (the posture model's average over the visited
+        positions, or the constant model), None when not identified."""
+        fit = solve_moments(Y, Z, Q, n_blocks, self._layout, self.misfit_scale)
+        if not self.posture:
+            return fit
+        if fit is not None and self._feature_weight > 0.0:
+            hbar = self._feature_sum / self._feature_weight
+            avg = np.kron(hbar, np.eye(self._layout.block))  # θ̄ = Σ_j hbar_j θ_j
+            return avg @ fit[0], avg @ fit[1] @ avg.T
+        rows, cols, q_idx = self._sub  # features constant: the constant model's moments
+        return solve_moments(
+            Y[np.ix_(rows, cols)],
+            Z[np.ix_(cols, cols)],
+            Q[np.ix_(q_idx, q_idx)],
+            n_blocks,
+            self._layout_constant,
+            self.misfit_scale,
+        )
+
     def _estimate(self) -> HandImpedance:
         Y, Z, Q, n_blocks = self._sums.totals()
-        layout = self._layout
-        fit = solve_moments(Y, Z, Q, n_blocks, layout, self.misfit_scale) if n_blocks >= 2 else None
+        layout = self._layout_constant
+        fit = self._fit(Y, Z, Q, n_blocks) if n_blocks >= 2 else None
         if fit is not None:
             theta, cov = fit
             mats, ses = layout.unpack(theta), layout.unpack(np.sqrt(np.diag(cov)))

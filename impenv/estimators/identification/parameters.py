@@ -3,7 +3,10 @@
 ``θ = [vech M, vech D, vech K]``: the upper triangles (row by row, :func:`vech_indices`) of the
 symmetric hand mass (kg), damping (Ns/m) and stiffness (N/m) matrices. :class:`ParameterLayout`
 maps θ to the column-major ``vec([M, D, K, I])`` of the hand equation's coefficient matrix and
-packs/unpacks the matrices; :class:`HandImpedance` is what the identifier returns.
+packs/unpacks the matrices; :class:`HandImpedance` is what the identifier returns. A
+posture-dependent model has ``groups`` such blocks, ``θ = [θ_0, θ_1, ...]`` with
+``Γ = [M_0, D_0, K_0, M_1, D_1, K_1, ..., I]`` (block ``j`` multiplies the ``j``-th posture
+feature).
 """
 
 from __future__ import annotations
@@ -55,28 +58,31 @@ class HandImpedance:
 
 
 class ParameterLayout:
-    """θ of (dim, dim) symmetric M, D, K: ``vec([M, D, K, I]) = P θ + c`` (column-major vec of
-    the dim × 4 dim coefficient matrix Γ), ``gq[q]`` the Γ of the unit vector θ = e_q, and
-    the (un)packing of θ."""
+    """θ of ``groups`` blocks of (dim, dim) symmetric M, D, K: ``vec(Γ) = P θ + c`` (column-major
+    vec of the dim × ``ny`` coefficient matrix ``Γ = [M_0, D_0, K_0, ..., I]``, ``ny = (3 groups
+    + 1) dim``), ``gq[q]`` the Γ of the unit vector θ = e_q, and the (un)packing of one block
+    of θ (``size`` entries in all, ``block`` per group)."""
 
-    def __init__(self, dim: int) -> None:
+    def __init__(self, dim: int, groups: int = 1) -> None:
         d = self.dim = dim
-        ny = 4 * d
+        self.groups = groups
+        ny = self.ny = (3 * groups + 1) * d
         idx = vech_indices(d)
-        self.size = 3 * len(idx)
+        self.block = 3 * len(idx)
+        self.size = groups * self.block
         P = np.zeros((ny * d, self.size))
-        for m in range(3):
+        for m in range(3 * groups):
             for q, (i, j) in enumerate(idx):
                 P[(m * d + j) * d + i, m * len(idx) + q] = 1.0
                 P[(m * d + i) * d + j, m * len(idx) + q] = 1.0
         c = np.zeros(ny * d)
         for i in range(d):
-            c[(3 * d + i) * d + i] = 1.0
+            c[(3 * groups * d + i) * d + i] = 1.0
         self.P, self.c = P, c
         self.gq = np.stack([P[:, q].reshape(ny, d).T for q in range(self.size)])  # (p, d, ny)
 
     def unpack(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """θ (p,) -> the symmetric (M, D, K)."""
+        """One block θ (``block``,) -> the symmetric (M, D, K)."""
         idx = vech_indices(self.dim)
         mats = []
         for m in range(3):
@@ -87,6 +93,6 @@ class ParameterLayout:
         return mats[0], mats[1], mats[2]
 
     def pack(self, mats: Sequence[np.ndarray]) -> np.ndarray:
-        """(M, D, K) -> θ (p,) (their upper triangles)."""
+        """(M, D, K) -> one block θ (``block``,) (their upper triangles)."""
         idx = vech_indices(self.dim)
         return np.array([mat[i, j] for mat in mats for i, j in idx])

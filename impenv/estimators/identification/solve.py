@@ -57,7 +57,7 @@ def solve_moments(
     nz = Z.shape[0]
     # moments g(θ) = vec(Γ_θ Y) = A θ + b (column-major vec: index j d + a)
     A = np.einsum("qai,ij->jaq", layout.gq, Y).reshape(nz * d, p)
-    bvec = Y[3 * d :].T.ravel()
+    bvec = Y[-d:].T.ravel()
     # whiten with W = Z⁻¹ ⊗ I: Lw = (L⁻¹ diag(1/scale)) ⊗ I
     Linv = np.linalg.solve(L, np.diag(1.0 / scale))
     Aw = np.tensordot(Linv, A.reshape(nz, d, p), 1).reshape(nz * d, p)
@@ -72,8 +72,8 @@ def solve_moments(
     theta = -pinv @ bw
     # θ̂ − θ ≈ −J g with J = pinv Lw
     J = np.einsum("pjb,jl->plb", pinv.reshape(p, nz, d), Linv).reshape(p, nz * d)
-    gamma = (layout.P @ theta + layout.c).reshape(4 * d, d).T  # Γ = [M, D, K, I] (d × 4d)
-    q4 = Q.reshape(nz, 4 * d, nz, 4 * d)  # vec(Y_b) index j ny + i -> [j, i]
+    gamma = (layout.P @ theta + layout.c).reshape(layout.ny, d).T  # Γ = [M, D, K, ..., I]
+    q4 = Q.reshape(nz, layout.ny, nz, layout.ny)  # vec(Y_b) index j ny + i -> [j, i]
     S = np.einsum("ai,jilb->jalb", gamma, np.tensordot(q4, gamma, ([3], [1])))
     S = S.reshape(nz * d, nz * d) * (n_blocks / (n_blocks - 1.0))
     cov = J @ S @ J.T

@@ -4,7 +4,9 @@ Independent of the env (no pymunk). Handle ``M_r ẍ + D_r ẋ = u + f_slow + e`
 ``u = M (ẍ_d − ẍ) + D (ẋ_d − ẋ) + K (x_d − x) + n`` with (dim, dim) matrices (off-diagonals
 allowed), a slow Lissajous x_d (< 0.5 Hz) or a periodic x_d with harmonics inside the
 excitation band (``path_period``), ``n`` first-order low-pass Gaussian motor noise and white
-force-sensor noise on the measured u. The recorded ``ẍ`` is the acceleration the
+force-sensor noise on the measured u. Optionally the hand's damping and stiffness vary with the
+handle position (``damping_slope``, ``stiffness_slope``: ``X(x) = X + Σ_i slope[i] x_i``, a
+posture-dependent hand). The recorded ``ẍ`` is the acceleration the
 semi-implicit Euler step applies, so the hand equation holds exactly at every sample. Many
 seeds are simulated at once (leading axis).
 """
@@ -31,6 +33,8 @@ class Record:
     u: np.ndarray
     e: np.ndarray
     x_d: np.ndarray
+    damping_mean: np.ndarray | None = None  # (seeds, dim, dim) time average of D(x(t))
+    stiffness_mean: np.ndarray | None = None  # (seeds, dim, dim) time average of K(x(t))
 
     def seed(self, i: int) -> tuple[np.ndarray, ...]:
         """(x, xdot, xddot, u, e) of seed ``i``, (n, dim) each."""
@@ -81,11 +85,15 @@ def simulate(
     path_amplitude: float = 0.05,
     slow_force: float = 1.5,
     path_period: float | None = None,
+    damping_slope: np.ndarray | None = None,
+    stiffness_slope: np.ndarray | None = None,
 ) -> Record:
     """Simulate ``seeds`` independent closed-loop runs of ``seconds`` s at ``dt`` (``slow_force``:
     amplitude (N) of a slow 0.13 Hz robot assist force). ``path_period`` (s): x_d is then
     periodic, harmonics k = 1..60 of amplitude ``path_amplitude / k²`` (a path with corners:
-    in-band intention force), and the excitation lines lie midway between the harmonics."""
+    in-band intention force), and the excitation lines lie midway between the harmonics.
+    ``damping_slope``, ``stiffness_slope``: (dim, dim, dim) symmetric slices (Ns/m per m, N/m
+    per m) of a posture-dependent hand (module doc)."""
     rng = np.random.default_rng(seed)
     m, dmp, k = (np.asarray(a, dtype=float) for a in (mass, damping, stiffness))
     dim = m.shape[0]
@@ -121,8 +129,26 @@ def simulate(
     x, v = xd[:, 0].copy(), vd[:, 0].copy()
     noise = noise_std * rng.standard_normal((seeds, dim))
     X, V, A, U = (np.empty((seeds, n, dim)) for _ in range(4))
+    slopes = [
+        np.zeros((dim, dim, dim)) if g is None else np.asarray(g, dtype=float)
+        for g in (damping_slope, stiffness_slope)
+    ]
+    varying = damping_slope is not None or stiffness_slope is not None
+    sums = [np.zeros((seeds, dim, dim)), np.zeros((seeds, dim, dim))]
     for i in range(n):
-        hand_free = ad[:, i] @ m + (vd[:, i] - v) @ dmp + (xd[:, i] - x) @ k + noise
+        if varying:
+            d_now = dmp + np.einsum("si,ijk->sjk", x, slopes[0])
+            k_now = k + np.einsum("si,ijk->sjk", x, slopes[1])
+            sums[0] += d_now
+            sums[1] += k_now
+            hand_free = (
+                ad[:, i] @ m
+                + np.einsum("sj,sjk->sk", vd[:, i] - v, d_now)
+                + np.einsum("sj,sjk->sk", xd[:, i] - x, k_now)
+                + noise
+            )
+        else:
+            hand_free = ad[:, i] @ m + (vd[:, i] - v) @ dmp + (xd[:, i] - x) @ k + noise
         acc = (hand_free + slow[:, i] + e[:, i] - robot_damping * v) @ inv_tot
         X[:, i], V[:, i], A[:, i] = x, v, acc
         U[:, i] = hand_free - acc @ m
@@ -130,6 +156,8 @@ def simulate(
         x = x + dt * v
         noise = a_n * noise + b_n * white[i]
     U += sensor_noise * rng.standard_normal(U.shape)
+    if varying:
+        return Record(X, V, A, U, e, xd, sums[0] / n, sums[1] / n)
     return Record(X, V, A, U, e, xd)
 
 

@@ -1,0 +1,90 @@
+"""The two-link arm seen at the handle is the arm of its docstring: hand held at one posture.
+
+x_d is held constant (the path is replaced by its start point), the env's multisine excites the
+handle, and M, D, K are fitted to the measured force/position response at the excited lines
+(least squares on the line amplitudes, no identifier involved). They must match the env's
+ground truth ``J⁻ᵀ X J⁻¹``. The pitfall: with the env's general grasp coupling the compliant
+(low) arm's stiffness at the handle is too high, the grasp spring acting in series.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from impenv.contracts import SensorBatch
+from impenv.envs.admittance_handle import CONFIG_TABLE, AdmittanceHandleEnv
+
+SECONDS = 20.0
+
+
+def _hold(env: AdmittanceHandleEnv) -> None:
+    x0 = env.path.evaluate(0.0)[0].copy()
+
+    def evaluate(t):
+        t = np.asarray(t, dtype=float)
+        if t.ndim == 0:
+            return x0.copy(), np.zeros(2), np.zeros(2), None
+        return np.tile(x0, (len(t), 1)), np.zeros((len(t), 2)), np.zeros((len(t), 2)), None
+
+    env.path.evaluate = evaluate
+    env._path_cache = (0, (np.empty((0, 2)),) * 3)
+
+
+def _line_fit(preset: str, grasp: dict) -> tuple[list[np.ndarray], tuple[np.ndarray, ...]]:
+    exc = {"kind": "multisine", "rms": 1.0, "band": (2.0, 8.0), "lines": 12}
+    env = AdmittanceHandleEnv(
+        human="two_link", preset=preset, config={"excitation": exc, "force_noise_std": 0.0, **grasp}
+    )
+    _hold(env)
+    env.reset(seed=0, options={"human_params": {"noise": 0.0, "ff_error": 0.0}})
+    t, x, u = [], [], []
+    for _ in range(round(SECONDS / env.config["agent_dt"])):
+        _, _, _, _, info = env.step(np.zeros(2, dtype=np.float32))
+        sb = SensorBatch.of(info)
+        t.append(sb.t)
+        x.append(sb.position)
+        u.append(info["truth"].force_true)
+    truth = tuple(
+        info[f"human_{k}_matrix"] for k in ("mass", "damping", "stiffness")
+    )  # constant posture
+    t, x, u = np.concatenate(t), np.vstack(x), np.vstack(u)
+    keep = t > 2.0
+    t, x, u = t[keep], x[keep], u[keep]
+    freqs = np.sort(info["excitation_lines"].ravel())
+    cols = [np.ones_like(t), t - t.mean()]
+    for f in freqs:
+        cols += [np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t)]
+    coef = np.linalg.lstsq(np.array(cols).T, np.hstack([x, u]), rcond=None)[0]
+    amp = coef[2::2] - 1j * coef[3::2]  # complex line amplitudes of x (2) and u (2)
+    # hand: -U = (K + jω D − ω² M) X, unknowns the upper triangles of M, D, K
+    basis = [np.array([[1.0, 0.0], [0.0, 0.0]]), np.array([[0.0, 1.0], [1.0, 0.0]])]
+    basis.append(np.array([[0.0, 0.0], [0.0, 1.0]]))
+    rows, rhs = [], []
+    for f, a in zip(freqs, amp, strict=True):
+        w = 2 * np.pi * f
+        rows.append(np.array([s * (b @ a[:2]) for s in (-w * w, 1j * w, 1.0) for b in basis]).T)
+        rhs.append(-a[2:])
+    A, b = np.vstack(rows), np.concatenate(rhs)
+    th = np.linalg.lstsq(np.vstack([A.real, A.imag]), np.concatenate([b.real, b.imag]))[0]
+    mats = [np.array([[th[i], th[i + 1]], [th[i + 1], th[i + 2]]]) for i in (0, 3, 6)]
+    return mats, truth
+
+
+def _rel(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+@pytest.mark.parametrize("preset", ["low", "high"])
+def test_hand_impedance_at_the_handle_is_the_arms(preset):
+    (m, d, k), (mt, dt, kt) = _line_fit(preset, {})
+    assert _rel(k, kt) < 0.05
+    assert _rel(d, dt) < 0.09  # the line fit on position alone sees the 1 ms step in D
+    assert _rel(m, mt) < 0.03
+
+
+def test_env_default_grasp_stiffens_the_compliant_arm():
+    grasp = {key: CONFIG_TABLE[key].default for key in ("grasp_stiffness", "grasp_damping")}
+    (_, _, k), (_, _, kt) = _line_fit("low", grasp)
+    assert k[0, 0] > 1.1 * kt[0, 0]
+    assert _rel(k, kt) > 0.08
