@@ -1,13 +1,14 @@
 """Intention without oracle knowledge (issue 9): identified vs given ±20 % vs true impedance.
 
 Run: ``python benchmarks/intention_identified.py [--paths paper flower] [--designs periodic
-legacy] [--seconds 30] [--quick]``.
+legacy] [--seeds 0 1 2] [--seconds 30] [--quick]``.
 
 For the impedance and two-link humans × low/high presets, zero-assist AdmittanceHandle
-episodes (seed 0) on each of ``--paths`` (default both: the paper path, T = 9.6 s, on which
-``benchmarks/hand_identification.py`` identifies, and the flower, T = 12 s, this benchmark's
-earlier path), with the env's excitation on (1 N rms multisine per axis, 12 lines per axis,
-whole episode) and off. Excitation designs (``--designs``):
+episodes (one per ``--seeds`` entry, default 0; the seed draws the human's parameters, noise
+and excitation phases) on each of ``--paths`` (default both: the paper path, T = 9.6 s, on
+which ``benchmarks/hand_identification.py`` identifies, and the flower, T = 12 s, this
+benchmark's earlier path), with the env's excitation on (1 N rms multisine per axis, 12 lines
+per axis, whole episode) and off. Excitation designs (``--designs``):
 
 - ``periodic`` (default): 2–8 Hz, ``excitation["period"]`` = the path's period
   (``env.path.duration``: lines midway between its harmonics), and the identifier
@@ -271,19 +272,19 @@ def _k_errors(est: IntentionEstimator, k_true: np.ndarray) -> str:
 
 
 def human_rows(
-    human: str, preset: str, path: str, seconds: float, designs: list[str]
+    human: str, preset: str, path: str, seconds: float, designs: list[str], seed: int
 ) -> tuple[list[list[str]], tuple[Episode, dict[str, Any]]]:
-    """Rows of one human × preset: per design the excited episode, then the unexcited one,
-    all scored on that design's window (from its first valid identification)."""
+    """Rows of one human × preset and episode seed: per design the excited episode, then the
+    unexcited one, all scored on that design's window (from its first valid identification)."""
     period = path_period(path)
     rows: list[list[str]] = []
     keep = None
-    quiet = simulate(human, preset, path, seconds, None)
+    quiet = simulate(human, preset, path, seconds, None, seed)
     quiet_given = {m: trace(quiet, estimator(m, quiet, {})) for m in MODES[1:]}
     for design in designs:
         exc = excitation(design, period)
         ident = identifier_kwargs(exc)
-        ep = simulate(human, preset, path, seconds, exc)
+        ep = simulate(human, preset, path, seconds, exc, seed)
         keep = keep or (ep, ident)
         runs = {}
         for excited, episode in ((True, ep), (False, quiet)):
@@ -310,6 +311,7 @@ def human_rows(
             rows.append(
                 [
                     f"{human}/{preset}",
+                    str(seed),
                     design,
                     "on" if excited else "off",
                     mode,
@@ -320,7 +322,7 @@ def human_rows(
                     extra,
                 ]
             )
-        print(f"[{human}/{preset} {design} done]", flush=True)
+        print(f"[{human}/{preset} seed {seed} {design} done]", flush=True)
     assert keep is not None
     return rows, keep
 
@@ -333,6 +335,9 @@ def main() -> None:
     parser.add_argument(
         "--designs", nargs="+", choices=tuple(DESIGNS), default=["periodic", "legacy"]
     )
+    parser.add_argument(
+        "--seeds", nargs="+", type=int, default=[0], help="episode seeds (independent checks)"
+    )
     parser.add_argument("--seconds", type=float, default=30.0, help="episode length (s)")
     parser.add_argument("--quick", action="store_true", help="20 s episodes, 3 timing repeats")
     args = parser.parse_args()
@@ -341,6 +346,7 @@ def main() -> None:
     keep = None
     header = [
         "human",
+        "seed",
         "design",
         "excitation",
         "impedance",
@@ -352,13 +358,15 @@ def main() -> None:
     ]
     for path in args.paths:
         rows: list[list[str]] = []
-        for human, preset in HUMANS:
-            r, k = human_rows(human, preset, path, seconds, args.designs)
-            rows += r
-            keep = keep or k
+        for seed in args.seeds:
+            for human, preset in HUMANS:
+                r, k = human_rows(human, preset, path, seconds, args.designs, seed)
+                rows += r
+                keep = keep or k
         table(
             f"Intention ({path} path, period {path_period(path):.2f} s, {seconds:g} s episodes, "
-            "seed 0; scored from the first valid identification of that design to the end; "
+            f"seeds {' '.join(map(str, args.seeds))}; scored from the first valid "
+            "identification of that design to the end; "
             "x_d RMSE / trivial x_hat_d = x, 2 sigma coverage)",
             header,
             rows,

@@ -37,7 +37,12 @@ closed-loop response to the excitation is removed from the state and its force a
 through the impedance (:mod:`~impenv.estimators.gp.excited`), so θ, θ̇ and x_d stay on the
 intention's time scale while the fast motion keeps the full mass-damping-stiffness model.
 With ``"identify"`` a changed estimate rebuilds the model on the kept samples, re-split with
-the new impedance.
+the new impedance. With ``mass_observer`` (default with the split) the hand's mass term is taken
+out of the slow force before the GP sees it (``MassTermObserver`` in
+:mod:`~impenv.estimators.gp.excited`: ``ũ = u_s − M ë = D ė + K e``, with ``e`` the deviation
+the hand's dynamics give for the measured force) and the models run with ``μ_m = 0``: the
+state-θ model cannot carry ``M ë`` (it zeroes ``ẍ`` and the jerk in θ̇, θ̈), and near the
+hand's natural frequency that term is as large as ``K e``.
 Honest x_d bands (:mod:`~impenv.estimators.gp.calibration`): uncertain impedance widens the
 x_d posterior by a stiffness mixture (a scale mixture for ``impedance_rel_std``, the
 identifier's full covariance of vech K, i.e. every direction of the matrix, with
@@ -79,6 +84,7 @@ from impenv.estimators.gp.excited import (
     ExcitationHistory,
     ExcitationSplit,
     ImpedanceSource,
+    MassTermObserver,
 )
 from impenv.estimators.gp.learning import (
     DEFAULT_HYPERPRIOR_STD,
@@ -127,6 +133,9 @@ class IntentionEstimator(StreamMixin):
             axis, for the split.
         gp_every: with ``split_excitation``: the GP absorbs every ``gp_every``-th sample (the
             split and the identifier see all).
+        mass_observer: with ``split_excitation`` (default True there): remove the hand's mass
+            term from the slow force and run the models with ``μ_m = 0`` (module docstring);
+            the models' ``mu_m`` then reads 0, :attr:`impedance_matrices` keeps the M in use.
         identifier_kwargs: extra arguments of ``HandImpedanceIdentifier`` (e.g. ``band``).
         rebuild_tolerance: ``"identify"``: relative change of the identified M, D or K after
             which the model is rebuilt on the kept samples (at most once per ``check_time``).
@@ -187,6 +196,7 @@ class IntentionEstimator(StreamMixin):
         robot_mass: float | Sequence[float] = 2.0,
         robot_damping: float | Sequence[float] = 6.0,
         gp_every: int = 1,
+        mass_observer: bool | None = None,
         identifier_kwargs: dict[str, Any] | None = None,
         rebuild_tolerance: float = 0.1,
         check_time: float = 0.5,
@@ -248,6 +258,11 @@ class IntentionEstimator(StreamMixin):
             impedance, prior, rel, d, self.dt, identifier_kwargs, self.rebuild_tolerance
         )
         self._split = ExcitationSplit(d, self.dt, rm, rd) if split else None
+        observer = split if mass_observer is None else bool(mass_observer)
+        if observer and not split:
+            raise ValueError("mass_observer needs split_excitation (the slow stream)")
+        self.mass_observer = observer
+        self._observer = MassTermObserver(d) if observer else None
         self.calibrate = bool(calibrate) and model == "impedance"
         blocks = check_int("calibration_blocks", calibration_blocks, 1)
         self._cal = LongRunVariance(d, doubling_horizons(blocks)) if self.calibrate else None
@@ -344,6 +359,9 @@ class IntentionEstimator(StreamMixin):
             self.xd_variance = (self.force_scale / self.mu_k) ** 2
         if self._split is not None:
             self._split.set_impedance(mass, damping, stiffness)
+        if self._observer is not None:  # the models carry no mass term: the observer removes it
+            self._observer.set_impedance(mass, damping, stiffness, self.gp_every * self.dt)
+            self.mu_m = np.zeros(self.dim)
         self._matrices = (mass, damping, stiffness)
         self._s2 = self._source.stiffness_rel_var(self.rotation)
         self._mixture = self._source.mixture()
@@ -361,6 +379,8 @@ class IntentionEstimator(StreamMixin):
         self._rho = None
         if self._split is not None:
             self._split.reset()
+        if self._observer is not None:
+            self._observer.reset()
         if self._ehist is not None:
             self._ehist.reset()
         self._hist = (
@@ -431,6 +451,11 @@ class IntentionEstimator(StreamMixin):
                 "fit(optimize=True) learns priors for impedance='given'; with "
                 "impedance='identify' the impedance is identified from the excitation"
             )
+        if optimize and self._observer is not None:
+            raise ValueError(
+                "fit(optimize=True) learns mu_m, which the mass observer removes; pass "
+                "mass_observer=False to learn priors on the slow stream"
+            )
         X, V, A, U, E, T = self._signals(x, xdot, xddot, u, t, excitation, one=False)
         self.reset()
         if optimize and X.shape[0] >= 2:
@@ -450,7 +475,8 @@ class IntentionEstimator(StreamMixin):
 
         ``xddot`` is used only by the impedance model with θ = x or t, ``t`` (n,) s only with
         θ = t. With ``include_noise`` the variance is that of a measured force. With
-        ``split_excitation`` the states are slow states and the force is the slow part u_s.
+        ``split_excitation`` the states are slow states and the force is the slow part u_s
+        (without the mass term with ``mass_observer``).
         Rows with non-finite or absurd inputs give NaN.
         """
         Z, ok, _ = self._query(x, xdot, xddot, t)
@@ -491,3 +517,12 @@ class IntentionEstimator(StreamMixin):
         var_c = np.full_like(var, np.nan)
         var_c[ok] = self._mixture.variance(cov, dev)
         return mean @ R, var_c
+
+    def _slow_force(self, U: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """The GP's force for slow rows (consecutive GP rows, in stream order): u_s, and with
+        the mass observer ``u_s − M ë`` (it filters, so every slow row passes here once, and a
+        rebuild refills the kept rows through it from rest)."""
+        if U.shape[0] == 0:
+            return np.empty((0, self.dim))
+        us = super()._slow_force(U, F)
+        return us if self._observer is None else self._observer.run(us)

@@ -54,8 +54,12 @@ __all__ = [
     "ExcitationHistory",
     "ExcitationSplit",
     "ImpedanceSource",
+    "MassTermObserver",
     "scale_mixture_variance",
 ]
+
+#: smallest hand-mass eigenvalue (kg) the mass-term observer uses (an identified M can be ~0)
+MIN_OBSERVER_MASS = 1e-3
 
 IMPEDANCE_MODES = ("given", "identify")
 
@@ -138,6 +142,70 @@ class ExcitationSplit:
             v = v + dt * a
             x = x + dt * v
         return out, x, v
+
+
+class MassTermObserver:
+    """The slow force without the hand's mass term, for a model that cannot carry it.
+
+    Why. The state-θ impedance GP (θ = [x, ẋ], θ̇ = [ẋ, 0], θ̈ = 0) gets ``ë`` of the
+    deviation ``e = x_d − x`` only through the curvature of ``x_d(θ)``; the parts driven by
+    ``ẍ`` and the jerk are dropped. Near the hand's natural frequency ``√(K/M)`` (about 1.5 Hz
+    for the low Table I preset with a 1.5 kg hand) ``M ë`` is as large as ``K e``, so the
+    flexible ``x_d(θ)`` absorbs it as a wrong deviation. Because the hand is linear in the
+    model, ``u_s = M ë + D ė + K e`` is a stable ODE for ``e`` driven by the measured slow
+    force: its response gives ``ũ = u_s − M ë = D ė + K e``, the force a massless hand with
+    the same deviation applies, which the GP then models with ``μ_m = 0``.
+
+    ``ũ = G(s) u_s`` with ``G(s) = (M s² + D s + K)⁻¹ (D s + K)``, discretised by the bilinear
+    (Tustin) transform at the row spacing ``step`` (A-stable: a stable hand stays stable at any
+    step); :meth:`run` filters rows in stream order, starting from rest after :meth:`reset`.
+    ``G(0) = I`` (the quasi-static force is kept) and ``G`` falls off above the hand's
+    resonance, so the force noise ũ carries is coloured (the model-error scale ρ covers it).
+    """
+
+    def __init__(self, dim: int) -> None:
+        self.dim = int(dim)
+        self.step = 0.0
+        eye = np.eye(self.dim)
+        self._ad = np.eye(2 * self.dim)
+        self._bd = np.zeros((2 * self.dim, self.dim))
+        self._c = np.hstack([eye, 0.0 * eye])
+        self.reset()
+
+    def reset(self) -> None:
+        """Deviation at rest, no previous row."""
+        self._s = np.zeros(2 * self.dim)
+        self._u: np.ndarray | None = None
+
+    def set_impedance(
+        self, mass: np.ndarray, damping: np.ndarray, stiffness: np.ndarray, step: float
+    ) -> None:
+        """Hand matrices (dim, dim) (kg, Ns/m, N/m) and row spacing ``step`` (s); restarts from
+        rest (:meth:`reset`)."""
+        d, h = self.dim, float(step)
+        m = psd(mass, MIN_OBSERVER_MASS)
+        minv = np.linalg.inv(m)
+        eye, zero = np.eye(d), np.zeros((d, d))
+        a = np.block([[zero, eye], [-minv @ stiffness, -minv @ damping]])
+        b = np.vstack([zero, minv])
+        left = np.linalg.inv(np.eye(2 * d) - 0.5 * h * a)
+        self._ad = left @ (np.eye(2 * d) + 0.5 * h * a)
+        self._bd = 0.5 * h * (left @ b)  # times (u_{k-1} + u_k): the trapezoidal input
+        self._c = np.hstack([stiffness, damping])
+        self.step = h
+        self.reset()
+
+    def run(self, force: np.ndarray) -> np.ndarray:
+        """Slow-force rows (n, dim) N, consecutive at ``step`` -> ``D ė + K e`` (n, dim) N."""
+        out = np.empty_like(force, dtype=float)
+        s, prev, ad, bd = self._s, self._u, self._ad, self._bd
+        for i in range(force.shape[0]):
+            u = force[i]
+            s = ad @ s + bd @ ((u if prev is None else prev) + u)
+            out[i] = self._c @ s
+            prev = u
+        self._s, self._u = s, (None if prev is None else prev.copy())
+        return out
 
 
 class ExcitationHistory:

@@ -7,7 +7,11 @@ import pytest
 from simulated_human import multisine, simulate_human
 
 from impenv.estimators.gp import ImpedanceModel, IntentionEstimator
-from impenv.estimators.gp.excited import ExcitationSplit, scale_mixture_variance
+from impenv.estimators.gp.excited import (
+    ExcitationSplit,
+    MassTermObserver,
+    scale_mixture_variance,
+)
 from impenv.estimators.gp.inputs import GPInputs, theta_path
 from impenv.estimators.gp.kernels import SquaredExponential
 
@@ -157,7 +161,7 @@ def test_excitation_split_is_the_closed_loop_steady_state_response():
 def test_split_without_excitation_is_the_plain_model(excited):
     _t, X, V, A, U, _xd, _e = excited
     sl = slice(0, 3000)
-    a = IntentionEstimator(split_excitation=True, gp_every=10, **TRUTH)
+    a = IntentionEstimator(split_excitation=True, gp_every=10, mass_observer=False, **TRUTH)
     a.update_batch(X[sl], V[sl], A[sl], U[sl])  # excitation None: x_f = 0
     b = IntentionEstimator(**TRUTH)
     for k in range(0, 3000, 10):
@@ -230,3 +234,50 @@ def test_rebuild_resplits_the_kept_rows_with_the_new_impedance(excited, monkeypa
     assert np.max(np.abs(got - want)) < 1e-6 * scale
     assert np.max(np.abs(off - want)) > 0.05 * scale
     np.testing.assert_allclose(est.last_state[0], ref.last_state[0], rtol=0, atol=1e-12)
+
+
+def test_mass_term_observer_recovers_the_massless_force_of_a_known_deviation():
+    """Coupled hand, a known smooth deviation e(t) near the hand's resonance: from u = M ë +
+    D ė + K e (closed form) the observer returns D ė + K e (the transient from rest decayed)."""
+    M = np.array([[1.5, 0.2], [0.2, 1.2]])
+    D = np.array([[10.0, -2.0], [-2.0, 13.0]])
+    K = np.array([[125.0, -40.0], [-40.0, 160.0]])
+    h = 0.01
+    t = np.arange(0.0, 8.0, h)
+    w = 2 * np.pi * np.array([[0.4, 1.3], [1.6, 0.9]])  # rad/s, two lines per axis
+    amp = np.array([[4e-3, 2e-3], [3e-3, 2.5e-3]])
+    ph = np.array([[0.3, 1.1], [2.0, 0.5]])
+    arg = w[None] * t[:, None, None] + ph[None]
+    e = (amp * np.sin(arg)).sum(-1)
+    ed = (amp * w * np.cos(arg)).sum(-1)
+    edd = -(amp * w**2 * np.sin(arg)).sum(-1)
+    u = edd @ M.T + ed @ D.T + e @ K.T
+    obs = MassTermObserver(2)
+    obs.set_impedance(M, D, K, h)
+    half = len(t) // 2
+    out = np.vstack([obs.run(u[:half]), obs.run(u[half:])])  # state carried across calls
+    want = ed @ D.T + e @ K.T
+    late = t > 4.0
+    err = np.abs(out[late] - want[late]).max()
+    assert err < 0.02 * np.abs(want[late]).max()
+    assert np.abs(u[late] - want[late]).max() > 0.3 * np.abs(want[late]).max()  # M ë matters
+    obs.reset()
+    const = obs.run(np.tile([0.5, -0.3], (2000, 1)))
+    np.testing.assert_allclose(const[-1], [0.5, -0.3], atol=1e-6)  # G(0) = I
+
+
+def test_mass_observer_removes_the_mass_term_the_state_model_drops(excited):
+    """The state-θ model zeroes ẍ and the jerk in θ̇, θ̈, so M ë near the hand's resonance is
+    taken for deviation; with the mass term taken out of the force the x_d error halves."""
+    kw = {"split_excitation": True, "gp_every": 10, **TRUTH}
+    plain = score(IntentionEstimator(mass_observer=False, **kw), excited, stream=True)
+    observed = IntentionEstimator(**kw)
+    assert observed.mass_observer and np.all(observed.mu_m == 0.0)
+    np.testing.assert_allclose(np.diag(observed.impedance_matrices[0]), HUMAN["m"])
+    ratio, cover = score(observed, excited, stream=True)
+    assert ratio < 0.7 * plain[0]  # measured 0.10 vs 0.20
+    assert cover >= 0.85
+    with pytest.raises(ValueError, match="mass_observer needs split_excitation"):
+        IntentionEstimator(mass_observer=True)
+    with pytest.raises(ValueError, match="mass_observer=False"):
+        IntentionEstimator(**kw).fit(*excited[1:5], optimize=True)
