@@ -35,11 +35,8 @@ def test_two_link_hand_impedance_matches_table_one(preset):
     res = perturbation_test("two_link", preset, seed=0, human_params={"u_cns": 50.0})
     np.testing.assert_allclose(res.stiffness, TABLE_I[preset]["stiffness"], rtol=0.30)
     np.testing.assert_allclose(res.damping, TABLE_I[preset]["damping"], rtol=0.30)
-    # the measured values also agree with the arm's own J^-T K_q J^-1 (mean along the path);
-    # the perturbation regression fits one constant K along the path, which weights the
-    # compliant postures (below the mean: the pitfall of tests/estimators/identification/
-    # test_posture.py), most on the low arm
-    np.testing.assert_allclose(res.stiffness, res.model_stiffness, rtol=0.18)
+    # the measured values also agree with the arm's own J^-T K_q J^-1 (mean along the path)
+    np.testing.assert_allclose(res.stiffness, res.model_stiffness, rtol=0.12)
 
 
 def _arm(preset="low"):

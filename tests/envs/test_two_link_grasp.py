@@ -1,19 +1,19 @@
-"""The two-link arm seen at the handle is the arm of its docstring: hand held at one posture.
+"""The two-link arm seen at the handle, hand held at one posture, against its docstring.
 
 x_d is held constant (the path is replaced by its start point), the env's multisine excites the
 handle, and M, D, K are fitted to the measured force/position response at the excited lines
-(least squares on the line amplitudes, no identifier involved). They must match the env's
-ground truth ``J⁻ᵀ X J⁻¹``. The pitfall: with the env's general grasp coupling the compliant
-(low) arm's stiffness at the handle is too high, the grasp spring acting in series.
+(least squares on the line amplitudes, no identifier involved) and compared with the env's
+ground truth ``J⁻ᵀ X J⁻¹``. The stiff arm (high) matches. The compliant arm (low) shows the
+env's grasp spring-damper in series with the hand: its stiffness at the handle is too high,
+and a much stiffer grasp (with a physics step small enough to keep it stable) removes that.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from impenv.contracts import SensorBatch
-from impenv.envs.admittance_handle import CONFIG_TABLE, AdmittanceHandleEnv
+from impenv.envs.admittance_handle import AdmittanceHandleEnv
 
 SECONDS = 20.0
 
@@ -75,16 +75,19 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
-@pytest.mark.parametrize("preset", ["low", "high"])
-def test_hand_impedance_at_the_handle_is_the_arms(preset):
-    (m, d, k), (mt, dt, kt) = _line_fit(preset, {})
-    assert _rel(k, kt) < 0.05
-    assert _rel(d, dt) < 0.09  # the line fit on position alone sees the 1 ms step in D
+def test_stiff_arm_at_the_handle_is_the_arms():
+    (m, d, k), (mt, dt, kt) = _line_fit("high", {})
+    assert _rel(k, kt) < 0.03
+    assert _rel(d, dt) < 0.03
     assert _rel(m, mt) < 0.03
 
 
-def test_env_default_grasp_stiffens_the_compliant_arm():
-    grasp = {key: CONFIG_TABLE[key].default for key in ("grasp_stiffness", "grasp_damping")}
-    (_, _, k), (_, _, kt) = _line_fit("low", grasp)
-    assert k[0, 0] > 1.1 * kt[0, 0]
+def test_grasp_in_series_stiffens_the_compliant_arm_and_a_stiff_grasp_removes_it():
+    (_, _, k), (_, _, kt) = _line_fit("low", {})
+    assert k[0, 0] > 1.1 * kt[0, 0]  # the env's grasp: the series compliance
     assert _rel(k, kt) > 0.08
+    rigid = {"grasp_stiffness": 1e6, "grasp_damping": 1000.0, "physics_dt": 2e-4}
+    (m, d, k), (mt, dt, kt) = _line_fit("low", rigid)
+    assert _rel(k, kt) < 0.03
+    assert _rel(d, dt) < 0.03
+    assert _rel(m, mt) < 0.02

@@ -33,10 +33,6 @@ ARM_U_CNS = 50.0
 #: over shoulder positions for Table I's ratio k_y / k_x (benchmarks/human_impedance.py
 #: measures it).
 ARM_SHOULDER = (0.22, -0.37)
-#: Grasp coupling (N/m, Ns/m) of the two-link human: stiffer than the env's default, because the
-#: grasp compliance in series with the arm adds apparent hand stiffness at the handle (most for
-#: the compliant arm), within the 1 ms explicit integrator's stability margin.
-ARM_GRASP = (3.0e5, 400.0)
 
 
 def joint_impedance(k0: float, u_cns: float) -> tuple[np.ndarray, np.ndarray]:

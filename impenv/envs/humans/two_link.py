@@ -13,7 +13,6 @@ from impenv.envs.config import Param, Real, require_nonnegative
 from impenv.envs.humans.arm_model import (
     ARM_COM,
     ARM_DAMPING_RATIO,
-    ARM_GRASP,
     ARM_INERTIAS,
     ARM_K0,
     ARM_K1_RATIO,
@@ -49,13 +48,6 @@ class TwoLinkArmHuman(Human):
     1 is a fully adapted human who tracks x_d almost perfectly with feedforward alone.
     Parameters: ``u_cns`` (co-contraction, same for all muscles), ``ff_error`` (2,) per joint,
     ``noise`` (scalar).
-
-    Grasp: the env couples the forearm tip to the handle by a spring-damper, which acts in
-    series with the arm, so the impedance seen at the handle is not exactly the arm's
-    ``J⁻ᵀ X J⁻¹``. This human's defaults of ``grasp_stiffness`` and ``grasp_damping``
-    (:data:`~.arm_model.ARM_GRASP`, stiffer than the env's) keep that series compliance small
-    against the compliant (low) arm in the probing band while the explicit integrator stays
-    stable (``tests/envs/test_two_link_grasp.py`` measures both).
     """
 
     kind = "two_link"
@@ -69,11 +61,6 @@ class TwoLinkArmHuman(Human):
         "shoulder": Param(
             ARM_SHOULDER, Real(-10.0, 10.0, shapes=((2,),)), "m, shoulder in the workspace frame"
         ),
-        # the env's grasp keys with this human's defaults (see the class docstring)
-        "grasp_stiffness": Param(
-            ARM_GRASP[0], Real(0.0, 1e9, low_open=True), "N/m, hand-handle coupling"
-        ),
-        "grasp_damping": Param(ARM_GRASP[1], Real(0.0, 1e7), "Ns/m, hand-handle coupling damping"),
     }
 
     #: hand Jacobian and joint-space inertia (see :mod:`.arm_model`)
