@@ -13,7 +13,10 @@ earlier setting (2–15 Hz, random lines, no differencing), for comparison. ``--
 (default): the identifier's posture model (``posture=True``: M, D, K affine in the handle
 position, returned as their average over the visited positions, which is what the
 time-averaged truth is); ``--model constant``: one constant M, D, K, which on the two-link arm
-weights the compliant postures and sits below the time average. After 5, 10 and 20 s
+weights the compliant postures and sits below the time average. ``--grasp known`` (default):
+the identifier is given the env's grasp spring-damper (``coupling=(grasp_stiffness,
+grasp_damping)``), which acts in series with the hand and otherwise adds apparent stiffness to
+a compliant hand; ``--grasp ignored``: the impedance seen at the handle. After 5, 10 and 20 s
 the table gives the relative Frobenius error of K, D, M against the env's ground-truth matrices
 (``human_*_matrix``, averaged over the elapsed steps) and whether every entry of the truth lies
 within 2 reported standard errors. Targets at 20 s, 1 N: K ≤ 10 %, D ≤ 15 %, M ≤ 20 %, the
@@ -90,6 +93,7 @@ def run_episode(
     trace_every: float = 0.5,
     design: str = "periodic",
     posture: bool = True,
+    grasp: bool = True,
 ) -> Run:
     """Passive episode with the excitation on; the identifier fed every sensor batch."""
     band, periodic = DESIGNS[design]
@@ -101,8 +105,10 @@ def run_episode(
         "impenv/AdmittanceHandle-v0", human=human, preset=preset, config={"excitation": excitation}
     )
     _, info = env.reset(seed=seed)
+    cfg = env.unwrapped.config
+    coupling = (cfg["grasp_stiffness"], cfg["grasp_damping"]) if grasp else None
     idf = HandImpedanceIdentifier(
-        2, env.unwrapped.config["physics_dt"], band=band, period=period, posture=posture
+        2, cfg["physics_dt"], band=band, period=period, posture=posture, coupling=coupling
     )
     steps_per_trace = round(trace_every / env.unwrapped.config["agent_dt"])
     sums = [np.zeros((2, 2)) for _ in range(3)]
@@ -147,7 +153,13 @@ def identification(args: argparse.Namespace) -> bool:
         for human, preset in CASES:
             for seed in seeds:
                 runs[(human, preset, seed, rms)] = run_episode(
-                    human, preset, seed, rms, design=args.design, posture=args.model == "posture"
+                    human,
+                    preset,
+                    seed,
+                    rms,
+                    design=args.design,
+                    posture=args.model == "posture",
+                    grasp=args.grasp == "known",
                 )
     wall = time.perf_counter() - t0
     band, periodic = DESIGNS[args.design]
@@ -160,7 +172,7 @@ def identification(args: argparse.Namespace) -> bool:
             if periodic
             else ", random lines, no differencing"
         )
-        + f"; identifier model {args.model!r} (env wall time {wall:.0f} s)"
+        + f"; identifier model {args.model!r}, grasp {args.grasp!r} (env wall time {wall:.0f} s)"
     )
     print("relative Frobenius error vs the time-averaged ground truth; '2SE': every entry of the")
     print("truth within 2 reported standard errors\n")
@@ -439,6 +451,12 @@ def main() -> None:
         choices=("posture", "constant"),
         default="posture",
         help="identifier model: posture-dependent (default) or constant M, D, K",
+    )
+    parser.add_argument(
+        "--grasp",
+        choices=("known", "ignored"),
+        default="known",
+        help="identifier told the env's grasp spring-damper (coupling=, default) or not",
     )
     parser.add_argument(
         "--design",

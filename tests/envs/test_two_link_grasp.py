@@ -14,6 +14,7 @@ import numpy as np
 
 from impenv.contracts import SensorBatch
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
+from impenv.estimators.identification import HandImpedanceIdentifier
 
 SECONDS = 20.0
 
@@ -31,27 +32,41 @@ def _hold(env: AdmittanceHandleEnv) -> None:
     env._path_cache = (0, (np.empty((0, 2)),) * 3)
 
 
-def _line_fit(preset: str, grasp: dict) -> tuple[list[np.ndarray], tuple[np.ndarray, ...]]:
+def _hold_run(preset: str, grasp: dict, noise: float = 0.0):
+    """Sensor streams (t, x, ẋ, ẍ, u measured, u true, e), the truth, the lines and the config."""
     exc = {"kind": "multisine", "rms": 1.0, "band": (2.0, 8.0), "lines": 12}
     env = AdmittanceHandleEnv(
-        human="two_link", preset=preset, config={"excitation": exc, "force_noise_std": 0.0, **grasp}
+        human="two_link",
+        preset=preset,
+        config={"excitation": exc, "force_noise_std": noise, **grasp},
     )
     _hold(env)
     env.reset(seed=0, options={"human_params": {"noise": 0.0, "ff_error": 0.0}})
-    t, x, u = [], [], []
+    rows = []
     for _ in range(round(SECONDS / env.config["agent_dt"])):
         _, _, _, _, info = env.step(np.zeros(2, dtype=np.float32))
         sb = SensorBatch.of(info)
-        t.append(sb.t)
-        x.append(sb.position)
-        u.append(info["truth"].force_true)
-    truth = tuple(
-        info[f"human_{k}_matrix"] for k in ("mass", "damping", "stiffness")
-    )  # constant posture
-    t, x, u = np.concatenate(t), np.vstack(x), np.vstack(u)
+        rows.append(
+            (
+                sb.t,
+                sb.position,
+                sb.velocity,
+                sb.acceleration,
+                sb.force,
+                info["truth"].force_true,
+                sb.excitation,
+            )
+        )
+    streams = [np.concatenate(c) for c in zip(*rows, strict=True)]
+    truth = tuple(info[f"human_{k}_matrix"] for k in ("mass", "damping", "stiffness"))
+    return streams, truth, info["excitation_lines"], env.config
+
+
+def _line_fit(preset: str, grasp: dict) -> tuple[list[np.ndarray], tuple[np.ndarray, ...]]:
+    (t, x, _, _, _, u, _), truth, lines, _ = _hold_run(preset, grasp)
     keep = t > 2.0
     t, x, u = t[keep], x[keep], u[keep]
-    freqs = np.sort(info["excitation_lines"].ravel())
+    freqs = np.sort(lines.ravel())
     cols = [np.ones_like(t), t - t.mean()]
     for f in freqs:
         cols += [np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t)]
@@ -91,3 +106,19 @@ def test_grasp_in_series_stiffens_the_compliant_arm_and_a_stiff_grasp_removes_it
     assert _rel(k, kt) < 0.03
     assert _rel(d, dt) < 0.03
     assert _rel(m, mt) < 0.02
+
+
+def test_identifier_told_the_grasp_identifies_the_arm_itself():
+    (_, x, v, a, u, _, e), (mt, dt, kt), _, cfg = _hold_run("low", {}, noise=0.05)
+    coupling = (cfg["grasp_stiffness"], cfg["grasp_damping"])
+    told = HandImpedanceIdentifier(2, cfg["physics_dt"], band=(2.0, 8.0), coupling=coupling)
+    plain = HandImpedanceIdentifier(2, cfg["physics_dt"], band=(2.0, 8.0))
+    for idf in (told, plain):
+        idf.update_batch(x, v, a, u, e)
+    est, seen = told.estimate(), plain.estimate()
+    assert est.valid and seen.valid
+    assert _rel(est.stiffness, kt) < 0.03
+    assert _rel(est.damping, dt) < 0.03
+    assert _rel(est.mass, mt) < 0.02
+    # the pitfall: the impedance at the handle has the grasp in series
+    assert seen.stiffness[0, 0] > 1.1 * kt[0, 0]

@@ -43,6 +43,15 @@ the positions of the accepted samples (with the forgetting's weights): the time 
 posture-varying impedance, with its covariance. Where the features do not vary (a hand held at
 one posture) the affine fit is not identified and the constant fit on the same sums is used.
 
+Coupling (``coupling=(k_c, d_c)``): a known spring-damper between the measured handle and the
+hand (a compliant handle, sensor mount or grasp; the measured force is the one it transmits,
+``u = k_c δ + d_c δ̇``, ``δ`` the hand's displacement from the handle) acts in series with the
+hand and makes the impedance seen at the handle frequency dependent. The hand's motion is then
+reconstructed before the filters, ``x_hand = x + δ`` with ``δ_k = (u_k + c δ_{k−1}) / (k_c +
+c)``, ``c = d_c / dt`` (the backward-difference form of the coupling law, exact for a
+semi-implicit Euler simulation), and its differences for ẋ and ẍ, so that M, D, K are the
+hand's own.
+
 Signs: ``u`` is the force the human applies TO the handle (positive accelerates the handle in
 +x); ``excitation`` is the known robot force on the handle (N). The returned M, D, K are the
 hand's, as in ``u = M (ẍ_d − ẍ) + D (ẋ_d − ẋ) + K (x_d − x)``.
@@ -55,6 +64,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from scipy.signal import lfilter
 
 from impenv.estimators._validation import (
     as_batch,
@@ -119,6 +129,9 @@ class HandImpedanceIdentifier:
             the constant M, D, K model does not explain the data.
         posture: M, D, K affine in the handle position, returned as their average over the
             visited positions (see the module doc); False: constant M, D, K.
+        coupling: ``(stiffness N/m, damping Ns/m)`` of a known spring-damper between the
+            handle and the hand (see the module doc), stiffness finite > 0, damping finite
+            >= 0; ``None``: the hand holds the handle rigidly.
     """
 
     def __init__(
@@ -140,6 +153,7 @@ class HandImpedanceIdentifier:
         period: float | None = None,
         misfit_scale: bool = True,
         posture: bool = False,
+        coupling: tuple[float, float] | None = None,
     ) -> None:
         self.dim = check_int("dim", dim, 1, 6)
         self.dt = check_positive("dt", dt, unit="s")
@@ -170,6 +184,15 @@ class HandImpedanceIdentifier:
         if not isinstance(posture, bool):
             raise ValueError(f"posture must be True or False, got {posture!r}")
         self.posture = posture
+        if coupling is None:
+            self.coupling = None
+        else:
+            if len(coupling) != 2:
+                raise ValueError(f"coupling must be (stiffness, damping) or None, got {coupling!r}")
+            self.coupling = (
+                check_positive("coupling stiffness", coupling[0], unit="N/m"),
+                check_nonnegative("coupling damping", coupling[1], unit="Ns/m"),
+            )
         per = check_optional_range(
             "period", period, 4.0 * self.block_time, MAX_PERIOD, unit="s", note="4 block_time"
         )
@@ -221,6 +244,8 @@ class HandImpedanceIdentifier:
         self._center: np.ndarray | None = None  # position of the posture features' origin (m)
         self._feature_sum = np.zeros(1 + self.dim if self.posture else 1)  # Σ weighted h
         self._feature_weight = 0.0  # Σ weights
+        # coupling state: last δ (m), δ̇ (m/s) and accepted u (N); None before the first sample
+        self._coupling_state: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def n_samples(self) -> int:
@@ -282,6 +307,8 @@ class HandImpedanceIdentifier:
         self._process(v, flags[:, 0], flags[:, 1])
 
     def _process(self, v: np.ndarray, ok: np.ndarray, used: np.ndarray) -> None:
+        if self.coupling is not None:
+            v = self._hand_motion(v, ok)
         out = self._filters.run(v, ok)
         if out is None:
             return
@@ -289,6 +316,28 @@ class HandImpedanceIdentifier:
         if self.posture:
             y, z = self._posture_terms(y, z, x, ok[s:])
         self._sums.add(y, z, used[s:])
+
+    def _hand_motion(self, v: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        """Rows with the handle's ẍ, ẋ, x replaced by the hand's (module doc, coupling)."""
+        d = self.dim
+        good = np.flatnonzero(ok)
+        if self._coupling_state is None:
+            if good.size == 0:
+                return v
+            u0 = v[good[0], 3 * d : 4 * d]
+            self._coupling_state = (u0 / self.coupling[0], np.zeros(d), u0.copy())
+        delta_prev, rate_prev, u_last = self._coupling_state
+        src = np.maximum.accumulate(np.where(ok, np.arange(len(v)), -1))
+        u = np.where((src >= 0)[:, None], v[np.maximum(src, 0), 3 * d : 4 * d], u_last)
+        k, c = self.coupling[0], self.coupling[1] / self.dt
+        a, b = c / (k + c), 1.0 / (k + c)
+        delta, _ = lfilter([b], [1.0, -a], u, axis=0, zi=(a * delta_prev)[None])
+        rate = np.diff(np.vstack([delta_prev, delta]), axis=0) / self.dt
+        acc = np.diff(np.vstack([rate_prev, rate]), axis=0) / self.dt
+        self._coupling_state = (delta[-1].copy(), rate[-1].copy(), u[-1].copy())
+        out = v.copy()
+        out[:, : 3 * d] += np.hstack([acc, rate, delta])
+        return out
 
     def _posture_terms(
         self, y: np.ndarray, z: np.ndarray, x: np.ndarray, ok: np.ndarray

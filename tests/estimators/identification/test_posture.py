@@ -69,3 +69,22 @@ def test_posture_model_at_a_fixed_posture_agrees_with_the_constant_fit():
 def test_posture_flag_is_checked():
     with pytest.raises(ValueError, match="posture"):
         HandImpedanceIdentifier(posture=1)
+
+
+def test_coupling_is_checked():
+    for bad in ((0.0, 300.0), (1e5, -1.0), (1e5,)):
+        with pytest.raises(ValueError, match="coupling"):
+            HandImpedanceIdentifier(coupling=bad)
+
+
+def test_single_updates_equal_one_batch_with_posture_and_coupling(varying):
+    kw = {"band": BAND, "posture": True, "coupling": (1e5, 300.0)}
+    one, batch = HandImpedanceIdentifier(**kw), HandImpedanceIdentifier(**kw)
+    rows = [r[:6000] for r in varying.seed(0)]
+    for i in range(6000):
+        one.update(*(r[i] for r in rows))
+    batch.update_batch(*rows)
+    a, b = one.estimate(), batch.estimate()
+    assert b.valid and a.n_samples == b.n_samples
+    np.testing.assert_allclose(a.vector, b.vector, rtol=1e-8)
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-6)
