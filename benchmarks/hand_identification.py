@@ -367,7 +367,13 @@ def timing(args: argparse.Namespace) -> bool:
     ]
     n = len(cols[0])
     phi = np.hstack([-cols[2], -cols[1], -cols[0], np.ones((n, 1))])
-    idf = HandImpedanceIdentifier(band=BAND, period=period, posture=args.model == "posture")
+    cfg = env.unwrapped.config
+    idf = HandImpedanceIdentifier(
+        band=BAND,
+        period=period,
+        posture=args.model == "posture",
+        coupling=(cfg["grasp_stiffness"], cfg["grasp_damping"]) if args.grasp == "known" else None,
+    )
     rows = [tuple(c[i] for c in cols) for i in range(n // 4)]
     steps = [tuple(c[i : i + 10] for c in cols) for i in range(0, n, 10)]
 
