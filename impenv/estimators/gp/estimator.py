@@ -49,7 +49,10 @@ identifier's full covariance of vech K, i.e. every direction of the matrix, with
 ``"identify"``); with ``calibrate`` (default) the GP's variance is first multiplied by the
 model-error scale ρ, the long-run variance of its own standardised force innovations, which
 covers coloured noise and an impedance that varies over time or is identified with a bias that
-leaves force unexplained.
+leaves force unexplained. Calibration is checked (``benchmarks/intention_identified.py``) for
+the local sparse model with θ = state, the configuration the wrapper runs; the sparse
+posterior there is conservative where the impedance model is right. The exact GP (θ = state,
+x or t) gives bands narrower than nominal on the simulated humans: do not read its 2σ as 95 %.
 
 Each axis has its own single-output model; axes with identical covariance share one local
 sparse GP. ``sparse=True``: :class:`~impenv.estimators.gp.sparse.LocalSparseGP` on a grid of
