@@ -778,7 +778,7 @@ _LABELS = ("policy", "wrapper", "env", "seed")
 
 _ROW_KEYS = {
     *_LABELS,
-    *("trial_dir", "episodes", "train_time_s", "eval_time_s"),
+    *("trial_dir", "episodes", "train_time_s", "eval_time_s", "trained_timesteps", "stopped_by"),
     *(m for ms in KIND_METRICS.values() for m in ms),
 }
 

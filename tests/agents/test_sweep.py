@@ -361,6 +361,7 @@ def test_execute_trained_trial_matches_train_then_evaluate(tmp_path):
     )
     assert config["time_budget_s"] == 1000.0  # passed through to agents.train
     assert (row["trained_timesteps"], row["stopped_by"]) == (64, "timesteps")
+    assert set(row) <= sweep._ROW_KEYS  # every field survives the Ray result filter
     metrics = json.loads((folder / "metrics.json").read_text())
     assert [e["seed"] for e in metrics["episodes"]] == [502, 503]  # 500 + seed * episodes + i
     assert metrics["trial"] == {"policy": "ppo", "wrapper": "none", "env": "imp", "seed": 1}
