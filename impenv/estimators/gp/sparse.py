@@ -120,12 +120,15 @@ class RowEvaluator(Protocol):
         ...
 
 
-def _ger(alpha: float, x: np.ndarray, y: np.ndarray, a: np.ndarray) -> None:
-    """``a += alpha x yᵀ`` in place (BLAS ``dger``; in place for a Fortran-ordered float64
-    ``a``, copied back otherwise)."""
-    out = dger(alpha, x, y, a=a, overwrite_a=True)
+def _ger_copy(
+    alpha: float, x: np.ndarray, y: np.ndarray, a: np.ndarray, overwrite_a: bool = True
+) -> np.ndarray:
+    """``a += alpha x yᵀ`` for any layout of ``a`` (BLAS ``dger``, copied back unless it
+    worked in place); the signature of ``dger``."""
+    out = dger(alpha, x, y, a=a, overwrite_a=overwrite_a)
     if out is not a:
         a[...] = out
+    return a
 
 
 class columns_to_inputs:
@@ -378,9 +381,9 @@ class LocalSparseGP:
     def _touched(self, z1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Indices and normalised weights of the models used for one input row ``z1`` (D,)."""
         d = (self.centres - z1[self.weight_columns]) * self._inv_lw
-        logw = -0.5 * np.sum(d * d, axis=1)
+        logw = -0.5 * (d * d).sum(axis=1)
         w = np.exp(logw - logw.max())
-        idx = np.flatnonzero(w >= self.threshold)
+        idx = (w >= self.threshold).nonzero()[0]
         return idx, w[idx]
 
     def share_rows_with(self, other: LocalSparseGP) -> bool:
@@ -418,7 +421,10 @@ class LocalSparseGP:
             if sh is not None:
                 sh[:] = [z.tobytes(), idx, w, U, geom]
         k, kzz, c = self._fast.combine(geom, U, z[0])
-        return idx, w, np.stack((k, c), axis=1).reshape(idx.size, -1, 2), kzz
+        kc = np.empty((idx.size, self.inducing.shape[1], 2))
+        kc[..., 0] = k.reshape(idx.size, -1)
+        kc[..., 1] = c.reshape(idx.size, -1)
+        return idx, w, kc, kzz
 
     def _inducing_rows(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Inducing rows (nt·B, D) and their precomputed β of the models ``idx`` (cached per
@@ -509,6 +515,10 @@ class LocalSparseGP:
         means = np.empty((idx.size, self.n_outputs))
         varis = np.empty(idx.size)
         qcs, alpha = self._qc, self.alpha
+        # per-model blocks of C-ordered storage are Fortran-ordered when transposed: dger
+        # updates them in place (else _ger_copy copies back)
+        ger = dger if alpha.flags.c_contiguous and qcs.flags.c_contiguous else _ger_copy
+        kct = kc.transpose(0, 2, 1).copy()  # [k, c]ᵀ per model (nt, 2, B)
         for j, l_ in enumerate(idx.tolist()):
             al = alpha[l_]
             kcj = kc[j]
@@ -516,16 +526,16 @@ class LocalSparseGP:
                 qcs[l_, B:] *= lam
                 al *= math.sqrt(lam)
             qc = qcs[l_] @ kcj  # [Q k, Q c; C k, C c]
-            _, _, cqk, _, kck, _, cck, ccc = (kcj.T @ qc.reshape(2, B, 2)).ravel().tolist()
-            ka = kcj.T @ al  # [kᵀα; cᵀα]
+            (_, (cqk, _)), ((kck, _), (cck, ccc)) = (kct[j] @ qc.reshape(2, B, 2)).tolist()
+            ka = kct[j] @ al  # [kᵀα; cᵀα]
             s = noise + max(kzz - kck, 0.0)
             e = y - ka[0]  # innovation: y − E[y | past] of this model
             if record and w[j] == 1.0:  # the nearest model's
                 self._record((e / math.sqrt(s))[None])
                 record = False
             v = qc[:B, 0] - qc[B:, 0]  # Q k − C k
-            _ger(1.0 / s, e, v, al.T)  # α ← α + v eᵀ / s
-            _ger(1.0 / s, v, v, qcs[l_, B:].T)  # C ← C + v vᵀ / s (symmetric: Cᵀ = C)
+            ger(1.0 / s, e, v, a=al.T, overwrite_a=True)  # α ← α + v eᵀ / s
+            ger(1.0 / s, v, v, a=qcs[l_, B:].T, overwrite_a=True)  # C ← C + v vᵀ / s
             cv = cqk - cck
             means[j] = ka[1] + (cv / s) * e
             varis[j] = pv - (ccc + cv * cv / s)
@@ -600,7 +610,7 @@ class LocalSparseGP:
             hit = self._cache is not None and self._cache[0] == z.tobytes()
             if hit:  # the posterior at the last update's input, computed by that update
                 _, idx, w, means, varis = self._cache
-                wsum = float(np.sum(w))
+                wsum = float(w.sum())
                 var = max(float(w @ varis) / wsum, 1e-12 * max(pv, 1e-300))
                 mean = prior_mean + (w @ means) / wsum
                 return mean.reshape(1, -1), np.full((1, self.n_outputs), var)
@@ -668,4 +678,5 @@ class LocalSparseGP:
             raise ValueError(
                 "this model has no desired trajectory (cross_xd); use an impedance model"
             )
-        return self._combine(np.atleast_2d(np.asarray(z, dtype=float)), cross=True)
+        z = np.asarray(z, dtype=float)
+        return self._combine(z if z.ndim == 2 else np.atleast_2d(z), cross=True)

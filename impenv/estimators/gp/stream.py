@@ -31,6 +31,11 @@ RESPLIT_MARGIN = 2.0
 MAX_RESPLIT_SAMPLES = 200_000
 
 
+def _is_row(value: Any, dim: int) -> bool:
+    """Whether ``value`` is already one float64 sample of shape (dim,) (no conversion)."""
+    return type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (dim,)
+
+
 class RowLog:
     """The latest ``capacity`` rows of aligned arrays (same row count), appended in order.
 
@@ -156,6 +161,7 @@ class StreamMixin:
     def identifier(self):
         """The :class:`~impenv.estimators.identification.HandImpedanceIdentifier` fed the
         stream (``"identify"``; its settings, e.g. ``band`` and ``period``), else None."""
+        self._flush_identifier()
         return self._source.identifier
 
     @property
@@ -275,6 +281,7 @@ class StreamMixin:
             self._count(ok, X, V, A, T)
             return int(ok.sum())
         E = np.where(rows_within_limits({"excitation": E})[:, None], E, 0.0)
+        self._flush_identifier()
         n, start = X.shape[0], 0
         while start < n:  # chunks end where the identifier is read (same as per sample)
             end = min(n, start + self._check_every - self._calls % self._check_every)
@@ -310,7 +317,7 @@ class StreamMixin:
             lim = np.repeat([SAMPLE_LIMITS[k] for k in names], self.dim)
             lim = self._sample_limits = np.append(lim, SAMPLE_LIMITS["t"])
         row = np.concatenate((X[0], V[0], A[0], U[0], T))
-        return bool(np.all(np.abs(row) <= lim))
+        return bool((np.abs(row) <= lim).all())
 
     def _stream_one(self, X, V, A, U, E, T) -> int:
         """:meth:`_stream` for one sample (X, V, A, U, E (1, dim), T (1,)): the same steps
@@ -321,26 +328,52 @@ class StreamMixin:
                 self._absorb_rows(X, V, A, U, T, None)
             self._count_one(ok, X, V, A, T)
             return int(ok)
-        if not np.all(np.abs(E) <= SAMPLE_LIMITS["excitation"]):
+        if not (np.abs(E) <= SAMPLE_LIMITS["excitation"]).all():
             E = np.zeros_like(E)
         F = self._split.run(E)
         if self._ehist is not None:
             self._ehist.append(E)
-        idf = self._source.identifier
-        if idf is not None:
-            idf.update(X[0], V[0], A[0], U[0], E[0])
+        if self._source.identifier is not None:
+            self._defer_identifier(X, V, A, U, E)
         pos = self._calls
         Xs, Vs, As = X - F[:, 0], V - F[:, 1], A - F[:, 2]
         if ok and pos % self.gp_every == 0:
             self._absorb_rows(Xs, Vs, As, U, T, F, np.array([pos]))
         self._count_one(ok, Xs, Vs, As, T, F, pos)
         if self._calls % self._check_every == 0:
+            self._flush_identifier()
             if self._source.refresh():
                 self._rebuild()
             else:
                 self._s2 = self._source.stiffness_rel_var(self.rotation)
                 self._mixture = self._source.mixture()
         return int(ok)
+
+    def _defer_identifier(self, X, V, A, U, E) -> None:
+        """Hold one sample for the identifier until it is next read (``check_time``, or the
+        :attr:`identifier` property), then feed the held samples in one ``update_batch``
+        (equal to per-sample updates to rounding). A hold that does not end at the current
+        sample is from before a reset and is dropped."""
+        held = self.__dict__.get("_idf_held")
+        if held is None or held[0].shape[0] < self._check_every:
+            held = self._idf_held = [np.empty((self._check_every, 5, self.dim)), 0, 0]
+        buf, start, n = held
+        if start + n != self._calls or n == buf.shape[0]:
+            self._flush_identifier()
+            start, n = self._calls, 0
+        buf[n] = (X[0], V[0], A[0], U[0], E[0])
+        held[1:] = start, n + 1
+
+    def _flush_identifier(self) -> None:
+        """Feed the held samples (:meth:`_defer_identifier`) to the identifier."""
+        held = self.__dict__.get("_idf_held")
+        if held is None or held[2] == 0:
+            return
+        buf, start, n = held
+        held[2] = 0
+        if start + n == self._calls and self._source.identifier is not None:
+            self._source.identifier.update_batch(buf[:n, 0], buf[:n, 1], buf[:n, 2], buf[:n, 3],
+                                                 buf[:n, 4])  # fmt: skip
 
     def _count_one(self, ok: bool, X, V, A, T, F=None, pos: int = 0) -> None:
         """:meth:`_count` of one sample (``F`` (1, 3, dim) and its index ``pos`` if split)."""
@@ -365,9 +398,13 @@ class StreamMixin:
             self._last_split = None if F is None else (int(P[k]), F[k].copy())
 
     def _slow_force(self, U: np.ndarray, F: np.ndarray) -> np.ndarray:
-        """u_s = u + M ẍ_f + D ẋ_f + K x_f with the matrices in use (N)."""
-        M, D, K = self._matrices
-        return U + F[:, 2] @ M.T + F[:, 1] @ D.T + F[:, 0] @ K.T
+        """u_s = u + M ẍ_f + D ẋ_f + K x_f with the matrices in use (N): one product of the
+        rows [x_f, ẋ_f, ẍ_f] with the stacked [Kᵀ; Dᵀ; Mᵀ]."""
+        held = self.__dict__.get("_stacked_impedance")
+        if held is None or held[0] is not self._matrices:
+            M, D, K = self._matrices
+            held = self._stacked_impedance = (self._matrices, np.vstack([K.T, D.T, M.T]))
+        return U + F.reshape(F.shape[0], -1) @ held[1]
 
     def _absorb_rows(self, X, V, A, U, T, F, P=None) -> None:
         """GP rows from slow states; ``F`` the excitation responses removed (None: no split),
@@ -456,9 +493,20 @@ class StreamMixin:
         self.n_fit_failed = failed
 
     # ------------------------------------------------------------------ prediction
+    def _query_one(self, x: np.ndarray, xdot: np.ndarray) -> tuple[np.ndarray, ...]:
+        """:meth:`_query` of one state (x, ẋ float64 (dim,); ẍ and t zero): the same rows."""
+        if self.uses_time:
+            raise ValueError("theta='time' needs the sample times t (s)")
+        X, V = x[None], xdot[None]
+        zero = np.zeros_like(X)
+        ok = np.array([self._one_within_limits(X, V, zero, zero, np.zeros(1))])
+        return self._rows_to_model(self._cartesian_rows(X, V, zero, None)), ok, X
+
     def _query(self, x, xdot, xddot, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Validated model-frame rows, their finite/in-limits mask and Cartesian x (n, dim)."""
         d = self.dim
+        if xddot is None and t is None and _is_row(x, d) and _is_row(xdot, d):
+            return self._query_one(x, xdot)
         X = as_batch("x", x, d, allow_single=True)
         n = X.shape[0]
         V = as_batch("xdot", xdot, d, n, allow_single=True)

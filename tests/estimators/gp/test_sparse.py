@@ -320,3 +320,135 @@ def test_sparse_xd_posterior_is_calibrated_on_prior_samples():
     assert abs(np.mean(z)) < 0.15
     assert 0.8 < np.mean(z**2) < 1.25
     assert 0.9 < np.mean(np.abs(z) < 2) < 0.99
+
+
+# ------------------------------------------------ the strict per-sample path (fused fast update)
+class _GenericRows(ImpedanceModel):
+    """The same impedance model without its closed-form rows: the generic cov/cross_xd path."""
+
+    def row_evaluator(self):
+        return None
+
+
+def _pair(forgetting=1.0):
+    g = make_local_grid()
+    kw = {"theta": "state", "zero_higher": True, "mu_m": 2.5, "mu_d": 14.0, "mu_k": 260.0}
+    fast = LocalSparseGP([ImpedanceModel(axis=i, **kw) for i in range(2)], g.centres,
+                         g.inducing, forgetting=forgetting)  # fmt: skip
+    slow = LocalSparseGP([_GenericRows(axis=i, **kw) for i in range(2)], g.centres,
+                         g.inducing, forgetting=forgetting)  # fmt: skip
+    assert fast._fast is not None and slow._fast is None
+    return fast, slow
+
+
+@pytest.mark.parametrize("forgetting", [1.0, 0.999])
+def test_fused_update_and_kept_posterior_equal_generic_path(forgetting):
+    """Per-sample update + x_d at the update's input (fused [Q; C][k, c], in-place dger, the
+    kept posterior) against the generic kernels and the plain KRLS-T recursion, over a stream
+    that touches 1-4 local models per sample: rtol 1e-9 on α, C and the x_d posterior."""
+    fast, slow = _pair(forgetting)
+    fast.record_innovations = slow.record_innovations = True
+    rng = np.random.default_rng(11)
+    Z, Y = _impedance_data(rng, 150)
+    Z[:, :2] = np.cumsum(rng.normal(0, 0.004, (150, 2)), axis=0)  # wander over the grid
+    for z, y in zip(Z, Y, strict=True):
+        fast.update(z, y)
+        slow.update(z, y)
+        mf, vf = fast.predict_desired(z[None])
+        assert fast._cache is not None  # served from the update's kept posterior
+        ms, vs = slow.predict_desired(z[None])
+        np.testing.assert_allclose(mf, ms, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(vf, vs, rtol=1e-9)
+    scale = np.abs(slow.C).max()
+    np.testing.assert_allclose(fast.C, slow.C, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(fast.alpha, slow.alpha, rtol=0, atol=1e-9 * np.abs(slow.alpha).max())
+    np.testing.assert_allclose(fast.pop_innovations(), slow.pop_innovations(), rtol=1e-9)
+    assert np.array_equal(fast.n_updates, slow.n_updates)
+
+
+def test_kept_posterior_is_not_served_for_another_input_or_after_a_batch():
+    fast, _ = _pair()
+    rng = np.random.default_rng(12)
+    Z, Y = _impedance_data(rng, 20)
+    for z, y in zip(Z, Y, strict=True):
+        fast.update(z, y)
+    kept = fast.predict_desired(Z[-1:])
+    fast._cache = None
+    np.testing.assert_allclose(kept, fast.predict_desired(Z[-1:]), rtol=1e-10)
+    fast.update(Z[0], Y[0])
+    other = Z[-1:] + 1e-3
+    fresh_other = fast.predict_desired(other)
+    fast._cache = None
+    np.testing.assert_allclose(fresh_other, fast.predict_desired(other), rtol=1e-12)
+    fast.update(Z[1], Y[1])
+    fast.update_batch(Z[2:5], Y[2:5])  # changes the state: the kept posterior is dropped
+    assert fast._cache is None
+
+
+def test_rank_one_update_falls_back_for_non_contiguous_storage():
+    """dger works in place only on Fortran-ordered blocks; another layout must still update."""
+    from impenv.estimators.gp.sparse import _ger_copy
+
+    a = np.arange(12.0).reshape(3, 4)[:, ::2]  # not contiguous
+    want = a + 0.5 * np.outer([1.0, 2.0, 3.0], [4.0, 5.0])
+    _ger_copy(0.5, np.array([1.0, 2.0, 3.0]), np.array([4.0, 5.0]), a=a)
+    np.testing.assert_allclose(a, want, rtol=1e-15)
+
+
+def test_row_log_keeps_the_latest_rows_like_vstack():
+    from impenv.estimators.gp.stream import RowLog
+
+    rng = np.random.default_rng(13)
+    cap = 37
+    log = RowLog((np.empty((0, 3)), np.empty(0, dtype=np.int64)), cap)
+    ref = (np.empty((0, 3)), np.empty(0, dtype=np.int64))
+    for n in rng.integers(0, 50, 80):
+        a, b = rng.normal(size=(n, 3)), rng.integers(0, 9, n)
+        log.append(a, b)
+        ref = (np.vstack([ref[0], a])[-cap:], np.concatenate([ref[1], b])[-cap:])
+        got = log.arrays()
+        assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+    import pickle
+
+    back = pickle.loads(pickle.dumps(log)).arrays()
+    assert np.array_equal(back[0], ref[0]) and back[1].dtype == np.int64
+
+
+def test_single_sample_stream_equals_batch_stream_with_identification():
+    """The single-sample stream path (one screening comparison, identifier samples held until
+    it is read) against update_batch on the same excited stream: the identified impedance,
+    the rebuilds and x_d agree to rounding; a bad sample is skipped the same way."""
+    from impenv.estimators.gp import IntentionEstimator
+
+    rng = np.random.default_rng(14)
+    n, dt = 3000, 1e-3
+    t = np.arange(n) * dt
+    E = np.column_stack([np.sin(2 * np.pi * 5 * t), np.cos(2 * np.pi * 7 * t)])
+    X = 0.02 * np.column_stack([np.sin(2 * np.pi * 0.5 * t), np.cos(2 * np.pi * 0.5 * t)])
+    X = X + 1e-4 * E
+    V = np.gradient(X, dt, axis=0)
+    A = np.gradient(V, dt, axis=0)
+    U = 2.0 * A + 6.0 * V - E + 0.05 * rng.standard_normal((n, 2))
+    X[1234] = np.nan  # skipped and counted by both paths
+    kw = {"impedance": "identify", "identifier_kwargs": {"band": (2.0, 8.0)}, "gp_every": 5}
+    one, batch = IntentionEstimator(**kw), IntentionEstimator(**kw)
+    for k in range(n):
+        one.update(X[k], V[k], A[k], U[k], excitation=E[k])
+    for s in range(0, n, 100):
+        sl = slice(s, s + 100)
+        batch.update_batch(X[sl], V[sl], A[sl], U[sl], excitation=E[sl])
+    assert one.n_skipped == batch.n_skipped == 1
+    assert one.n_rebuilds == batch.n_rebuilds
+    assert one.identifier.n_samples == batch.identifier.n_samples
+    for a, b in zip(one.impedance_matrices, batch.impedance_matrices, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-9)
+    x, v, _, _ = one.last_state
+    xb, vb, _, _ = batch.last_state
+    np.testing.assert_allclose(x, xb, rtol=1e-9, atol=1e-15)
+    m1, v1 = one.predict_desired(x, v)
+    m2, v2 = batch.predict_desired(xb, vb)
+    np.testing.assert_allclose(m1, m2, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(v1, v2, rtol=1e-7)
+    one.reset()  # held identifier samples from before a reset never reach the identifier
+    one.update(X[0], V[0], A[0], U[0], excitation=E[0])
+    assert one.identifier.n_samples <= 1
