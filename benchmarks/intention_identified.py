@@ -135,13 +135,15 @@ def simulate(
     return Episode(batches, xd, (m, d, k), config)
 
 
-def identifier_kwargs(exc: dict | None) -> dict[str, Any]:
-    """What ``HumanIntention`` passes on from the env's excitation config: band, period."""
+def identifier_kwargs(exc: dict | None, config: dict) -> dict[str, Any]:
+    """What ``HumanIntention`` passes on from the env's config: the excitation's band and
+    period, the posture model and the grasp coupling."""
     if not exc:
         return {}
-    out: dict[str, Any] = {"band": tuple(exc["band"])}
+    out: dict[str, Any] = {"band": tuple(exc["band"]), "posture": True}
     if exc.get("period") is not None:
         out["period"] = exc["period"]
+    out["coupling"] = (float(config["grasp_stiffness"]), float(config["grasp_damping"]))
     return out
 
 
@@ -283,8 +285,8 @@ def human_rows(
     quiet_given = {m: trace(quiet, estimator(m, quiet, {})) for m in MODES[1:]}
     for design in designs:
         exc = excitation(design, period)
-        ident = identifier_kwargs(exc)
         ep = simulate(human, preset, path, seconds, exc, seed)
+        ident = identifier_kwargs(exc, ep.config)
         keep = keep or (ep, ident)
         runs = {}
         for excited, episode in ((True, ep), (False, quiet)):

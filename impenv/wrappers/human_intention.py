@@ -59,8 +59,11 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     identifier's ``band`` and ``period`` (``identifier_kwargs``) default to the env's
     ``config["excitation"]`` as it stands at construction: its band (Hz), and its ``period``
     (s) when set (excitation lines midway between the task's harmonics; the identifier then
-    differences over that period, which cancels the periodic intention force). Keys given in
-    ``identifier_kwargs`` win (``{"period": None}``: no differencing).
+    differences over that period, which cancels the periodic intention force). The identifier
+    also gets ``posture=True`` (M, D, K affine in the handle position: an arm's impedance
+    changes along the path) and ``coupling=(grasp_stiffness, grasp_damping)`` (the env's grasp
+    spring-damper in series with the hand). Keys given in ``identifier_kwargs`` win
+    (``{"period": None}``: no differencing).
 
     **Copies**: ``pickle`` / ``copy.deepcopy`` copy the estimator's state (compactly: derived
     sparse-GP matrices are rebuilt on load), so a copy of a wrapped env that copies faithfully
@@ -280,6 +283,10 @@ def _probing_defaults(env: gym.Env, stride: int, kwargs: dict[str, Any]) -> dict
             ident.setdefault("band", tuple(float(f) for f in spec["band"]))
             if spec["period"] is not None:
                 ident.setdefault("period", float(spec["period"]))
+            ident.setdefault("posture", True)
+            if "grasp_stiffness" in cfg and "grasp_damping" in cfg:
+                coupling = (float(cfg["grasp_stiffness"]), float(cfg["grasp_damping"]))
+                ident.setdefault("coupling", coupling)
             out["identifier_kwargs"] = ident
     out.setdefault("gp_every", int(stride))
     return out
