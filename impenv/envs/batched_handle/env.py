@@ -22,11 +22,11 @@ from impenv.envs.batched_handle.randomness import (
     SubEnvRandom,
     seed_list,
 )
+from impenv.envs.batched_handle.viewing import RendersSubEnvZero
 from impenv.envs.config import check_action, require_choice
-from impenv.envs.rendering import RenderView
 
 
-class BatchedAdmittanceHandleEnv(VectorEnv):
+class BatchedAdmittanceHandleEnv(RendersSubEnvZero, VectorEnv):
     """N AdmittanceHandle sub-envs stepped together (see :mod:`impenv.envs.batched_handle`).
 
     **Constructor**: ``BatchedAdmittanceHandleEnv(num_envs=1, render_mode=None,
@@ -48,6 +48,7 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
     being reset) and ``"reset_mask"`` (bool (N,)) to reset only some sub-envs.
     """
 
+    render_title: ClassVar[str] = "impenv AdmittanceHandle (sub-env 0)"
     metadata: ClassVar[dict[str, Any]] = {
         "render_modes": ["rgb_array"],
         "render_fps": 100,
@@ -393,46 +394,17 @@ class BatchedAdmittanceHandleEnv(VectorEnv):
         return obs, reward, remask(info, self._all_true)
 
     # ------------------------------------------------------------------ rendering
-    def render_view(self) -> RenderView:
-        """The world-to-pixel map of the frames :meth:`render` draws: the single env's
-        (:meth:`AdmittanceHandleEnv.render_view`)."""
-        return self.single.render_view()
+    def _draw(self, canvas: Any) -> None:
+        from impenv.envs.rendering import draw_handle_scene
 
-    def render(self) -> np.ndarray | None:
-        """rgb_array (H, W, 3) of sub-env 0, drawn as the single env draws its frame
-        (:func:`impenv.envs.rendering.draw_handle_scene`, the single env's view)."""
-        if self.render_mode is None:
-            from gymnasium import logger
-
-            logger.warn("You are calling render method without specifying any render mode.")
-            return None
-        if not self._started:
-            raise RuntimeError("call reset() before render()")
-        from impenv.envs.rendering import Viewer, draw_handle_scene
-
-        if self._viewer is None:
-            self._viewer = Viewer(
-                self.render_mode,
-                self.render_view(),
-                self.metadata["render_fps"],
-                "impenv AdmittanceHandle (sub-env 0)",
-            )
         pos, xd, force = self._last_draw
-        cv = self._viewer.canvas()
         draw_handle_scene(
-            cv,
+            canvas,
             half_width=self._handles.half_width,
             outline=self.path.outline(),
             position=pos,
             x_d=xd,
             force=force,
             assist=self._U[0],
-            draw_human=lambda canvas: self._humans.draw(canvas, pos),
+            draw_human=lambda c: self._humans.draw(c, pos),
         )
-        return cv.present()
-
-    def close_extras(self, **kwargs: Any) -> None:
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
-        self.single.close()

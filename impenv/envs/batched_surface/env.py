@@ -13,9 +13,9 @@ from gymnasium.vector.utils import batch_space
 from impenv.contracts import ProbeTruth, RecordBatch, SensorBatch
 from impenv.envs.batched_handle.autoreset import Episodes, add_final, remask
 from impenv.envs.batched_handle.randomness import SubEnvRandom, seed_list
+from impenv.envs.batched_handle.viewing import RendersSubEnvZero
 from impenv.envs.batched_surface.physics import ProbeBatch
 from impenv.envs.config import NonFiniteStateError, check_action, require_choice
-from impenv.envs.rendering import RenderView
 from impenv.envs.sensors import ActuatorRipple, ButterworthLowPass, quantise
 from impenv.envs.surface_force import SurfaceForceEnv
 from impenv.envs.surfaces import Surface
@@ -45,7 +45,7 @@ def _empty_lists(n: int) -> np.ndarray:
     return out
 
 
-class BatchedSurfaceForceEnv(VectorEnv):
+class BatchedSurfaceForceEnv(RendersSubEnvZero, VectorEnv):
     """N SurfaceForce sub-envs stepped together (see :mod:`impenv.envs.batched_surface`).
 
     **Constructor**: ``BatchedSurfaceForceEnv(num_envs=1, render_mode=None, surface=None,
@@ -69,6 +69,7 @@ class BatchedSurfaceForceEnv(VectorEnv):
     some sub-envs.
     """
 
+    render_title: ClassVar[str] = "impenv SurfaceForce (sub-env 0)"
     metadata: ClassVar[dict[str, Any]] = {
         "render_modes": ["rgb_array"],
         "render_fps": 100,
@@ -442,34 +443,12 @@ class BatchedSurfaceForceEnv(VectorEnv):
         return obs, reward, info
 
     # ------------------------------------------------------------------ rendering
-    def render_view(self) -> RenderView:
-        """The world-to-pixel map of the frames :meth:`render` draws: the single env's
-        (:meth:`SurfaceForceEnv.render_view`)."""
-        return self.single.render_view()
+    def _draw(self, canvas: Any) -> None:
+        from impenv.envs.rendering import draw_probe_scene
 
-    def render(self) -> np.ndarray | None:
-        """rgb_array (H, W, 3) of sub-env 0, drawn as the single env draws its frame
-        (:func:`impenv.envs.rendering.draw_probe_scene`, the single env's view)."""
-        if self.render_mode is None:
-            from gymnasium import logger
-
-            logger.warn("You are calling render method without specifying any render mode.")
-            return None
-        if not self._started:
-            raise RuntimeError("call reset() before render()")
-        from impenv.envs.rendering import Viewer, draw_probe_scene
-
-        if self._viewer is None:
-            self._viewer = Viewer(
-                self.render_mode,
-                self.render_view(),
-                self.metadata["render_fps"],
-                "impenv SurfaceForce (sub-env 0)",
-            )
         ep, raw = self._episode, self._raw
-        cv = self._viewer.canvas()
         draw_probe_scene(
-            cv,
+            canvas,
             material=ep["material"][0],
             tangent=ep["surface_tangent"][0],
             normal=ep["surface_normal"][0],
@@ -479,10 +458,3 @@ class BatchedSurfaceForceEnv(VectorEnv):
             radius=self.config["probe_radius"],
             force=raw["force"][0, raw["count"][0] - 1],
         )
-        return cv.present()
-
-    def close_extras(self, **kwargs: Any) -> None:
-        if self._viewer is not None:
-            self._viewer.close()
-            self._viewer = None
-        self.single.close()
