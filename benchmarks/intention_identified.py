@@ -37,11 +37,8 @@ Targets (yes/no): identified and given with excitation: x_d RMSE ≤ 0.35 × tri
 human) / 0.45 × (two-link), 2σ coverage in [0.85, 0.99]; given without excitation: the same;
 no knowledge (identified) without excitation: coverage ≥ 0.85. Identified rows also give the
 relative Frobenius error of the K in use at the end and the ratio of its smallest eigenvalue
-(the compliant direction, which sets |x_d − x| ≈ |K⁻¹ u|) to the truth's. Timing: update +
-predict_desired per 1 kHz sample with identification (the first path and design), strict (GP
-and x_d on every sample) and deployed (GP every 10th sample, x_d once per 10 ms step, as the
-rows above), against the given-impedance strict path in the same run, interleaved blocks, median of
-repeats; budget 0.25 ms (CPU, one thread).
+(the compliant direction, which sets |x_d − x| ≈ |K⁻¹ u|) to the truth's. The per-sample cost
+of update + predict_desired is measured by ``benchmarks/intention_speed.py``.
 """
 
 from __future__ import annotations
@@ -209,63 +206,6 @@ def table(title: str, header: list[str], rows: list[list[str]]) -> None:
         print("".join(c.rjust(w) for c, w in zip(r, widths, strict=True)))
 
 
-def _per_sample(est, X, V, A, U, E, lo: int, n: int, every: int) -> float:
-    """CPU seconds per sample of ``update`` on samples lo..lo+n and ``predict_desired`` at the
-    estimator's slow state after every ``every``-th."""
-    c0 = time.process_time()
-    for k in range(lo, lo + n):
-        est.update(X[k], V[k], A[k], U[k], excitation=E[k])
-        if (k + 1) % every == 0:
-            x, v, _, _ = est.last_state
-            est.predict_desired(x, v)
-    return (time.process_time() - c0) / n
-
-
-def timing(ep: Episode, ident: dict[str, Any], repeats: int) -> list[list[str]]:
-    """CPU time per 1 kHz sample of update + predict_desired with identification, interleaved
-    blocks of 500 samples against the given-impedance reference, median over repeats:
-
-    - strict: the GP absorbs every sample and x_d is predicted after every sample;
-    - deployed: as the wrapper and the rows above run it (GP every 10th sample, x_d predicted
-      once per 10 ms env step); the split and the identifier see every sample in both.
-    """
-    s = ep.batches
-    X = np.concatenate([b.position for b in s])
-    V = np.concatenate([b.velocity for b in s])
-    A = np.concatenate([b.acceleration for b in s])
-    U = np.concatenate([b.force for b in s])
-    E = np.concatenate([b.excitation_or_zeros() for b in s])
-    mu = dict(zip(("mu_m", "mu_d", "mu_k"), ep.truth, strict=True))
-    cases = {
-        "strict": (IntentionEstimator(impedance="identify", identifier_kwargs=ident), 1),
-        "reference": (IntentionEstimator(**mu), 1),
-        "deployed": (
-            IntentionEstimator(impedance="identify", identifier_kwargs=ident, gp_every=10),
-            10,
-        ),
-    }
-    per = {k: [] for k in cases}
-    n0 = 500
-    for rep in range(repeats):
-        order = list(cases) if rep % 2 == 0 else list(cases)[::-1]
-        for name in order:
-            est, every = cases[name]
-            per[name].append(_per_sample(est, X, V, A, U, E, n0 + rep * 500, 500, every))
-    med = {k: float(np.median(v)) for k, v in per.items()}
-    ref = med["reference"]
-
-    def row(label: str, key: str, budget: bool) -> list[str]:
-        ms = med[key]
-        met = ("yes" if ms <= 2.5e-4 else "NO") if budget else "-"
-        return [label, f"{1e3 * ms:.3f}", f"{ms / ref:.2f}", "0.250" if budget else "-", met]
-
-    return [
-        row("identify, GP + x_d every sample (strict)", "strict", True),
-        row("identify, GP every 10th, x_d per 10 ms step (deployed)", "deployed", True),
-        row("given impedance, GP + x_d every sample (reference)", "reference", False),
-    ]
-
-
 def _k_errors(est: IntentionEstimator, k_true: np.ndarray) -> str:
     k_hat = est.impedance_matrices[2]
     rel = np.linalg.norm(k_hat - k_true) / np.linalg.norm(k_true)
@@ -275,19 +215,17 @@ def _k_errors(est: IntentionEstimator, k_true: np.ndarray) -> str:
 
 def human_rows(
     human: str, preset: str, path: str, seconds: float, designs: list[str], seed: int
-) -> tuple[list[list[str]], tuple[Episode, dict[str, Any]]]:
+) -> list[list[str]]:
     """Rows of one human × preset and episode seed: per design the excited episode, then the
     unexcited one, all scored on that design's window (from its first valid identification)."""
     period = path_period(path)
     rows: list[list[str]] = []
-    keep = None
     quiet = simulate(human, preset, path, seconds, None, seed)
     quiet_given = {m: trace(quiet, estimator(m, quiet, {})) for m in MODES[1:]}
     for design in designs:
         exc = excitation(design, period)
         ep = simulate(human, preset, path, seconds, exc, seed)
         ident = identifier_kwargs(exc, ep.config)
-        keep = keep or (ep, ident)
         runs = {}
         for excited, episode in ((True, ep), (False, quiet)):
             for mode in MODES:
@@ -325,8 +263,7 @@ def human_rows(
                 ]
             )
         print(f"[{human}/{preset} seed {seed} {design} done]", flush=True)
-    assert keep is not None
-    return rows, keep
+    return rows
 
 
 def main() -> None:
@@ -341,11 +278,10 @@ def main() -> None:
         "--seeds", nargs="+", type=int, default=[0], help="episode seeds (independent checks)"
     )
     parser.add_argument("--seconds", type=float, default=30.0, help="episode length (s)")
-    parser.add_argument("--quick", action="store_true", help="20 s episodes, 3 timing repeats")
+    parser.add_argument("--quick", action="store_true", help="20 s episodes")
     args = parser.parse_args()
     seconds = 20.0 if args.quick else args.seconds
     t_all = time.perf_counter()
-    keep = None
     header = [
         "human",
         "seed",
@@ -362,9 +298,7 @@ def main() -> None:
         rows: list[list[str]] = []
         for seed in args.seeds:
             for human, preset in HUMANS:
-                r, k = human_rows(human, preset, path, seconds, args.designs, seed)
-                rows += r
-                keep = keep or k
+                rows += human_rows(human, preset, path, seconds, args.designs, seed)
         table(
             f"Intention ({path} path, period {path_period(path):.2f} s, {seconds:g} s episodes, "
             f"seeds {' '.join(map(str, args.seeds))}; scored from the first valid "
@@ -373,11 +307,9 @@ def main() -> None:
             header,
             rows,
         )
-    assert keep is not None
-    table(
-        "Timing (CPU, one BLAS thread; ms per 1 kHz sample, ratio to the reference in this run)",
-        ["measurement", "ms", "ratio", "budget ms", "met"],
-        timing(*keep, 3 if args.quick else 5),
+    print(
+        "\nTiming of update + predict_desired with identification: "
+        "benchmarks/intention_speed.py (strict and deployed, before and after identification)."
     )
     print(f"\ntotal runtime {time.perf_counter() - t_all:.1f} s")
 
