@@ -503,21 +503,31 @@ class IntentionEstimator(StreamMixin):
         if not self.has_intention:
             raise ValueError("model='naive' has no desired trajectory; use model='impedance'")
         Z, ok, _ = self._query(x, xdot, None, t)
-        mean = np.full((Z.shape[0], self.dim), np.nan)
-        var = mean.copy()
-        if not ok.any():
-            return self._to_cartesian(mean, var)
-        m, v = self._set.predict(Z[ok], True, self.n_samples)
+        every = bool(ok.all())  # the usual case: no masking
+        if not every and not ok.any():
+            mean = np.full((Z.shape[0], self.dim), np.nan)
+            return self._to_cartesian(mean, mean.copy())
+        Zk = Z if every else Z[ok]
+        m, v = self._set.predict(Zk, True, self.n_samples)
         if self._cal is not None:
             v = v * self.model_error_scale
-        mean[ok] = m
+        if every:
+            mean = m
+        else:
+            mean = np.full((Z.shape[0], self.dim), np.nan)
+            mean[ok] = m
         if self._mixture.moments is None:
+            if every:
+                return self._to_cartesian(mean, v)
+            var = np.full_like(mean, np.nan)
             var[ok] = v
             return self._to_cartesian(mean, var)
         R = self.rotation  # model frame -> Cartesian (rows of R are the model axes)
         cov = (R.T[None] * v[:, None, :]) @ R
-        dev = (m - Z[ok, : self.dim]) @ R
-        var_c = np.full_like(var, np.nan)
+        dev = (m - Zk[:, : self.dim]) @ R
+        if every:
+            return mean @ R, self._mixture.variance(cov, dev)
+        var_c = np.full_like(mean, np.nan)
         var_c[ok] = self._mixture.variance(cov, dev)
         return mean @ R, var_c
 

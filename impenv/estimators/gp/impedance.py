@@ -384,3 +384,68 @@ class StateImpedanceRows:
             k = k + self.k_hat(xi_u, xi_z)[:, 0]
             kzz += float(self.k_hat.diag(xi_z)[0])
         return k, kzz, f * cross
+
+    @staticmethod
+    def stack(evaluators: list[StateImpedanceRows]) -> StackedImpedanceRows | None:
+        """The rows of several evaluators with the same weights from one product (None when
+        their weights differ)."""
+        w = evaluators[0].w
+        if any(not np.array_equal(ev.w, w) for ev in evaluators[1:]):
+            return None
+        return StackedImpedanceRows(evaluators)
+
+
+class StackedImpedanceRows:
+    """:meth:`StateImpedanceRows.combine` of ``G`` evaluators with the same weights at once.
+
+    ``k / (σ² e)`` and ``c / (σ² e)`` are linear in the monomials μ_k², μ_k μ_d, μ_k μ_m, μ_d²,
+    μ_d μ_m, μ_m² (``k``) and μ_k, μ_d, μ_m (``c``): with the impedance-free basis columns
+    ``Φ = [1, α + α', A₂ + B₂, αα' + γ, αB₂ + α'A₂ + 2γ(α + α'), A₂B₂ + γ(4αα' + 2γ), α, A₂]``
+    (``A₂ = α² + β``, ``B₂ = α'² + β'``) every evaluator's ``[k, c]`` is ``e Φ W_g`` with a
+    fixed (8, 2) coefficient block ``W_g``, so all ``G`` come from one (n, 8) × (8, 2G) product.
+    """
+
+    def __init__(self, evaluators: list[StateImpedanceRows]) -> None:
+        self.evaluators = list(evaluators)
+        G = len(self.evaluators)
+        W = np.zeros((8, G, 2))
+        for g, ev in enumerate(self.evaluators):
+            mk, md, mm = ev.mu
+            W[:6, g, 0] = [mk * mk, mk * md, mk * mm, md * md, md * mm, mm * mm]
+            W[[0, 6, 7], g, 1] = [mk, md, mm]
+            W[:, g] *= ev.var
+        self._w = W.reshape(8, 2 * G)
+        self._wk = W[:6, :, 0].copy()  # (6, G): the k_zz coefficients
+        self._khat = [g for g, ev in enumerate(self.evaluators) if ev.k_hat is not None]
+
+    def rows(
+        self, geom: tuple[np.ndarray, ...], U: np.ndarray, z1: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``[k, c]`` (n, G, 2) and ``k_zz`` (G,) of every evaluator for a geometry of ``U``,
+        ``z1`` (:meth:`StateImpedanceRows.geometry`)."""
+        e, al, alp, be, bep, ga, bw = geom
+        n = e.shape[0]
+        a2 = al * al + be
+        b2 = alp * alp + bep
+        phi = np.empty((8, n))
+        phi[0] = 1.0
+        np.add(al, alp, out=phi[1])
+        np.add(a2, b2, out=phi[2])
+        aa = al * alp
+        np.add(aa, ga, out=phi[3])
+        phi[4] = al * b2 + alp * a2 + 2.0 * ga * phi[1]
+        phi[5] = a2 * b2 + ga * (4.0 * aa + 2.0 * ga)
+        phi[6] = al
+        phi[7] = a2
+        phi *= e
+        kc = (self._w.T @ phi).T.reshape(n, -1, 2)
+        kzz = np.array([1.0, 0.0, -2.0 * bw, bw, 0.0, 3.0 * bw * bw]) @ self._wk
+        if self._khat:
+            D = self.evaluators[0].dim
+            xi_u = U[:, : 2 * D]
+            xi_z = z1[None, : 2 * D]
+            for g in self._khat:
+                kh = self.evaluators[g].k_hat
+                kc[:, g, 0] += kh(xi_u, xi_z)[:, 0]
+                kzz[g] += float(kh.diag(xi_z)[0])
+        return kc, kzz

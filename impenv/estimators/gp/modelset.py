@@ -16,7 +16,7 @@ from impenv.estimators.gp.impedance import ImpedanceModel
 from impenv.estimators.gp.kernels import SquaredExponential
 from impenv.estimators.gp.naive import NaiveModel
 from impenv.estimators.gp.regression import ExactGP
-from impenv.estimators.gp.sparse import LocalGrid, LocalSparseGP
+from impenv.estimators.gp.sparse import FusedLocalGPs, LocalGrid, LocalSparseGP
 
 __all__ = ["AxisParameters", "ModelSet"]
 
@@ -103,9 +103,10 @@ class ModelSet:
             if sp is not None:
                 sp.record_innovations = bool(record_innovations)
             self.groups.append(_Group(np.array(axes), sp))
-        sparse_gps = [g.sparse for g in self.groups if g.sparse is not None]
-        for sp in sparse_gps[1:]:  # one kernel geometry per sample for all groups
-            sp.share_rows_with(sparse_gps[0])
+        #: one kernel geometry and one row product per sample for all groups (None: one group,
+        #: exact GPs or rows that cannot be stacked)
+        self._fused = FusedLocalGPs.of([g.sparse for g in self.groups if g.sparse is not None])
+        self._axes = [g.axes for g in self.groups]
         self.sparse = grid is not None
         self.record_innovations = bool(record_innovations)
         self.reset()
@@ -126,6 +127,9 @@ class ModelSet:
             return
         if self.sparse:
             if Z.shape[0] == 1:
+                if self._fused is not None:
+                    self._fused.update(Z[0], [U[0, g.axes] for g in self.groups])
+                    return
                 for g in self.groups:
                     g.sparse.update(Z[0], U[0, g.axes])
             else:
@@ -181,6 +185,9 @@ class ModelSet:
         mean = np.empty((n, self.dim))
         var = np.empty((n, self.dim))
         if self.sparse:
+            if n == 1 and desired and self._fused is not None:
+                self._fused.predict_desired_one(Z, self._axes, mean, var)
+                return mean, var
             for g in self.groups:
                 f = g.sparse.predict_desired if desired else g.sparse.predict
                 m, v = f(Z)

@@ -59,6 +59,7 @@ from impenv.estimators.gp.inputs import GPInputs
 
 __all__ = [
     "CovarianceModel",
+    "FusedLocalGPs",
     "LocalGrid",
     "LocalSparseGP",
     "RowEvaluator",
@@ -273,11 +274,7 @@ class LocalSparseGP:
         #: the last fast update's input key, used models, weights and the x_d posterior mean
         #: (nt, P) and variance (nt,) of each used model at that input
         self._cache: tuple | None = None
-        self._kc = np.empty((self.inducing.shape[1], 2))  # scratch columns [k, c]
         self.record_innovations = False
-        #: a one-entry cache ``[key, idx, w, U, geometry]`` shared with other GPs that have the
-        #: same grid, weights and kernel weights (:meth:`share_rows_with`); None: not shared
-        self._shared: list | None = None
         self.reset()
 
     def _prior_matrices(self) -> None:
@@ -386,41 +383,12 @@ class LocalSparseGP:
         idx = (w >= self.threshold).nonzero()[0]
         return idx, w[idx]
 
-    def share_rows_with(self, other: LocalSparseGP) -> bool:
-        """Share the touched models and the impedance-free kernel geometry of one sample with
-        ``other`` (a GP on the same grid whose closed-form rows have the same weights); True
-        when they are shared (both offer ``geometry``/``combine`` and agree)."""
-        a, b = self._fast, other._fast
-        ok = (
-            a is not None
-            and b is not None
-            and hasattr(a, "geometry")
-            and hasattr(b, "geometry")
-            and np.array_equal(a.w, b.w)
-            and np.array_equal(self.inducing, other.inducing)
-            and np.array_equal(self.centres, other.centres)
-            and np.array_equal(self._inv_lw, other._inv_lw)
-            and self.threshold == other.threshold
-        )
-        if ok:
-            if other._shared is None:
-                other._shared = [None]
-            self._shared = other._shared
-        return ok
-
     def _touched_rows(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """Used models, weights, rows ``[k, c]`` (nt, B, 2) and k_zz of one sample ``z`` (1, D)
-        (closed-form rows; the kernel geometry shared with :meth:`share_rows_with` GPs)."""
-        sh = self._shared
-        if sh is not None and sh[0] == z.tobytes():
-            _, idx, w, U, geom = sh
-        else:
-            idx, w = self._touched(z[0])
-            U, be = self._inducing_rows(idx)
-            geom = self._fast.geometry(U, z[0], be)
-            if sh is not None:
-                sh[:] = [z.tobytes(), idx, w, U, geom]
-        k, kzz, c = self._fast.combine(geom, U, z[0])
+        (closed-form rows)."""
+        idx, w = self._touched(z[0])
+        U, be = self._inducing_rows(idx)
+        k, kzz, c = self._fast.rows(U, z[0], be)
         kc = np.empty((idx.size, self.inducing.shape[1], 2))
         kc[..., 0] = k.reshape(idx.size, -1)
         kc[..., 1] = c.reshape(idx.size, -1)
@@ -598,6 +566,14 @@ class LocalSparseGP:
             self.n_pending_innovations += innov.shape[0]
 
     # ---------------------------------------------------------------- predict
+    def _desired_at_update(self, prior_mean: np.ndarray, pv: float) -> tuple[np.ndarray, float]:
+        """x_d posterior mean (P,) and variance at the last fast update's input (kept by
+        :meth:`_update_fast`), for its prior mean (P,) and variance ``pv`` there."""
+        _, _, w, means, varis = self._cache
+        wsum = float(w.sum())
+        var = max(float(w @ varis) / wsum, 1e-12 * max(pv, 1e-300))
+        return prior_mean + (w @ means) / wsum, var
+
     def _combine_one(self, z: np.ndarray, cross: bool) -> tuple[np.ndarray, np.ndarray]:
         """Single-row prediction: one kernel evaluation for all used models."""
         zi = self.to_inputs(z) if self._axes is None else None
@@ -607,12 +583,8 @@ class LocalSparseGP:
             else:
                 prior_mean = np.array([float(m.prior_mean_xd(zi)[0]) for m in self.models])
                 pv = float(self.models[0].prior_var_xd(zi)[0])
-            hit = self._cache is not None and self._cache[0] == z.tobytes()
-            if hit:  # the posterior at the last update's input, computed by that update
-                _, idx, w, means, varis = self._cache
-                wsum = float(w.sum())
-                var = max(float(w @ varis) / wsum, 1e-12 * max(pv, 1e-300))
-                mean = prior_mean + (w @ means) / wsum
+            if self._cache is not None and self._cache[0] == z.tobytes():
+                mean, var = self._desired_at_update(prior_mean, pv)
                 return mean.reshape(1, -1), np.full((1, self.n_outputs), var)
             if self._fast is not None:
                 idx, w, kc, _ = self._touched_rows(z)
@@ -680,3 +652,70 @@ class LocalSparseGP:
             )
         z = np.asarray(z, dtype=float)
         return self._combine(z if z.ndim == 2 else np.atleast_2d(z), cross=True)
+
+
+class FusedLocalGPs:
+    """Several :class:`LocalSparseGP` on one grid, updated and queried one sample at a time
+    together: one weight evaluation, one impedance-free kernel geometry and one product for
+    every GP's rows ``[k, c]`` per sample (the GPs differ only in their impedance), then each
+    GP's own rank-one update and x_d posterior at the update's input (as its ``update``).
+
+    Built with :meth:`of`, which returns None unless every GP has closed-form rows that can be
+    stacked (``row_evaluator().stack``) on the same inducing inputs, centres, weight length
+    scales and threshold.
+    """
+
+    def __init__(self, gps: Sequence[LocalSparseGP], stacked: Any) -> None:
+        self.gps = list(gps)
+        self._stacked = stacked
+        self._lead = self.gps[0]
+
+    @classmethod
+    def of(cls, gps: Sequence[LocalSparseGP]) -> FusedLocalGPs | None:
+        """The fused engine of ``gps`` (at least two), or None where it does not apply."""
+        gps = list(gps)
+        if len(gps) < 2 or any(g._fast is None for g in gps):
+            return None
+        a = gps[0]
+        same = all(
+            np.array_equal(a.inducing, g.inducing)
+            and np.array_equal(a.centres, g.centres)
+            and np.array_equal(a._inv_lw, g._inv_lw)
+            and np.array_equal(a.weight_columns, g.weight_columns)
+            and a.threshold == g.threshold
+            and type(g._fast) is type(a._fast)
+            for g in gps[1:]
+        )
+        stack = getattr(a._fast, "stack", None)
+        if not same or stack is None:
+            return None
+        stacked = stack([g._fast for g in gps])
+        return None if stacked is None else cls(gps, stacked)
+
+    def update(self, z: np.ndarray, ys: Sequence[np.ndarray]) -> None:
+        """One observation ``z`` (D,) for every GP, ``ys[g]`` (P_g,) in N: equal to
+        ``gps[g].update(z, ys[g])`` for each ``g``."""
+        z = np.asarray(z, dtype=float).reshape(1, -1)
+        lead = self._lead
+        idx, w = lead._touched(z[0])
+        U, be = lead._inducing_rows(idx)
+        geom = lead._fast.geometry(U, z[0], be)
+        kc, kzz = self._stacked.rows(geom, U, z[0])
+        kc = kc.reshape(idx.size, lead.inducing.shape[1], len(self.gps), 2)
+        for g, gp in enumerate(self.gps):
+            gp._update_fast(z, np.asarray(ys[g], dtype=float), idx, w, kc[:, :, g], float(kzz[g]))
+
+    def predict_desired_one(
+        self, z: np.ndarray, axes: Sequence[np.ndarray], mean: np.ndarray, var: np.ndarray
+    ) -> None:
+        """x_d posterior of every GP at one row ``z`` (1, D) into ``mean``, ``var`` (1, dim)
+        (m, m²) at each GP's ``axes``: equal to ``gps[g].predict_desired(z)``; from the last
+        update when ``z`` is its input (no kernel rows)."""
+        key = z.tobytes()
+        for gp, ax in zip(self.gps, axes, strict=True):
+            if gp._cache is not None and gp._cache[0] == key:
+                m, v = gp._desired_at_update(z[0, gp._axes], gp._fast.var)
+            else:
+                m, v = gp.predict_desired(z)
+            mean[0, ax] = m
+            var[0, ax] = v

@@ -452,3 +452,120 @@ def test_single_sample_stream_equals_batch_stream_with_identification():
     one.reset()  # held identifier samples from before a reset never reach the identifier
     one.update(X[0], V[0], A[0], U[0], excitation=E[0])
     assert one.identifier.n_samples <= 1
+
+
+def _axis_gps(grid, mus, k_hat=None):
+    """One LocalSparseGP per axis, each with its own impedance (as a non-isotropic ModelSet)."""
+    return [
+        LocalSparseGP(
+            [ImpedanceModel(axis=i, theta="state", zero_higher=True, k_hat=k_hat, **mu)],
+            grid.centres,
+            grid.inducing,
+            forgetting=0.999,
+        )
+        for i, mu in enumerate(mus)
+    ]
+
+
+_MUS = [
+    {"mu_m": 2.5, "mu_d": 14.0, "mu_k": 260.0},
+    {"mu_m": 1.1, "mu_d": 31.0, "mu_k": 90.0},
+]
+
+
+@pytest.mark.parametrize("with_khat", [False, True])
+def test_stacked_rows_equal_each_evaluators_rows(with_khat):
+    """One (n, 8) × (8, 2G) product against each evaluator's own closed form."""
+    from impenv.estimators.gp.kernels import SquaredExponential
+
+    kh = SquaredExponential(0.3, np.array([0.05, 0.05, 0.2, 0.2])) if with_khat else None
+    g = make_local_grid()
+    gps = _axis_gps(g, _MUS, kh)
+    evs = [gp._fast for gp in gps]
+    stacked = type(evs[0]).stack(evs)
+    rng = np.random.default_rng(15)
+    U = g.inducing[:3].reshape(-1, 4)
+    for z1 in random_states(rng, 5):
+        geom = evs[0].geometry(U, z1)
+        kc, kzz = stacked.rows(geom, U, z1)
+        for j, ev in enumerate(evs):
+            k, kz, c = ev.rows(U, z1)
+            np.testing.assert_allclose(kc[:, j, 0], k, rtol=1e-12, atol=1e-12 * np.abs(k).max())
+            np.testing.assert_allclose(kc[:, j, 1], c, rtol=1e-12, atol=1e-12 * np.abs(c).max())
+            np.testing.assert_allclose(kzz[j], kz, rtol=1e-12)
+
+
+def test_fused_engine_equals_separate_gps():
+    """FusedLocalGPs (one geometry, one row product per sample) against the same GPs updated
+    one by one: α, C, innovations and x_d (kept and fresh) to rtol 1e-9; it declines GPs on
+    different grids."""
+    from impenv.estimators.gp.sparse import FusedLocalGPs
+
+    g = make_local_grid()
+    fused_gps, alone = _axis_gps(g, _MUS), _axis_gps(g, _MUS)
+    for gp in fused_gps + alone:
+        gp.record_innovations = True
+    fused = FusedLocalGPs.of(fused_gps)
+    assert fused is not None
+    rng = np.random.default_rng(16)
+    Z, Y = _impedance_data(rng, 150)
+    Z[:, :2] = np.cumsum(rng.normal(0, 0.004, (150, 2)), axis=0)  # 1-4 local models a sample
+    axes = [np.array([0]), np.array([1])]
+    for z, y in zip(Z, Y, strict=True):
+        fused.update(z, [y[:1], y[1:]])
+        for i, gp in enumerate(alone):
+            gp.update(z, y[i : i + 1])
+        for q in (z[None], z[None] + 2e-3):  # kept posterior, then fresh rows
+            mean, var = np.empty((1, 2)), np.empty((1, 2))
+            fused.predict_desired_one(q, axes, mean, var)
+            want = [gp.predict_desired(q) for gp in alone]
+            np.testing.assert_allclose(mean[0], [w[0][0, 0] for w in want], rtol=1e-9, atol=1e-14)
+            np.testing.assert_allclose(var[0], [w[1][0, 0] for w in want], rtol=1e-9)
+    for a, b in zip(fused_gps, alone, strict=True):
+        np.testing.assert_allclose(a.C, b.C, rtol=0, atol=1e-9 * np.abs(b.C).max())
+        np.testing.assert_allclose(a.alpha, b.alpha, rtol=0, atol=1e-9 * np.abs(b.alpha).max())
+        np.testing.assert_allclose(a.pop_innovations(), b.pop_innovations(), rtol=1e-9)
+        assert np.array_equal(a.n_updates, b.n_updates)
+    other = make_local_grid(n_centres=(4, 4))
+    assert FusedLocalGPs.of([_axis_gps(g, _MUS)[0], _axis_gps(other, _MUS)[1]]) is None
+    assert FusedLocalGPs.of(_axis_gps(g, _MUS)[:1]) is None
+
+
+def test_fused_model_set_equals_per_gp_path_on_an_excited_identify_stream(monkeypatch):
+    """The estimator with identification (a non-isotropic hand: one sparse GP per model axis,
+    fused) against the per-GP path on the same excited stream: x̂_d mean and variance and the
+    force posterior agree to rtol 1e-9 (relative to their magnitudes) at every check."""
+    from simulated_human import multisine, simulate_human
+
+    from impenv.estimators.gp import IntentionEstimator, modelset
+
+    n = 6500
+    m, d, k = np.array([1.5, 1.5]), np.array([10.0, 20.0]), np.array([120.0, 300.0])
+    E = multisine(n, rms=1.0, seed=3)
+    _, X, V, A, U, _ = simulate_human(
+        m, d, k, periods=n * 1e-3 * 2.618 / (2 * np.pi), excitation=E, motor_noise=0.1, seed=2
+    )
+    kw = {"impedance": "identify"}
+
+    def run():
+        est = IntentionEstimator(**kw)
+        out, groups, fused = [], 0, False
+        for i in range(n):
+            est.update(X[i], V[i], A[i], U[i], excitation=E[i])
+            if i % 97 == 0 and i > 0:
+                x, v, _, _ = est.last_state
+                for q in (x, x + 3e-3):
+                    out.append(
+                        np.concatenate([*est.predict_desired(q, v), *est.predict_force(q, v)])
+                    )
+                groups = max(groups, len(est._set.groups))
+                fused |= est._set._fused is not None
+        return np.array(out), groups, fused
+
+    with monkeypatch.context() as mp:
+        mp.setattr(modelset.FusedLocalGPs, "of", classmethod(lambda cls, gps: None))
+        ref, groups_ref, fused_ref = run()
+    got, groups, fused = run()
+    assert groups == groups_ref == 2 and fused and not fused_ref
+    scale = np.abs(ref).max(axis=0)
+    np.testing.assert_allclose(got / scale, ref / scale, rtol=0, atol=1e-9)
