@@ -330,34 +330,64 @@ class StateImpedanceRows:
         a = U[..., D : 2 * D]
         return -2.0 * ((a * a) @ self.w[:D])
 
+    def prepared(self, U: np.ndarray) -> np.ndarray:
+        """Per-row features of input rows ``U`` (..., ≥2D) that :meth:`geometry` combines with
+        one sample (precomputable): ``[1, Σ w u², Σ ẋ w_p x, u (2D), ẋ w_p (D), β]`` with
+        ``u = [x, ẋ]`` (the exponent, α, α' and γ are linear in them)."""
+        D = self.dim
+        w, wp = self.w, self.w[:D]
+        u = U[..., : 2 * D]
+        awp = u[..., D:] * wp
+        one = np.ones((*u.shape[:-1], 1))
+        return np.concatenate(
+            [
+                one,
+                ((u * u) @ w)[..., None],
+                (awp * u[..., :D]).sum(-1)[..., None],
+                u,
+                awp,
+                self.beta(U)[..., None],
+            ],
+            axis=-1,
+        )
+
     def rows(
-        self, U: np.ndarray, z1: np.ndarray, be: np.ndarray | None = None
+        self, U: np.ndarray, z1: np.ndarray, pre: np.ndarray | None = None
     ) -> tuple[np.ndarray, float, np.ndarray]:
         """``(cov(U, z), cov(z, z), cross_xd(U, z))`` for rows ``U`` (n, ≥2D) and one ``z1``.
 
-        ``be``: :meth:`beta` of ``U`` if precomputed."""
-        return self.combine(self.geometry(U, z1, be), U, z1)
+        ``pre``: :meth:`prepared` of ``U`` if precomputed."""
+        return self.combine(self.geometry(U, z1, pre), U, z1)
 
     def geometry(
-        self, U: np.ndarray, z1: np.ndarray, be: np.ndarray | None = None
+        self, U: np.ndarray, z1: np.ndarray, pre: np.ndarray | None = None
     ) -> tuple[np.ndarray, ...]:
         """The impedance-free part of :meth:`rows` (``exp(−Σ w r²)``, α, α', β, β', γ and γ at
-        coincident points): the same for every evaluator with the same weights ``w``."""
+        coincident points): the same for every evaluator with the same weights ``w``. With
+        r = u − z expanded, the exponent, α, α' and γ are one product of the :meth:`prepared`
+        features with coefficients of ``z1``."""
         D = self.dim
         w = self.w
         wp = w[:D]
-        r = U[:, : 2 * D] - z1[: 2 * D]
-        e = np.exp(-(r * r) @ w)
-        a = U[:, D : 2 * D]  # θ̇ of U = [ẋ, 0]: only the position block of w, r enters
+        if pre is None:
+            pre = self.prepared(U)
+        z = z1[: 2 * D]
         b = z1[D : 2 * D]
-        rp = r[:, :D] * wp
-        al = -2.0 * (a * rp).sum(1)
-        alp = 2.0 * (rp @ b)
-        be = self.beta(U) if be is None else be
-        bep = -2.0 * float((b * b) @ wp)
-        ga = 2.0 * (a @ (wp * b))
-        bw = 2.0 * float((b * b) @ wp)  # γ at coincident points; α = α' = 0 there
-        return e, al, alp, be, bep, ga, bw
+        bwp = b * wp
+        M = np.zeros((pre.shape[-1], 4))
+        M[0, 0] = -float((z * z) @ w)  # exponent −Σ w (u − z)²
+        M[1, 0] = -1.0
+        M[3 : 3 + 2 * D, 0] = 2.0 * w * z
+        M[2, 1] = -2.0  # α = −2 Σ ẋ_U w_p (x_U − x)
+        M[3 + 2 * D : 3 + 3 * D, 1] = 2.0 * z[:D]
+        M[0, 2] = -2.0 * float(bwp @ z[:D])  # α' = 2 Σ ẋ w_p (x_U − x)
+        M[3 : 3 + D, 2] = 2.0 * bwp
+        M[3 + 2 * D : 3 + 3 * D, 3] = 2.0 * b  # γ = 2 Σ ẋ_U w_p ẋ
+        g = pre @ M
+        e = np.exp(np.minimum(g[:, 0], 0.0))
+        bep = -2.0 * float(b @ bwp)
+        bw = -bep  # γ at coincident points; α = α' = 0 there
+        return e, g[:, 1], g[:, 2], pre[:, -1], bep, g[:, 3], bw
 
     def combine(
         self, geom: tuple[np.ndarray, ...], U: np.ndarray, z1: np.ndarray

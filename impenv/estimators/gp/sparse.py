@@ -110,12 +110,13 @@ class RowEvaluator(Protocol):
 
     var: float  # prior variance of x_d (m²)
 
-    def beta(self, U: np.ndarray) -> np.ndarray:
-        """A per-input quantity of rows ``U`` that :meth:`rows` may reuse (precomputable)."""
+    def prepared(self, U: np.ndarray) -> np.ndarray:
+        """Per-input quantities of rows ``U`` (..., F) that :meth:`rows` may reuse
+        (precomputable)."""
         ...
 
     def rows(
-        self, U: np.ndarray, z1: np.ndarray, be: np.ndarray | None = None
+        self, U: np.ndarray, z1: np.ndarray, pre: np.ndarray | None = None
     ) -> tuple[np.ndarray, float, np.ndarray]:
         """``(cov(U, z), cov(z, z), cross_xd(U, z))`` for rows ``U`` and one sample ``z1``."""
         ...
@@ -286,7 +287,7 @@ class LocalSparseGP:
         # Q = K_UU⁻¹ and C stacked per model so that one product gives both Q k and C k
         self._qc = np.zeros((L, 2 * B, B))
         self._ready = np.zeros(L, dtype=bool)
-        self._be = self._fast.beta(self.inducing) if self._fast is not None else None
+        self._pre = self._fast.prepared(self.inducing) if self._fast is not None else None
         self._rows_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
     def _prepare(self, idx: np.ndarray) -> None:
@@ -313,7 +314,7 @@ class LocalSparseGP:
     def __getstate__(self) -> dict[str, Any]:
         """Pickle the data-dependent state only: α, and C of the models that were updated."""
         state = self.__dict__.copy()
-        for key in ("_kuu", "_qc", "_be", "_rows_cache"):
+        for key in ("_kuu", "_qc", "_pre", "_rows_cache"):
             del state[key]
         state["_ready"] = self._ready.copy()
         used = np.flatnonzero(np.any(self.C != 0.0, axis=(1, 2)))
@@ -387,16 +388,16 @@ class LocalSparseGP:
         """Used models, weights, rows ``[k, c]`` (nt, B, 2) and k_zz of one sample ``z`` (1, D)
         (closed-form rows)."""
         idx, w = self._touched(z[0])
-        U, be = self._inducing_rows(idx)
-        k, kzz, c = self._fast.rows(U, z[0], be)
+        U, pre = self._inducing_rows(idx)
+        k, kzz, c = self._fast.rows(U, z[0], pre)
         kc = np.empty((idx.size, self.inducing.shape[1], 2))
         kc[..., 0] = k.reshape(idx.size, -1)
         kc[..., 1] = c.reshape(idx.size, -1)
         return idx, w, kc, kzz
 
     def _inducing_rows(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Inducing rows (nt·B, D) and their precomputed β of the models ``idx`` (cached per
-        set of models: a sample touches one of few neighbourhoods)."""
+        """Inducing rows (nt·B, D) and their precomputed features (``prepared``) of the models
+        ``idx`` (cached per set of models: a sample touches one of few neighbourhoods)."""
         key = idx.tobytes()
         hit = self._rows_cache.get(key)
         if hit is None:
@@ -404,7 +405,7 @@ class LocalSparseGP:
                 self._rows_cache.clear()
             hit = self._rows_cache[key] = (
                 self.inducing[idx].reshape(-1, self.inducing.shape[2]),
-                self._be[idx].reshape(-1),
+                self._pre[idx].reshape(-1, self._pre.shape[-1]),
             )
         return hit
 
@@ -698,8 +699,8 @@ class FusedLocalGPs:
         z = np.asarray(z, dtype=float).reshape(1, -1)
         lead = self._lead
         idx, w = lead._touched(z[0])
-        U, be = lead._inducing_rows(idx)
-        geom = lead._fast.geometry(U, z[0], be)
+        U, pre = lead._inducing_rows(idx)
+        geom = lead._fast.geometry(U, z[0], pre)
         kc, kzz = self._stacked.rows(geom, U, z[0])
         kc = kc.reshape(idx.size, lead.inducing.shape[1], len(self.gps), 2)
         for g, gp in enumerate(self.gps):

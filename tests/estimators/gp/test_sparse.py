@@ -569,3 +569,29 @@ def test_fused_model_set_equals_per_gp_path_on_an_excited_identify_stream(monkey
     assert groups == groups_ref == 2 and fused and not fused_ref
     scale = np.abs(ref).max(axis=0)
     np.testing.assert_allclose(got / scale, ref / scale, rtol=0, atol=1e-9)
+
+
+def test_geometry_from_prepared_features_equals_its_definition():
+    """The exponent, α, α', γ as one product of precomputed features (r = u − z expanded)
+    against their definitions with r formed directly, including a coincident point (e = 1)."""
+    ev = ImpedanceModel(axis=0, theta="state", zero_higher=True).row_evaluator()
+    g = make_local_grid()
+    U = g.inducing[[5, 6, 10, 11]].reshape(-1, 4)
+    w, wp = ev.w, ev.w[:2]
+    rng = np.random.default_rng(18)
+    for z in [*random_states(rng, 4), U[7].copy()]:
+        r = U - z
+        a, b = U[:, 2:], z[2:]
+        want = (
+            np.exp(-(r * r) @ w),
+            -2 * (a * wp * r[:, :2]).sum(1),
+            2 * (b * wp * r[:, :2]).sum(1),
+            -2 * (a * a) @ wp,
+            -2 * (b * b) @ wp,
+            2 * (a * wp * b).sum(1),
+            2 * (b * b) @ wp,
+        )
+        got = ev.geometry(U, z, ev.prepared(U))
+        for x, y in zip(got, want, strict=True):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12 * max(np.abs(y).max(), 1.0))
+        assert got[0].max() <= 1.0
