@@ -535,6 +535,8 @@ def test_fused_model_set_equals_per_gp_path_on_an_excited_identify_stream(monkey
     """The estimator with identification (a non-isotropic hand: one sparse GP per model axis,
     fused) against the per-GP path on the same excited stream: x̂_d mean and variance and the
     force posterior agree to rtol 1e-9 (relative to their magnitudes) at every check."""
+    import pickle
+
     from simulated_human import multisine, simulate_human
 
     from impenv.estimators.gp import IntentionEstimator, modelset
@@ -560,13 +562,19 @@ def test_fused_model_set_equals_per_gp_path_on_an_excited_identify_stream(monkey
                     )
                 groups = max(groups, len(est._set.groups))
                 fused |= est._set._fused is not None
-        return np.array(out), groups, fused
+        return np.array(out), groups, fused, est
 
     with monkeypatch.context() as mp:
         mp.setattr(modelset.FusedLocalGPs, "of", classmethod(lambda cls, gps: None))
-        ref, groups_ref, fused_ref = run()
-    got, groups, fused = run()
+        ref, groups_ref, fused_ref, _ = run()
+    got, groups, fused, est = run()
     assert groups == groups_ref == 2 and fused and not fused_ref
+    back = pickle.loads(pickle.dumps(est))  # the fused engine survives a round trip
+    for e_ in (est, back):
+        e_.update(X[0], V[0], A[0], U[0], excitation=E[0])
+    x, v, _, _ = est.last_state
+    for a, b in zip(est.predict_desired(x, v), back.predict_desired(x, v), strict=True):
+        np.testing.assert_array_equal(a, b)
     scale = np.abs(ref).max(axis=0)
     np.testing.assert_allclose(got / scale, ref / scale, rtol=0, atol=1e-9)
 
