@@ -11,7 +11,8 @@ paper path, seed 0) with the periodic excitation of ``benchmarks/intention_ident
   after every sample at the slow state, timed from 1 s (the identifier's isotropic prior:
   one model group);
 - strict, identified: the same estimator after 20 s of the episode (valid identification,
-  a non-isotropic impedance: one sparse GP per model axis);
+  a non-isotropic impedance: one sparse GP per model axis, updated and queried together by
+  ``FusedLocalGPs``);
 - deployed: GP every 10th sample, x_d once per 10 samples (as ``HumanIntention`` runs it);
 - reference: the given-impedance strict path (``IntentionEstimator(mu_*=truth)``, no split),
   the reference of ``intention_identified.py``'s timing section.

@@ -40,7 +40,9 @@ Hot path: a model may offer a closed-form evaluator of one sample's kernel row, 
 and x_d cross-covariance against all used inducing inputs (``model.row_evaluator()``, a
 :class:`RowEvaluator`; the impedance model does for its paper configuration, θ = [x, ẋ] with
 acceleration zeroed and deterministic impedance); models that return None use their own
-``cov``/``diag``/``cross_xd``.
+``cov``/``diag``/``cross_xd``. Several GPs on one grid that differ only in their impedance
+(one per model axis once the impedance is not isotropic) are updated and queried together by
+:class:`FusedLocalGPs`: one weight pass, one kernel geometry and one product for all their rows.
 """
 
 from __future__ import annotations
