@@ -294,7 +294,10 @@ class LocalSparseGP:
 
     def _prepare(self, idx: np.ndarray) -> None:
         """K_UU and Q of the local models ``idx`` that do not have them yet."""
-        todo = idx[~self._ready[idx]]
+        ready = self._ready[idx]
+        if ready.all():
+            return
+        todo = idx[~ready]
         B = self.inducing.shape[1]
         for l_ in todo:
             Ul = self.to_inputs(self.inducing[l_])
