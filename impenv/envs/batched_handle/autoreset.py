@@ -101,3 +101,64 @@ def add_final(
     info["final_obs"], info["_final_obs"] = fo, done.copy()
     info["final_info"] = remask(final_info, done)
     info["_final_info"] = done.copy()
+
+
+class AutoresetStep:
+    """``step()`` of a batched env under the autoreset modes of the module docstring.
+
+    Subclasses keep ``episodes`` (:class:`Episodes`), ``autoreset_mode``, ``num_envs`` and
+    ``_started`` and provide ``_simulate(actions, active) -> raw`` (one agent step of the
+    ``active`` sub-envs into the raw step arrays), ``_autoreset(idx, raw)`` (reset sub-envs
+    ``idx`` unseeded, their reset sample written into ``raw``) and ``_observe(raw) -> (obs,
+    reward, info)``.
+    """
+
+    episodes: Episodes
+    autoreset_mode: AutoresetMode
+    num_envs: int
+    _started: bool
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        from impenv.envs.config import check_action
+
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        N = self.num_envs
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (N, 2):
+            raise ValueError(f"actions must have shape ({N}, 2), got {a.shape}")
+        a = check_action(a, (N, 2))
+        resetting, active = self.episodes.begin_step()
+        raw = self._simulate(a, active)
+        done = self.episodes.end_step(active)
+        truncated = done.copy()
+        terminated = np.zeros(N, dtype=bool)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            if resetting.size:
+                self._autoreset(resetting, raw)
+                self.episodes.restart(resetting)
+            obs, reward, info = self._observe(raw)
+            reward[resetting] = 0.0
+            self.episodes.pending = done
+        elif self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+            final_obs, reward, final_info = self._observe(raw)
+            d_idx = np.flatnonzero(done)
+            self._autoreset(d_idx, raw)
+            self.episodes.restart(d_idx)
+            obs, _, info = self._observe(raw)
+            add_final(info, final_obs, final_info, done)
+        else:
+            obs, reward, info = self._observe(raw)
+            self.episodes.pending = done
+        return obs, reward, terminated, truncated, info
+
+    def _simulate(self, actions: np.ndarray, active: np.ndarray) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def _autoreset(self, idx: np.ndarray, raw: dict[str, Any]) -> None:
+        raise NotImplementedError
+
+    def _observe(self, raw: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        raise NotImplementedError

@@ -12,7 +12,7 @@ from gymnasium.vector.utils import batch_space
 
 from impenv.contracts import HandleTruth, RecordBatch, SensorBatch
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
-from impenv.envs.batched_handle.autoreset import Episodes, add_final, remask
+from impenv.envs.batched_handle.autoreset import AutoresetStep, Episodes, remask
 from impenv.envs.batched_handle.humans import BATCHED_HUMANS
 from impenv.envs.batched_handle.path_table import PathTable, rows_of
 from impenv.envs.batched_handle.physics import HandleBatch
@@ -23,10 +23,10 @@ from impenv.envs.batched_handle.randomness import (
     seed_list,
 )
 from impenv.envs.batched_handle.viewing import RendersSubEnvZero
-from impenv.envs.config import check_action, require_choice
+from impenv.envs.config import require_choice
 
 
-class BatchedAdmittanceHandleEnv(RendersSubEnvZero, VectorEnv):
+class BatchedAdmittanceHandleEnv(AutoresetStep, RendersSubEnvZero, VectorEnv):
     """N AdmittanceHandle sub-envs stepped together (see :mod:`impenv.envs.batched_handle`).
 
     **Constructor**: ``BatchedAdmittanceHandleEnv(num_envs=1, render_mode=None,
@@ -237,40 +237,12 @@ class BatchedAdmittanceHandleEnv(RendersSubEnvZero, VectorEnv):
         return raw
 
     # ------------------------------------------------------------------ step
-    def step(
-        self, actions: Any
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        if not self._started:
-            raise RuntimeError("call reset() before step()")
-        N = self.num_envs
-        a = np.asarray(actions, dtype=np.float64)
-        if a.shape != (N, 2):
-            raise ValueError(f"actions must have shape ({N}, 2), got {a.shape}")
-        a = check_action(a, (N, 2))
-        resetting, active = self.episodes.begin_step()
-        raw = self._simulate(a, active)
-        done = self.episodes.end_step(active)
-        truncated = done.copy()
-        terminated = np.zeros(N, dtype=bool)
-        mode = self.autoreset_mode
-        if mode == AutoresetMode.NEXT_STEP:
-            if resetting.size:
-                self._reset_raw(resetting, [None] * resetting.size, {})
-                self.episodes.restart(resetting)
-            obs, reward, info = self._finish(raw)
-            reward[resetting] = 0.0
-            self.episodes.pending = done
-        elif mode == AutoresetMode.SAME_STEP and done.any():
-            final_obs, reward, final_info = self._finish(raw)
-            d_idx = np.flatnonzero(done)
-            self._reset_raw(d_idx, [None] * d_idx.size, {})
-            self.episodes.restart(d_idx)
-            obs, _, info = self._finish(raw)
-            add_final(info, final_obs, final_info, done)
-        else:
-            obs, reward, info = self._finish(raw)
-            self.episodes.pending = done
-        return obs, reward, terminated, truncated, info
+    def _autoreset(self, idx: np.ndarray, raw: dict[str, Any]) -> None:
+        """Unseeded reset of sub-envs ``idx`` at an autoreset."""
+        self._reset_raw(idx, [None] * idx.size, {})
+
+    def _observe(self, raw: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        return self._finish(raw)
 
     def _simulate(self, a: np.ndarray, active: np.ndarray) -> dict[str, Any]:
         """Advance the ``active`` sub-envs by one agent step (all are integrated; the others'

@@ -11,11 +11,11 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from impenv.contracts import ProbeTruth, RecordBatch, SensorBatch
-from impenv.envs.batched_handle.autoreset import Episodes, add_final, remask
+from impenv.envs.batched_handle.autoreset import AutoresetStep, Episodes, remask
 from impenv.envs.batched_handle.randomness import SubEnvRandom, seed_list
 from impenv.envs.batched_handle.viewing import RendersSubEnvZero
 from impenv.envs.batched_surface.physics import ProbeBatch
-from impenv.envs.config import NonFiniteStateError, check_action, require_choice
+from impenv.envs.config import NonFiniteStateError, require_choice
 from impenv.envs.sensors import ActuatorRipple, ButterworthLowPass, quantise
 from impenv.envs.surface_force import SurfaceForceEnv
 from impenv.envs.surfaces import Surface
@@ -45,7 +45,7 @@ def _empty_lists(n: int) -> np.ndarray:
     return out
 
 
-class BatchedSurfaceForceEnv(RendersSubEnvZero, VectorEnv):
+class BatchedSurfaceForceEnv(AutoresetStep, RendersSubEnvZero, VectorEnv):
     """N SurfaceForce sub-envs stepped together (see :mod:`impenv.envs.batched_surface`).
 
     **Constructor**: ``BatchedSurfaceForceEnv(num_envs=1, render_mode=None, surface=None,
@@ -255,39 +255,12 @@ class BatchedSurfaceForceEnv(RendersSubEnvZero, VectorEnv):
         self._raw = raw
 
     # ------------------------------------------------------------------ step
-    def step(
-        self, actions: Any
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        if not self._started:
-            raise RuntimeError("call reset() before step()")
-        N = self.num_envs
-        a = np.asarray(actions, dtype=np.float64)
-        if a.shape != (N, 2):
-            raise ValueError(f"actions must have shape ({N}, 2), got {a.shape}")
-        a = check_action(a, (N, 2))
-        resetting, active = self.episodes.begin_step()
-        raw = self._simulate(a, active)
-        done = self.episodes.end_step(active)
-        truncated = done.copy()
-        terminated = np.zeros(N, dtype=bool)
-        mode = self.autoreset_mode
-        if mode == AutoresetMode.NEXT_STEP:
-            if resetting.size:
-                self._reset_envs(resetting, [None] * resetting.size, raw)
-                self.episodes.restart(resetting)
-            obs, reward, info = self._finish(self._raw, self._all_true)
-            self.episodes.pending = done
-        elif mode == AutoresetMode.SAME_STEP and done.any():
-            final_obs, reward, final_info = self._finish(raw, self._all_true)
-            d_idx = np.flatnonzero(done)
-            self._reset_envs(d_idx, [None] * d_idx.size, raw)
-            self.episodes.restart(d_idx)
-            obs, _, info = self._finish(self._raw, self._all_true)
-            add_final(info, final_obs, final_info, done)
-        else:
-            obs, reward, info = self._finish(raw, self._all_true)
-            self.episodes.pending = done
-        return obs, reward, terminated, truncated, info
+    def _autoreset(self, idx: np.ndarray, raw: dict[str, Any]) -> None:
+        """Unseeded reset of sub-envs ``idx`` at an autoreset."""
+        self._reset_envs(idx, [None] * idx.size, raw)
+
+    def _observe(self, raw: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        return self._finish(raw, self._all_true)
 
     def _targets(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """SurfaceForce's PD target over the step: the commanded end point on its leash around
