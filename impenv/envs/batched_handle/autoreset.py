@@ -118,6 +118,35 @@ class AutoresetStep:
     num_envs: int
     _started: bool
 
+    def _reset_request(
+        self, seed: Any, options: dict[str, Any] | None
+    ) -> tuple[np.ndarray, np.ndarray, list[int | None], dict[str, Any]]:
+        """The mask and indices of the sub-envs a ``reset(seed=, options=)`` resets
+        (``options["reset_mask"]``, else all), their seeds (:func:`~.randomness.seed_list`)
+        and the other options. An integer seed also seeds the vector env's own ``np_random``."""
+        from gymnasium.utils import seeding
+
+        from impenv.envs.batched_handle.randomness import seed_list
+
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        seeds = seed_list(seed, self.num_envs)
+        if mask is None:
+            mask = np.ones(self.num_envs, dtype=bool)
+        else:
+            if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_):
+                raise TypeError("options['reset_mask'] must be a numpy bool array")
+            if mask.shape != (self.num_envs,) or not mask.any():
+                raise ValueError(
+                    f"options['reset_mask'] must have shape ({self.num_envs},) and a True entry"
+                )
+            if not self._started:
+                raise RuntimeError("call reset() without reset_mask first")
+        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            self._np_random, self._np_random_seed = seeding.np_random(int(seed))
+        idx = np.flatnonzero(mask)
+        return mask, idx, [seeds[i] for i in idx], options
+
     def step(
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:

@@ -6,7 +6,6 @@ from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import numpy as np
-from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -20,7 +19,6 @@ from impenv.envs.batched_handle.randomness import (
     DRAWS_PER_PHYSICS_STEP,
     NOISE_CHUNK,
     SubEnvRandom,
-    seed_list,
 )
 from impenv.envs.batched_handle.viewing import RendersSubEnvZero
 from impenv.envs.config import require_choice
@@ -129,27 +127,11 @@ class BatchedAdmittanceHandleEnv(AutoresetStep, RendersSubEnvZero, VectorEnv):
         options: dict[str, Any] | None = None,
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset all sub-envs (or those of ``options["reset_mask"]``); see the class docstring."""
-        options = dict(options or {})
-        mask = options.pop("reset_mask", None)
-        seeds = seed_list(seed, self.num_envs)
-        if mask is None:
-            mask = np.ones(self.num_envs, dtype=bool)
-        else:
-            if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_):
-                raise TypeError("options['reset_mask'] must be a numpy bool array")
-            if mask.shape != (self.num_envs,) or not mask.any():
-                raise ValueError(
-                    f"options['reset_mask'] must have shape ({self.num_envs},) and a True entry"
-                )
-            if not self._started:
-                raise RuntimeError("call reset() without reset_mask first")
-        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
-            self._np_random, self._np_random_seed = seeding.np_random(int(seed))
-        idx = np.flatnonzero(mask)
-        raw = self._reset_raw(idx, [seeds[i] for i in idx], options) if self._started else None
+        mask, idx, seeds, options = self._reset_request(seed, options)
+        raw = self._reset_raw(idx, seeds, options) if self._started else None
         if raw is None:
             self._alloc()
-            raw = self._reset_raw(idx, [seeds[i] for i in idx], options)
+            raw = self._reset_raw(idx, seeds, options)
             self._started = True
         self.episodes.restart(idx)
         obs, _, info = self._finish(raw)

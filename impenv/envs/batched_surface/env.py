@@ -6,13 +6,12 @@ from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import numpy as np
-from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from impenv.contracts import ProbeTruth, RecordBatch, SensorBatch
 from impenv.envs.batched_handle.autoreset import AutoresetStep, Episodes, remask
-from impenv.envs.batched_handle.randomness import SubEnvRandom, seed_list
+from impenv.envs.batched_handle.randomness import SubEnvRandom
 from impenv.envs.batched_handle.viewing import RendersSubEnvZero
 from impenv.envs.batched_surface.physics import ProbeBatch
 from impenv.envs.config import NonFiniteStateError, require_choice
@@ -140,32 +139,16 @@ class BatchedSurfaceForceEnv(AutoresetStep, RendersSubEnvZero, VectorEnv):
         options: dict[str, Any] | None = None,
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset all sub-envs (or those of ``options["reset_mask"]``); see the class docstring."""
-        options = dict(options or {})
-        mask = options.pop("reset_mask", None)
+        mask, idx, seeds, options = self._reset_request(seed, options)
         unknown = sorted(str(k) for k in options)
         if unknown:
             raise ValueError(
                 f"unknown reset option(s) {unknown}; allowed: ['reset_mask'] (vector env)"
             )
-        seeds = seed_list(seed, self.num_envs)
-        if mask is None:
-            mask = np.ones(self.num_envs, dtype=bool)
-        else:
-            if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_):
-                raise TypeError("options['reset_mask'] must be a numpy bool array")
-            if mask.shape != (self.num_envs,) or not mask.any():
-                raise ValueError(
-                    f"options['reset_mask'] must have shape ({self.num_envs},) and a True entry"
-                )
-            if not self._started:
-                raise RuntimeError("call reset() without reset_mask first")
-        if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
-            self._np_random, self._np_random_seed = seeding.np_random(int(seed))
         if not self._started:
             self._alloc()
-        idx = np.flatnonzero(mask)
         raw = self._blank_raw() if not self._started else self._raw
-        self._reset_envs(idx, [seeds[i] for i in idx], raw)
+        self._reset_envs(idx, seeds, raw)
         self._started = True
         self.episodes.restart(idx)
         obs, _, info = self._finish(raw, mask)
