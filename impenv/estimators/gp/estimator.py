@@ -166,6 +166,9 @@ class IntentionEstimator(StreamMixin):
         weight_lengthscale: λ_w of the local weights (m); default half the centre spacing.
         threshold: relative weight below which a local model is not touched.
         forgetting: KRLS-T forgetting factor λ in (0, 1] (1 = none).
+        desired_variance: sparse x_d variance: ``"projected"`` (the inducing-span posterior,
+            without the local conditional's data-independent residual) or ``"fitc"`` (with it;
+            :mod:`~impenv.estimators.gp.sparse`).
         max_points: exact GP: most recent samples kept; ``"identify"``: samples kept for
             rebuilding the model.
         optimize_points, n_restarts, seed, hyperprior_std: ``fit(optimize=True)``: samples
@@ -221,6 +224,7 @@ class IntentionEstimator(StreamMixin):
         weight_lengthscale: float | None = None,
         threshold: float = 0.5,
         forgetting: float = 1.0,
+        desired_variance: str = "fitc",
         max_points: int = 2000,
         optimize_points: int = 200,
         n_restarts: int = 0,
@@ -325,6 +329,11 @@ class IntentionEstimator(StreamMixin):
         if not 0 < forgetting <= 1:
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
         self.threshold, self.forgetting = float(threshold), float(forgetting)
+        if desired_variance not in ("fitc", "projected"):
+            raise ValueError(
+                f"desired_variance must be 'fitc' or 'projected', got {desired_variance!r}"
+            )
+        self.desired_variance = desired_variance
         self.max_points = check_int("max_points", max_points, 1)
         self.optimize_points = check_int("optimize_points", optimize_points, 2)
         self.n_restarts = check_int("n_restarts", n_restarts, 0)

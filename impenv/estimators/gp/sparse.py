@@ -15,7 +15,15 @@ The desired trajectory (which is jointly Gaussian with f) uses the same conditio
 given f_U, with ``c = Cov[f(U), x_d(θ*)]``:
 
     E[x_d*]   = μ_xd* + cᵀ Q a
-    Var[x_d*] = k_xd** − cᵀ (Q − QΣQ) c.
+    Var[x_d*] = k_xd** − cᵀ (Q − QΣQ) c                 (``desired_variance="fitc"``)
+              = [k_xd** − cᵀQc] + cᵀQΣQc,
+
+the conditional's residual (the prior variance of x_d that the inducing values do not carry,
+independent of the data) plus the posterior variance of the inducing-span part.
+``desired_variance="projected"`` reports the second term only, ``cᵀQΣQc = cᵀ(Q − C)c``: where
+the inducing inputs are as far apart as the length scale the residual is a floor of the
+sparse approximation (the data pin x_d along the path, but the conditional independence given
+f_U forgets them), and it can be most of the FITC band.
 
 With inducing inputs equal to the training inputs (γ² = 0 there) all of this is the exact GP.
 
@@ -222,6 +230,8 @@ class LocalSparseGP:
         threshold: a model is used when its weight is ≥ ``threshold`` × the largest weight.
         forgetting: λ in (0, 1]; 1 means no forgetting.
         jitter: relative jitter of the Cholesky of K_UU.
+        desired_variance: ``"fitc"`` (the conditional's x_d variance, residual included) or
+            ``"projected"`` (the inducing-span part only; module docstring).
     """
 
     def __init__(
@@ -236,7 +246,12 @@ class LocalSparseGP:
         threshold: float = 0.5,
         forgetting: float = 1.0,
         jitter: float = 1e-8,
+        desired_variance: str = "fitc",
     ) -> None:
+        if desired_variance not in ("fitc", "projected"):
+            raise ValueError(
+                f"desired_variance must be 'fitc' or 'projected', got {desired_variance!r}"
+            )
         if len(models) == 0:
             raise ValueError("models must contain at least one model")
         noise_var = float(models[0].noise_variance) if noise_var is None else float(noise_var)
@@ -272,6 +287,7 @@ class LocalSparseGP:
         # equilibrium-prior shortcuts of the fast path: E[u] = 0, E[x_d] = x_axis
         self._axes = [int(m.axis) for m in self.models] if self._fast is not None else None
         self.jitter = float(jitter)
+        self.projected = desired_variance == "projected"
         self._prior_matrices()
         self.n_updates = np.zeros(L, dtype=np.int64)
         #: the last fast update's input key, used models, weights and the x_d posterior mean
@@ -492,6 +508,7 @@ class LocalSparseGP:
         # per-model blocks of C-ordered storage are Fortran-ordered when transposed: dger
         # updates them in place (else _ger_copy copies back)
         ger = dger if alpha.flags.c_contiguous and qcs.flags.c_contiguous else _ger_copy
+        projected = self.projected
         kct = kc.transpose(0, 2, 1).copy()  # [k, c]ᵀ per model (nt, 2, B)
         for j, l_ in enumerate(idx.tolist()):
             al = alpha[l_]
@@ -500,7 +517,7 @@ class LocalSparseGP:
                 qcs[l_, B:] *= lam
                 al *= math.sqrt(lam)
             qc = qcs[l_] @ kcj  # [Q k, Q c; C k, C c]
-            (_, (cqk, _)), ((kck, _), (cck, ccc)) = (kct[j] @ qc.reshape(2, B, 2)).tolist()
+            (_, (cqk, cqc)), ((kck, _), (cck, ccc)) = (kct[j] @ qc.reshape(2, B, 2)).tolist()
             ka = kct[j] @ al  # [kᵀα; cᵀα]
             s = noise + max(kzz - kck, 0.0)
             e = y - ka[0]  # innovation: y − E[y | past] of this model
@@ -512,7 +529,7 @@ class LocalSparseGP:
             ger(1.0 / s, v, v, a=qcs[l_, B:].T, overwrite_a=True)  # C ← C + v vᵀ / s
             cv = cqk - cck
             means[j] = ka[1] + (cv / s) * e
-            varis[j] = pv - (ccc + cv * cv / s)
+            varis[j] = (cqc if projected else pv) - (ccc + cv * cv / s)
         self.n_updates[idx] += 1
         self._cache = (z.tobytes(), idx, w, means, varis)
 
@@ -611,10 +628,15 @@ class LocalSparseGP:
                 k, pv, _ = self._rows(idx, z, need_k=True, need_c=False)
         mean = np.zeros(self.n_outputs)
         var = 0.0
+        B = self.inducing.shape[1]
+        projected = cross and self.projected
+        if projected:
+            self._prepare(idx)  # Q of models without data (their C is 0)
         for j, l_ in enumerate(idx):
             kj = k[j]
             mean += w[j] * (kj @ self.alpha[l_])
-            var += w[j] * (pv - kj @ (self.C[l_] @ kj))
+            qc = self._qc[l_] @ kj  # [Q k; C k]
+            var += w[j] * ((kj @ qc[:B] if projected else pv) - kj @ qc[B:])
         wsum = float(np.sum(w))
         var = max(var / wsum, 1e-12 * max(pv, 1e-300))
         return (prior_mean + mean / wsum).reshape(1, -1), np.full((1, self.n_outputs), var)
@@ -631,14 +653,18 @@ class LocalSparseGP:
             prior_mean = np.stack([m.mean(zi) for m in self.models], axis=-1)
             prior_var = model.diag(zi)
         n = z.shape[0]
+        projected = cross and self.projected
         W = self.weights(z)
+        if projected:
+            self._prepare(np.flatnonzero(W.any(axis=0)))  # Q of models without data
         mean = np.zeros((n, self.n_outputs))
         var = np.zeros(n)
         for l_ in np.flatnonzero(W.any(axis=0)):
             rows = np.flatnonzero(W[:, l_])
             Ul, zl = self.to_inputs(self.inducing[l_]), self.to_inputs(z[rows])
             k = model.cross_xd(Ul, zl).T if cross else model.cov(zl, Ul)
-            v_l = prior_var[rows] - np.einsum("ij,ij->i", k @ self.C[l_], k)
+            top = np.einsum("ij,ij->i", k @ self._q[l_], k) if projected else prior_var[rows]
+            v_l = top - np.einsum("ij,ij->i", k @ self.C[l_], k)
             mean[rows] += W[rows, l_, None] * (k @ self.alpha[l_])
             var[rows] += W[rows, l_] * v_l
         wsum = W.sum(axis=1)
@@ -689,6 +715,7 @@ class FusedLocalGPs:
             and np.array_equal(a._inv_lw, g._inv_lw)
             and np.array_equal(a.weight_columns, g.weight_columns)
             and a.threshold == g.threshold
+            and a.projected == g.projected
             and type(g._fast) is type(a._fast)
             for g in gps[1:]
         )

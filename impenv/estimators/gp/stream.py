@@ -127,6 +127,7 @@ class StreamMixin:
             "weight_lengthscale": self.weight_lengthscale,
             "threshold": self.threshold,
             "forgetting": self.forgetting,
+            "desired_variance": self.desired_variance,
         }
         self._set = ModelSet(
             models, self._grid, self._to_inputs, self._ncols, self.uses_acceleration, kw,

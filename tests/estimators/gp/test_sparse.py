@@ -603,3 +603,65 @@ def test_geometry_from_prepared_features_equals_its_definition():
         for x, y in zip(got, want, strict=True):
             np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12 * max(np.abs(y).max(), 1.0))
         assert got[0].max() <= 1.0
+
+
+# ------------------------------------------------ x_d variance without the conditional's residual
+def _fitc_and_projected(seed=11, n=60):
+    rng = np.random.default_rng(seed)
+    g = make_local_grid()
+    kw = {"theta": "state", "zero_higher": True, "mu_m": 2.5, "mu_d": 14.0, "mu_k": 260.0}
+    models = [ImpedanceModel(axis=i, **kw) for i in range(2)]
+    gps = {
+        mode: LocalSparseGP(models, g.centres, g.inducing, desired_variance=mode)
+        for mode in ("fitc", "projected")
+    }
+    Z, Y = _impedance_data(rng, n)
+    for gp in gps.values():
+        for z, y in zip(Z, Y, strict=True):
+            gp.update(z, y)
+    return gps, Z, rng
+
+
+def test_projected_xd_variance_is_fitc_minus_the_conditional_residual():
+    """projected = fitc − (k_xd** − cᵀ K_UU⁻¹ c), the residual computed from its definition with
+    the model's own cross covariance, on the kept-posterior, single-row and batched paths; the
+    means are the same."""
+    gps, Z, rng = _fitc_and_projected()
+    fitc, proj = gps["fitc"], gps["projected"]
+    model = fitc.models[0]
+    queries = np.vstack([Z[-1:], Z[::7], _impedance_data(rng, 5)[0]])
+    for rows in (Z[-1:], queries[1:2], queries):  # kept posterior, one fresh row, a batch
+        mf, vf = fitc.predict_desired(rows)
+        mp, vp = proj.predict_desired(rows)
+        np.testing.assert_allclose(mp, mf, rtol=1e-12, atol=1e-15)
+        W = fitc.weights(rows)
+        resid = np.zeros(rows.shape[0])
+        for i, zr in enumerate(rows):
+            zi = fitc.to_inputs(zr[None])
+            for l_ in np.flatnonzero(W[i]):
+                Ul = fitc.to_inputs(fitc.inducing[l_])
+                c = model.cross_xd(Ul, zi)[:, 0]
+                kuu = model.cov(Ul, Ul)
+                q = jittered_inverse(0.5 * (kuu + kuu.T), fitc.jitter)
+                resid[i] += W[i, l_] * (model.prior_var_xd(zi)[0] - c @ q @ c)
+            resid[i] /= W[i].sum()
+        assert np.all(resid > 0)
+        np.testing.assert_allclose(vp[:, 0], vf[:, 0] - resid, rtol=1e-7, atol=1e-18)
+        assert np.all(vp < vf)
+
+
+def test_projected_xd_variance_without_data_is_the_inducing_span_prior():
+    g = make_local_grid()
+    m = [ImpedanceModel(theta="state", zero_higher=True, axis=i) for i in range(2)]
+    gp = LocalSparseGP(m, g.centres, g.inducing, desired_variance="projected")
+    z = np.array([[0.01, -0.005, 0.02, 0.0]])
+    _, v = gp.predict_desired(z)
+    pv = m[0].prior_var_xd(gp.to_inputs(z))[0]
+    assert 0.5 * pv < v[0, 0] < pv  # not 0 (no Q), not the whole prior (the residual is gone)
+
+
+def test_desired_variance_is_validated():
+    g = make_local_grid()
+    m = [ImpedanceModel(theta="state", zero_higher=True, axis=0)]
+    with pytest.raises(ValueError, match="desired_variance"):
+        LocalSparseGP(m, g.centres, g.inducing, desired_variance="exact")
