@@ -23,7 +23,9 @@ independent of the data) plus the posterior variance of the inducing-span part.
 ``desired_variance="projected"`` reports the second term only, ``cᵀQΣQc = cᵀ(Q − C)c``: where
 the inducing inputs are as far apart as the length scale the residual is a floor of the
 sparse approximation (the data pin x_d along the path, but the conditional independence given
-f_U forgets them), and it can be most of the FITC band.
+f_U forgets them), and it can be most of the FITC band. It also combines the local models as a
+mixture, ``Σ_l w_l (v_l + (m_l − m̄)²) / Σ_l w_l`` (the spread of their means added; with
+several outputs the spread is averaged over them), where ``"fitc"`` averages their variances.
 
 With inducing inputs equal to the training inputs (γ² = 0 there) all of this is the exact GP.
 
@@ -594,8 +596,11 @@ class LocalSparseGP:
         :meth:`_update_fast`), for its prior mean (P,) and variance ``pv`` there."""
         _, _, w, means, varis = self._cache
         wsum = float(w.sum())
-        var = max(float(w @ varis) / wsum, 1e-12 * max(pv, 1e-300))
-        return prior_mean + (w @ means) / wsum, var
+        mbar = (w @ means) / wsum
+        var = float(w @ varis) / wsum
+        if self.projected and w.size > 1:  # the local models as a mixture
+            var += float(w @ ((means - mbar) ** 2).mean(axis=1)) / wsum
+        return prior_mean + mbar, max(var, 1e-12 * max(pv, 1e-300))
 
     def _combine_one(self, z: np.ndarray, cross: bool) -> tuple[np.ndarray, np.ndarray]:
         """Single-row prediction: one kernel evaluation for all used models."""
@@ -626,20 +631,24 @@ class LocalSparseGP:
             else:
                 idx, w = self._touched(z[0])
                 k, pv, _ = self._rows(idx, z, need_k=True, need_c=False)
-        mean = np.zeros(self.n_outputs)
-        var = 0.0
         B = self.inducing.shape[1]
         projected = cross and self.projected
         if projected:
             self._prepare(idx)  # Q of models without data (their C is 0)
+        means = np.empty((idx.size, self.n_outputs))
+        varis = np.empty(idx.size)
         for j, l_ in enumerate(idx):
             kj = k[j]
-            mean += w[j] * (kj @ self.alpha[l_])
+            means[j] = kj @ self.alpha[l_]
             qc = self._qc[l_] @ kj  # [Q k; C k]
-            var += w[j] * ((kj @ qc[:B] if projected else pv) - kj @ qc[B:])
+            varis[j] = (kj @ qc[:B] if projected else pv) - kj @ qc[B:]
         wsum = float(np.sum(w))
-        var = max(var / wsum, 1e-12 * max(pv, 1e-300))
-        return (prior_mean + mean / wsum).reshape(1, -1), np.full((1, self.n_outputs), var)
+        mean = (w @ means) / wsum
+        var = float(w @ varis) / wsum
+        if projected and idx.size > 1:  # the local models as a mixture
+            var += float(w @ ((means - mean) ** 2).mean(axis=1)) / wsum
+        var = max(var, 1e-12 * max(pv, 1e-300))
+        return (prior_mean + mean).reshape(1, -1), np.full((1, self.n_outputs), var)
 
     def _combine(self, z: np.ndarray, cross: bool) -> tuple[np.ndarray, np.ndarray]:
         if z.shape[0] == 1:
@@ -658,6 +667,7 @@ class LocalSparseGP:
         if projected:
             self._prepare(np.flatnonzero(W.any(axis=0)))  # Q of models without data
         mean = np.zeros((n, self.n_outputs))
+        second = np.zeros(n)  # Σ_l w_l mean(m_l²) over the outputs (mixture variance)
         var = np.zeros(n)
         for l_ in np.flatnonzero(W.any(axis=0)):
             rows = np.flatnonzero(W[:, l_])
@@ -665,10 +675,15 @@ class LocalSparseGP:
             k = model.cross_xd(Ul, zl).T if cross else model.cov(zl, Ul)
             top = np.einsum("ij,ij->i", k @ self._q[l_], k) if projected else prior_var[rows]
             v_l = top - np.einsum("ij,ij->i", k @ self.C[l_], k)
-            mean[rows] += W[rows, l_, None] * (k @ self.alpha[l_])
+            m_l = k @ self.alpha[l_]
+            mean[rows] += W[rows, l_, None] * m_l
+            second[rows] += W[rows, l_] * np.mean(m_l * m_l, axis=1)
             var[rows] += W[rows, l_] * v_l
         wsum = W.sum(axis=1)
-        mean = prior_mean + mean / wsum[:, None]
+        mean = mean / wsum[:, None]
+        if projected:  # the local models as a mixture: + the spread of their means
+            var += np.maximum(second - wsum * np.mean(mean * mean, axis=1), 0.0)
+        mean = prior_mean + mean
         var = np.maximum(var / wsum, 1e-12 * np.maximum(prior_var, 1e-300))
         return mean, np.repeat(var[:, None], self.n_outputs, axis=1)
 

@@ -622,10 +622,10 @@ def _fitc_and_projected(seed=11, n=60):
     return gps, Z, rng
 
 
-def test_projected_xd_variance_is_fitc_minus_the_conditional_residual():
-    """projected = fitc − (k_xd** − cᵀ K_UU⁻¹ c), the residual computed from its definition with
-    the model's own cross covariance, on the kept-posterior, single-row and batched paths; the
-    means are the same."""
+def test_projected_xd_variance_is_fitc_minus_the_conditional_residual_plus_the_spread():
+    """projected = fitc − (k_xd** − cᵀ K_UU⁻¹ c) + Σ w_l (m_l − m̄)² / Σ w_l, the residual and the
+    local means computed from their definitions with the model's own cross covariance, on the
+    kept-posterior, single-row and batched paths; the means are the same."""
     gps, Z, rng = _fitc_and_projected()
     fitc, proj = gps["fitc"], gps["projected"]
     model = fitc.models[0]
@@ -635,19 +635,23 @@ def test_projected_xd_variance_is_fitc_minus_the_conditional_residual():
         mp, vp = proj.predict_desired(rows)
         np.testing.assert_allclose(mp, mf, rtol=1e-12, atol=1e-15)
         W = fitc.weights(rows)
-        resid = np.zeros(rows.shape[0])
+        resid, spread = np.zeros(rows.shape[0]), np.zeros(rows.shape[0])
         for i, zr in enumerate(rows):
             zi = fitc.to_inputs(zr[None])
-            for l_ in np.flatnonzero(W[i]):
+            used = np.flatnonzero(W[i])
+            w = W[i, used] / W[i, used].sum()
+            local = []
+            for l_, wl in zip(used, w, strict=True):
                 Ul = fitc.to_inputs(fitc.inducing[l_])
                 c = model.cross_xd(Ul, zi)[:, 0]
                 kuu = model.cov(Ul, Ul)
                 q = jittered_inverse(0.5 * (kuu + kuu.T), fitc.jitter)
-                resid[i] += W[i, l_] * (model.prior_var_xd(zi)[0] - c @ q @ c)
-            resid[i] /= W[i].sum()
-        assert np.all(resid > 0)
-        np.testing.assert_allclose(vp[:, 0], vf[:, 0] - resid, rtol=1e-7, atol=1e-18)
-        assert np.all(vp < vf)
+                resid[i] += wl * (model.prior_var_xd(zi)[0] - c @ q @ c)
+                local.append(c @ fitc.alpha[l_])  # (P,) local means of x_d − prior mean
+            local = np.array(local)
+            spread[i] = np.mean(w @ (local - w @ local) ** 2)
+        assert np.all(resid > 0) and np.any(spread > 0)
+        np.testing.assert_allclose(vp[:, 0], vf[:, 0] - resid + spread, rtol=1e-7, atol=1e-18)
 
 
 def test_projected_xd_variance_without_data_is_the_inducing_span_prior():
