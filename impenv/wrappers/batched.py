@@ -73,6 +73,9 @@ class BatchedLocalSparseGP:
         self.threshold = float(template.threshold)
         self.forgetting = float(template.forgetting)
         self.noise_var = float(template.noise_var)
+        #: the template's x_d variance rule (``desired_variance="projected"``: inducing-span
+        #: variances and the local models combined as a mixture)
+        self.projected = bool(getattr(template, "projected", False))
         self.axes = np.array([int(m.axis) for m in template.models])
         self._template = template
         L, B = self.inducing.shape[:2]
@@ -205,7 +208,7 @@ class BatchedLocalSparseGP:
         # next update or reset): C' [k c] = C [k c] + v (vᵀ [k c]) / s
         vkc = np.einsum("mi,mir->mr", v, kc) / s[:, None]
         ckc_new = ckc + v[:, :, None] * vkc[:, None, :]
-        self._post = (envs, Z.copy(), rows, wn, kzz, k, c, ckc_new, al)
+        self._post = (envs, Z.copy(), rows, models, wn, kzz, k, c, ckc_new, al)
         return innov
 
     def predict(
@@ -219,7 +222,7 @@ class BatchedLocalSparseGP:
         todo = np.ones(n, dtype=bool)
         post = self._post
         if post is not None:
-            p_envs, p_Z, p_rows, wn, kzz, k, c, ckc, al = post
+            p_envs, p_Z, p_rows, p_models, wn, kzz, k, c, ckc, al = post
             pos = np.full(self.n, -1)
             pos[envs] = np.arange(n)
             where = pos[p_envs]  # update row -> query row
@@ -227,8 +230,8 @@ class BatchedLocalSparseGP:
             if same.any():
                 keep = same[p_rows]
                 parts.append(
-                    (where[p_rows[keep]], wn[keep], kzz[keep], k[keep], c[keep], ckc[keep],
-                     al[keep])
+                    (where[p_rows[keep]], p_models[keep], wn[keep], kzz[keep], k[keep], c[keep],
+                     ckc[keep], al[keep])
                 )  # fmt: skip
                 todo[where[same]] = False
         if todo.any():
@@ -238,20 +241,29 @@ class BatchedLocalSparseGP:
             k, kzz, c = self._rows(models, Z[q_rows][rows])
             kc = np.stack([k, c], axis=-1)
             parts.append(
-                (q_rows[rows], wn, kzz, k, c, self._times_c(e, models, kc), self.alpha[e, models])
-            )
-        out = np.zeros((n, 2 * P + 2))
+                (q_rows[rows], models, wn, kzz, k, c, self._times_c(e, models, kc),
+                 self.alpha[e, models])
+            )  # fmt: skip
+        out = np.zeros((n, 2 * P + 3))
         wsum = np.zeros(n)
         kzz_z = np.zeros(n)
-        for rows, wn, kzz, k, c, ckc, al in parts:
+        for rows, models, wn, kzz, k, c, ckc, al in parts:
             quad_k = np.einsum("mi,mi->m", k, ckc[:, :, 0])
             quad_c = np.einsum("mi,mi->m", c, ckc[:, :, 1])
+            x_l = np.einsum("mi,mip->mp", c, al)  # each local model's x_d − prior mean
+            if self.projected:
+                self._prepare(models)  # Q of models without data
+                top = np.einsum("mi,mi->m", c, self._times_q(models, c))  # cᵀ Q c
+                second = np.mean(x_l * x_l, axis=1)
+            else:
+                top, second = np.full(rows.size, self.var), np.zeros(rows.size)
             contrib = np.concatenate(
                 [
                     wn[:, None] * np.einsum("mi,mip->mp", k, al),
                     (wn * (kzz - quad_k))[:, None],
-                    wn[:, None] * np.einsum("mi,mip->mp", c, al),
-                    (wn * (self.var - quad_c))[:, None],
+                    wn[:, None] * x_l,
+                    (wn * (top - quad_c))[:, None],
+                    (wn * second)[:, None],
                 ],
                 axis=1,
             )
@@ -260,8 +272,12 @@ class BatchedLocalSparseGP:
             kzz_z[rows] = kzz  # k(z, z) depends on z only
         out /= wsum[:, None]
         f_var = np.maximum(out[:, P], 1e-12 * np.maximum(kzz_z, 1e-300))
-        x_mean = Z[:, self.axes] + out[:, P + 1 : 2 * P + 1]
-        x_var = np.maximum(out[:, 2 * P + 1], 1e-12 * max(self.var, 1e-300))
+        x_dev = out[:, P + 1 : 2 * P + 1]
+        x_mean = Z[:, self.axes] + x_dev
+        x_var = out[:, 2 * P + 1]
+        if self.projected:  # + the spread of the local means (the template's mixture)
+            x_var = x_var + np.maximum(out[:, 2 * P + 2] - np.mean(x_dev * x_dev, axis=1), 0.0)
+        x_var = np.maximum(x_var, 1e-12 * max(self.var, 1e-300))
         return out[:, :P], f_var, x_mean, x_var
 
 

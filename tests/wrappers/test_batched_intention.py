@@ -170,16 +170,20 @@ def test_batched_rows_equal_the_models_kernel():
         np.testing.assert_allclose(c[m], model.cross_xd(U, z)[:, 0], rtol=1e-9, atol=1e-15)
 
 
-def test_batched_gp_update_equals_one_gp_per_copy():
-    """Copies updated together equal independent LocalSparseGPs updated one by one; with the
-    copies' innovations the model-error scale gives the calibrated estimator's x_d variance."""
-    est = IntentionEstimator()
+@pytest.mark.parametrize("desired_variance", ["fitc", "projected"])
+def test_batched_gp_update_equals_one_gp_per_copy(desired_variance):
+    """Copies updated together equal independent LocalSparseGPs updated one by one, for both
+    x_d variance rules, at fresh inputs and at the last update's input (kept products); with
+    the copies' innovations the model-error scale gives the calibrated estimator's x_d
+    variance."""
+    kw = {"desired_variance": desired_variance}
+    est = IntentionEstimator(**kw)
     sp = _fast_groups(est)[0].sparse
     n = 3
     bgp = BatchedLocalSparseGP(sp, n, est.weight_lengthscale)
     scale = BatchedModelErrorScale(n, 2, est._cal.horizons, est._cal.prior_blocks, RHO_REFRESH)
-    singles = [IntentionEstimator() for _ in range(n)]
-    raw = [IntentionEstimator(calibrate=False) for _ in range(n)]
+    singles = [IntentionEstimator(**kw) for _ in range(n)]
+    raw = [IntentionEstimator(calibrate=False, **kw) for _ in range(n)]
     rng = np.random.default_rng(5)
     drift = np.zeros((n, 2))
     for _ in range(40):
@@ -208,6 +212,12 @@ def test_batched_gp_update_equals_one_gp_per_copy():
         np.testing.assert_allclose(rho[e], singles[e].model_error_scale, rtol=1e-10)
         np.testing.assert_allclose(dv[e] * rho[e], v2[0], rtol=1e-8)
         assert not np.allclose(dv[e], v2[0], rtol=0.1)  # the uncalibrated band is not it
+    # at the last update's inputs (the kept products of that update)
+    _, _, dm, dv = bgp.predict(envs, np.concatenate([x, v], 1))
+    for j, e in enumerate(envs):
+        m2, v_raw = raw[e].predict_desired(x[j : j + 1], v[j : j + 1])
+        np.testing.assert_allclose(dm[j], m2[0], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(dv[j], v_raw[0], rtol=1e-8)
 
 
 def test_model_error_scale_equals_long_run_variance_with_lazy_refresh():
