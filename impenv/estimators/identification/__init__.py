@@ -2,7 +2,8 @@
 
 :class:`HandImpedanceIdentifier` (instrumental variables on band-passed signals, the excitation
 as instrument; recursive, O(1) per sample) returns a :class:`HandImpedance` with symmetric mass,
-damping and stiffness matrices and their standard errors. Pure numpy/scipy. One job per module:
+damping and stiffness matrices and their standard errors (with ``posture=True`` also the
+affine fit in the handle position, :class:`PostureImpedance`). Pure numpy/scipy. One job per module:
 ``identifier`` (the public identifier), ``screening`` (which samples are accumulated),
 ``filters`` (period differencing, band-pass, instruments), ``moments`` (batch-mean sums),
 ``solve`` (2SLS and sandwich errors), ``parameters`` (θ layout and the result).
@@ -13,12 +14,17 @@ from impenv.estimators.identification.identifier import (
     MAX_PERIOD,
     HandImpedanceIdentifier,
 )
-from impenv.estimators.identification.parameters import HandImpedance, vech_indices
+from impenv.estimators.identification.parameters import (
+    HandImpedance,
+    PostureImpedance,
+    vech_indices,
+)
 
 __all__ = [
     "DEFAULT_LIMITS",
     "MAX_PERIOD",
     "HandImpedance",
     "HandImpedanceIdentifier",
+    "PostureImpedance",
     "vech_indices",
 ]

@@ -40,7 +40,8 @@ affine function of the handle position, ``X(x) = X_0 + Σ_i X_i (x_i − c_i) / 
 (``c`` the first accepted position): the regressors and instruments are multiplied by the
 features ``h = [1, (x − c) / POSTURE_SCALE]``. The returned M, D, K are the model averaged over
 the positions of the accepted samples (with the forgetting's weights): the time average of the
-posture-varying impedance, with its covariance. Where the features do not vary (a hand held at
+posture-varying impedance, with its covariance; ``HandImpedance.posture`` is the affine fit
+itself (:class:`PostureImpedance`, ``at(x)``). Where the features do not vary (a hand held at
 one posture) the affine fit is not identified and the constant fit on the same sums is used.
 
 Coupling (``coupling=(k_c, d_c)``): a known spring-damper between the measured handle and the
@@ -81,7 +82,11 @@ from impenv.estimators._validation import (
 )
 from impenv.estimators.identification.filters import InstrumentFilters
 from impenv.estimators.identification.moments import MomentSums, divisor_near
-from impenv.estimators.identification.parameters import HandImpedance, ParameterLayout
+from impenv.estimators.identification.parameters import (
+    HandImpedance,
+    ParameterLayout,
+    PostureImpedance,
+)
 from impenv.estimators.identification.screening import SettlingGate
 from impenv.estimators.identification.solve import solve_moments
 
@@ -128,7 +133,8 @@ class HandImpedanceIdentifier:
             misfit ratio (:mod:`.solve`): errors that grow when the moments disagree, i.e. when
             the constant M, D, K model does not explain the data.
         posture: M, D, K affine in the handle position, returned as their average over the
-            visited positions (see the module doc); False: constant M, D, K.
+            visited positions and as the affine fit (``HandImpedance.posture``, see the module
+            doc); False: constant M, D, K.
         coupling: ``(stiffness N/m, damping Ns/m)`` of a known spring-damper between the
             handle and the hand (see the module doc), stiffness finite > 0, damping finite
             >= 0; ``None``: the hand holds the handle rigidly.
@@ -343,7 +349,8 @@ class HandImpedanceIdentifier:
         self, y: np.ndarray, z: np.ndarray, x: np.ndarray, ok: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Regressors and instruments times the posture features; the features' running mean
-        over the accepted rows."""
+        over the accepted rows (``ok``: the settling periods' positions count, the visited
+        positions' time average)."""
         if self._center is None:
             self._center = x[0].copy()
         h = np.hstack([np.ones((len(x), 1)), (x - self._center) / POSTURE_SCALE])
@@ -374,18 +381,25 @@ class HandImpedanceIdentifier:
 
     def _fit(
         self, Y: np.ndarray, Z: np.ndarray, Q: np.ndarray, n_blocks: float
-    ) -> tuple[np.ndarray, np.ndarray] | None:
-        """``(θ, cov)`` of the reported M, D, K (the posture model's average over the visited
-        positions, or the constant model), None when not identified."""
+    ) -> tuple[np.ndarray, np.ndarray, PostureImpedance | None] | None:
+        """``(θ, cov, posture)`` of the reported M, D, K (the posture model's average over the
+        visited positions with its affine fit, or the constant model and None), None when not
+        identified."""
         fit = solve_moments(Y, Z, Q, n_blocks, self._layout, self.misfit_scale)
         if not self.posture:
-            return fit
+            return None if fit is None else (fit[0], fit[1], None)
         if fit is not None and self._feature_weight > 0.0:
             hbar = self._feature_sum / self._feature_weight
             avg = np.kron(hbar, np.eye(self._layout.block))  # θ̄ = Σ_j hbar_j θ_j
-            return avg @ fit[0], avg @ fit[1] @ avg.T
+            affine = PostureImpedance(
+                self._center.copy(),
+                POSTURE_SCALE,
+                fit[0].reshape(self._layout.groups, self._layout.block),
+                fit[1],
+            )
+            return avg @ fit[0], avg @ fit[1] @ avg.T, affine
         rows, cols, q_idx = self._sub  # features constant: the constant model's moments
-        return solve_moments(
+        const = solve_moments(
             Y[np.ix_(rows, cols)],
             Z[np.ix_(cols, cols)],
             Q[np.ix_(q_idx, q_idx)],
@@ -393,13 +407,14 @@ class HandImpedanceIdentifier:
             self._layout_constant,
             self.misfit_scale,
         )
+        return None if const is None else (const[0], const[1], None)
 
     def _estimate(self) -> HandImpedance:
         Y, Z, Q, n_blocks = self._sums.totals()
         layout = self._layout_constant
         fit = self._fit(Y, Z, Q, n_blocks) if n_blocks >= 2 else None
         if fit is not None:
-            theta, cov = fit
+            theta, cov, affine = fit
             mats, ses = layout.unpack(theta), layout.unpack(np.sqrt(np.diag(cov)))
             rel = max(
                 float(np.max(np.diag(se) / np.abs(np.diag(mat))))
@@ -407,7 +422,14 @@ class HandImpedanceIdentifier:
             )
             if n_blocks >= self.min_blocks and rel <= self.max_relative_se:
                 return HandImpedance(
-                    *mats, *ses, cov, self.n_samples, self.n_rejected, True, float(n_blocks)
+                    *mats,
+                    *ses,
+                    cov,
+                    self.n_samples,
+                    self.n_rejected,
+                    True,
+                    float(n_blocks),
+                    affine,
                 )
         se_prior = []
         for mat in self.prior:

@@ -6,7 +6,7 @@ maps θ to the column-major ``vec([M, D, K, I])`` of the hand equation's coeffic
 packs/unpacks the matrices; :class:`HandImpedance` is what the identifier returns. A
 posture-dependent model has ``groups`` such blocks, ``θ = [θ_0, θ_1, ...]`` with
 ``Γ = [M_0, D_0, K_0, M_1, D_1, K_1, ..., I]`` (block ``j`` multiplies the ``j``-th posture
-feature).
+feature); :class:`PostureImpedance` is that affine fit.
 """
 
 from __future__ import annotations
@@ -16,13 +16,71 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["HandImpedance", "ParameterLayout", "vech_indices"]
+from impenv.estimators._validation import as_batch
+
+__all__ = ["HandImpedance", "ParameterLayout", "PostureImpedance", "vech_indices"]
 
 
 def vech_indices(dim: int) -> list[tuple[int, int]]:
     """Matrix entries ``(i, j)``, ``i <= j``, in the order of one block of the parameter vector
     (upper triangle, row by row)."""
     return [(i, j) for i in range(dim) for j in range(i, dim)]
+
+
+@dataclass(frozen=True)
+class PostureImpedance:
+    """M, D, K affine in the handle position (SI units): ``X(x) = Σ_j h_j(x) X_j`` with the
+    features ``h(x) = [1, (x − center) / scale]``.
+
+    ``center`` (dim,) m, ``scale`` m; ``theta`` (groups, block): row ``j`` the block
+    ``[vech M_j, vech D_j, vech K_j]`` of feature ``j`` (:func:`vech_indices`), ``groups = 1 +
+    dim``, ``block = 3 q``, ``q = dim (dim + 1) / 2``; ``covariance`` (groups·block,
+    groups·block) the joint covariance of ``theta.ravel()``.
+    """
+
+    center: np.ndarray  # (dim,) m
+    scale: float  # m
+    theta: np.ndarray  # (groups, block)
+    covariance: np.ndarray  # (groups * block, groups * block)
+
+    def features(self, x: np.ndarray) -> np.ndarray:
+        """``h(x)`` (n, groups) for positions ``x`` (n, dim) m."""
+        pos = as_batch("x", x, self.center.shape[0])
+        return np.hstack([np.ones((len(pos), 1)), (pos - self.center) / self.scale])
+
+    def vector_at(self, x: np.ndarray) -> np.ndarray:
+        """``[vech M, vech D, vech K]`` (n, block) at positions ``x`` (n, dim) m."""
+        return self.features(x) @ self.theta
+
+    def at(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Symmetric ``(M, D, K)`` (kg, Ns/m, N/m), each (n, dim, dim), at positions ``x``
+        (n, dim) m."""
+        theta = self.vector_at(x)
+        dim = self.center.shape[0]
+        idx = vech_indices(dim)
+        rows, cols = np.array(idx).T
+        out = []
+        for m in range(3):
+            mat = np.zeros((len(theta), dim, dim))
+            vals = theta[:, m * len(idx) : (m + 1) * len(idx)]
+            mat[:, rows, cols] = vals
+            mat[:, cols, rows] = vals
+            out.append(mat)
+        return out[0], out[1], out[2]
+
+    def covariance_at(self, x: np.ndarray) -> np.ndarray:
+        """Covariance (n, block, block) of ``[vech M, vech D, vech K]`` at positions ``x``
+        (n, dim) m."""
+        h = self.features(x)
+        groups, block = self.theta.shape
+        c4 = self.covariance.reshape(groups, block, groups, block)
+        return np.einsum("nj,jalb,nl->nab", h, c4, h)
+
+    def stiffness_covariance_at(self, x: np.ndarray) -> np.ndarray:
+        """Covariance (n, q, q) of vech K (N²/m², :func:`vech_indices` order) at positions
+        ``x`` (n, dim) m."""
+        q = self.theta.shape[1] // 3
+        return self.covariance_at(x)[:, 2 * q :, 2 * q :]
 
 
 @dataclass(frozen=True)
@@ -35,6 +93,8 @@ class HandImpedance:
     ``n_samples``: samples accumulated; ``n_rejected``: samples skipped by the screening;
     ``n_blocks``: effective number of ``block_time`` batches behind the standard errors.
     ``valid`` False: not (enough) excitation, the values are the identifier's vague prior.
+    ``posture``: the affine fit behind the averages (identifier ``posture=True``, valid and
+    the affine fit identified), else None.
     """
 
     mass: np.ndarray  # (dim, dim) kg
@@ -48,6 +108,7 @@ class HandImpedance:
     n_rejected: int
     valid: bool
     n_blocks: float = 0.0
+    posture: PostureImpedance | None = None
 
     @property
     def vector(self) -> np.ndarray:

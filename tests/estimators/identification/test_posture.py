@@ -2,16 +2,19 @@
 
 Data from the closed-loop simulator with K(x) and D(x) affine in the handle position. The
 constant fit is pulled toward the compliant positions (the excitation moves the handle most
-there), below the time average; the posture model returns the time average.
+there), below the time average; the posture model returns the time average, and its affine fit
+(``HandImpedance.posture``) the matrices at each position with covering errors.
 """
 
 from __future__ import annotations
+
+import pickle
 
 import numpy as np
 import pytest
 from closed_loop import HAND_D, HAND_K, HAND_M, simulate
 
-from impenv.estimators.identification import HandImpedanceIdentifier
+from impenv.estimators.identification import HandImpedanceIdentifier, vech_indices
 
 BAND = (2.0, 8.0)
 SLOPE = 5.0  # 1/m: K(x) = K (1 + SLOPE (x_0 + x_1)), D likewise
@@ -88,3 +91,105 @@ def test_single_updates_equal_one_batch_with_posture_and_coupling(varying):
     assert b.valid and a.n_samples == b.n_samples
     np.testing.assert_allclose(a.vector, b.vector, rtol=1e-8)
     np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-6)
+
+
+def _truth_at(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The simulator's D(x), K(x) (n, 2, 2) at positions ``pts`` (n, 2)."""
+    gain = (1.0 + SLOPE * pts.sum(axis=1))[:, None, None]
+    return HAND_D[None] * gain, HAND_K[None] * gain
+
+
+def _quartile_points(x: np.ndarray) -> np.ndarray:
+    """The four corners of the inter-quartile box of the visited positions, and their mean."""
+    lo, hi = np.percentile(x, 25, axis=0), np.percentile(x, 75, axis=0)
+    return np.array([lo, hi, [lo[0], hi[1]], [hi[0], lo[1]], x.mean(axis=0)])
+
+
+def test_affine_fit_averaged_over_the_visited_positions_is_the_reported_average(varying):
+    cols = [c.copy() for c in varying.seed(0)]
+    cols[3][[4000, 9000]] = np.nan  # rejected: their positions are not visited ones
+    idf = HandImpedanceIdentifier(band=BAND, posture=True)
+    idf.update_batch(*cols)
+    est = idf.estimate()
+    assert est.valid and est.posture is not None and est.n_rejected == 2
+    visited = np.delete(cols[0], [4000, 9000], axis=0)
+    mats = est.posture.at(visited)
+    for local, avg in zip(mats, (est.mass, est.damping, est.stiffness), strict=True):
+        np.testing.assert_array_equal(local, np.swapaxes(local, 1, 2))
+        np.testing.assert_allclose(local.mean(axis=0), avg, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(est.posture.center, cols[0][0])
+    assert est.posture.theta.shape == (3, 9) and est.posture.covariance.shape == (27, 27)
+
+
+def test_affine_fit_recovers_the_position_dependent_matrices(varying):
+    for i in range(3):
+        idf = HandImpedanceIdentifier(band=BAND, posture=True)
+        idf.update_batch(*varying.seed(i))
+        est = idf.estimate()
+        pts = _quartile_points(varying.x[i])
+        m_at, d_at, k_at = est.posture.at(pts)
+        d_true, k_true = _truth_at(pts)
+        for j in range(len(pts)):
+            assert _rel(k_at[j], k_true[j]) < 0.15
+            assert _rel(d_at[j], d_true[j]) < 0.08
+            assert _rel(m_at[j], HAND_M) < 0.08
+        # the slope is real: at the stiff and the compliant corner the local K beats the average
+        for j in (0, 1):
+            assert _rel(k_at[j], k_true[j]) < 0.5 * _rel(est.stiffness, k_true[j])
+
+
+def test_stiffness_covariance_at_a_position_covers_at_the_nominal_rate():
+    n = 60
+    rec = simulate(
+        seeds=n,
+        seconds=30.0,
+        seed=21,
+        noise_std=0.3,
+        band=BAND,
+        stiffness_slope=np.stack([SLOPE * HAND_K] * 2),
+        damping_slope=np.stack([SLOPE * HAND_D] * 2),
+    )
+    rows, cols = np.array(vech_indices(2)).T
+    z = []
+    for i in range(n):
+        idf = HandImpedanceIdentifier(band=BAND, posture=True, max_relative_se=100.0)
+        idf.update_batch(*rec.seed(i))
+        post = idf.estimate().posture
+        pts = _quartile_points(rec.x[i])
+        err = (post.at(pts)[2] - _truth_at(pts)[1])[:, rows, cols]
+        cov = post.stiffness_covariance_at(pts)
+        z.append(err / np.sqrt(np.diagonal(cov, axis1=1, axis2=2)))
+    z = np.array(z).reshape(n, -1)  # 5 points x 3 entries
+    rate = np.mean(np.abs(z) < 2.0, axis=0)
+    assert 0.88 <= rate.mean() <= 0.99, rate
+    assert np.all(rate >= 0.8), rate
+    assert np.all(np.abs(z.mean(axis=0)) < 0.55), z.mean(axis=0)
+    assert np.all((z.std(axis=0) > 0.75) & (z.std(axis=0) < 1.35)), z.std(axis=0)
+
+
+def test_posture_fit_is_none_for_the_constant_model_and_when_not_valid():
+    rec = simulate(seeds=1, seconds=12.0, seed=5, noise_std=0.1, band=BAND)
+    const = HandImpedanceIdentifier(band=BAND)
+    const.update_batch(*rec.seed(0))
+    assert const.estimate().valid and const.estimate().posture is None
+    silent = simulate(seeds=1, seconds=12.0, seed=5, noise_std=0.1, band=BAND, excitation_rms=0.0)
+    idf = HandImpedanceIdentifier(band=BAND, posture=True)
+    idf.update_batch(*silent.seed(0))
+    assert not idf.estimate().valid and idf.estimate().posture is None
+
+
+def test_posture_fit_pickles_and_checks_its_positions(varying):
+    idf = HandImpedanceIdentifier(band=BAND, posture=True)
+    idf.update_batch(*(r[:10000] for r in varying.seed(0)))
+    copy = pickle.loads(pickle.dumps(idf))
+    rest = [r[10000:] for r in varying.seed(0)]
+    idf.update_batch(*rest)
+    copy.update_batch(*rest)
+    a, b = idf.estimate(), pickle.loads(pickle.dumps(copy.estimate()))
+    np.testing.assert_array_equal(a.posture.theta, b.posture.theta)
+    np.testing.assert_array_equal(a.posture.covariance, b.posture.covariance)
+    pts = varying.x[0][:5]
+    assert a.posture.stiffness_covariance_at(pts).shape == (5, 3, 3)
+    for bad in (np.zeros(2), np.zeros((4, 3)), [["a", "b"]]):
+        with pytest.raises(ValueError, match="x"):
+            a.posture.at(bad)
