@@ -193,12 +193,19 @@ def check_choice(name: str, value: Any, allowed: Iterable[Any]) -> Any:
 
 
 def check_interval(
-    name: str, value: Any, low: float, high: float, *, unit: str = "", note: str = ""
+    name: str,
+    value: Any,
+    low: float,
+    high: float,
+    *,
+    unit: str = "",
+    note: str = "",
+    low_closed: bool = False,
 ) -> tuple[float, float]:
-    """A pair ``(a, b)`` of finite floats with ``low < a < b < high`` (an infinite end,
-    ``±math.inf``, is no bound), e.g. a frequency band; ``ValueError`` naming ``name`` and the
-    bounds."""
-    left = f"{low:g} < " if math.isfinite(low) else ""
+    """A pair ``(a, b)`` of finite floats with ``low < a < b < high`` (``low <= a`` when
+    ``low_closed``; an infinite end, ``±math.inf``, is no bound), e.g. a frequency band;
+    ``ValueError`` naming ``name`` and the bounds."""
+    left = f"{low:g} {'<=' if low_closed else '<'} " if math.isfinite(low) else ""
     right = f" < {high:g}" if math.isfinite(high) else ""
     u = f" {unit}" if unit else ""
     n = f" ({note})" if note else ""
@@ -212,6 +219,7 @@ def check_interval(
     if not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in (a, b)):
         raise InvalidParameterError(f"{name} must be {text}, got {value!r}")
     a, b = float(a), float(b)
-    if not (math.isfinite(a) and math.isfinite(b) and low < a < b < high):
+    above = low <= a if low_closed else low < a
+    if not (math.isfinite(a) and math.isfinite(b) and above and a < b < high):
         raise ValueError(f"{name} must be {text}, got {value!r}")
     return a, b

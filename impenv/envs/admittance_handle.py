@@ -30,6 +30,7 @@ import numpy as np
 import pymunk
 from gymnasium import spaces
 
+from impenv._checks import check_choice
 from impenv.contracts import FeatureLayout, HandleTruth, SensorBatch
 from impenv.envs.config import (
     Check,
@@ -40,7 +41,6 @@ from impenv.envs.config import (
     check_action,
     defaults,
     merge_config,
-    require_choice,
     validate,
 )
 from impenv.envs.excitation import Excitation, ExcitationConfig
@@ -192,7 +192,7 @@ class AdmittanceHandleEnv(EpisodeReplay, gym.Env):
     def default_config(cls, human: str = "impedance") -> dict[str, Any]:
         """Default configuration for ``human``: the env's :data:`CONFIG_TABLE` merged with the
         human's ``config_table`` (units in the tables' docs)."""
-        require_choice("human", human, tuple(HUMANS))
+        check_choice("human", human, tuple(HUMANS))
         return {**defaults(CONFIG_TABLE), **HUMANS[human].default_config()}
 
     def __init__(
@@ -204,11 +204,11 @@ class AdmittanceHandleEnv(EpisodeReplay, gym.Env):
         config: dict[str, Any] | None = None,
     ) -> None:
         EpisodeReplay.__init__(self, render_mode, human, preset, path, config)
-        require_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
-        require_choice("human", human, tuple(HUMANS))
-        require_choice("preset", preset, PRESETS)
+        check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
+        check_choice("human", human, tuple(HUMANS))
+        check_choice("preset", preset, PRESETS)
         if isinstance(path, str):
-            require_choice("path", path, PATH_NAMES)
+            check_choice("path", path, PATH_NAMES)
         human_cls = HUMANS[human]
         _reject_other_humans_keys(human, config)
         cfg = merge_config(self.default_config(human), config)

@@ -1,20 +1,24 @@
-"""Configuration helpers shared by the environments: key validation and boundary checks.
+"""Configuration helpers shared by the environments: parameter tables and the action check.
 
 Every env (and every simulated human) declares its config keys once in a parameter table
 (:class:`Param`: default, rule, doc with the unit); ``default_config()`` is derived from it and
 :func:`validate` checks a merged config against it, naming the key and the allowed range. User
 overrides are merged with :func:`merge_config`, which rejects unknown keys instead of swallowing
 typos. The rules bound every value, so no single argument can drive an unbounded allocation.
+The scalar checks themselves (range, positive, integer, choice) are those of
+:mod:`impenv._checks`, shared with the estimators.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from impenv._checks import check_array_range, check_int
 
 
 def merge_config(defaults: Mapping[str, Any], overrides: Mapping[str, Any] | None) -> dict:
@@ -27,34 +31,6 @@ def merge_config(defaults: Mapping[str, Any], overrides: Mapping[str, Any] | Non
         raise ValueError(f"unknown config key(s) {unknown}; allowed keys are {sorted(defaults)}")
     cfg.update(overrides)
     return cfg
-
-
-def require_positive(name: str, value: Any) -> None:
-    """Raise ``ValueError`` unless every element of ``value`` is finite and > 0."""
-    arr = np.asarray(value, dtype=float)
-    if arr.size == 0 or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-
-
-def require_nonnegative(name: str, value: Any) -> None:
-    """Raise ``ValueError`` unless every element of ``value`` is finite and >= 0."""
-    arr = np.asarray(value, dtype=float)
-    if arr.size == 0 or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
-
-
-def require_choice(name: str, value: Any, allowed: Iterable[Any]) -> None:
-    """Raise ``ValueError`` unless ``value`` is one of ``allowed``."""
-    allowed = tuple(allowed)
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
-
-
-def require_range(name: str, value: Any, low: float, high: float) -> None:
-    """Raise ``ValueError`` unless ``low < value < high`` elementwise (open interval)."""
-    arr = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(arr)) or np.any(arr <= low) or np.any(arr >= high):
-        raise ValueError(f"{name} must lie in the open interval ({low}, {high}), got {value!r}")
 
 
 def check_action(action: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -92,25 +68,16 @@ class Real:
     high_open: bool = False
     shapes: tuple[tuple[int, ...], ...] = ((),)
 
-    def describe(self) -> str:
-        lo = "(" if self.low_open else "["
-        hi = ")" if self.high_open else "]"
-        return f"finite and in {lo}{self.low:g}, {self.high:g}{hi}"
-
     def check(self, name: str, value: Any) -> None:
-        if isinstance(value, bool | str) or value is None:
-            raise ValueError(f"{name} must be a number {self.describe()}, got {value!r}")
-        try:
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} must be a number {self.describe()}, got {value!r}") from None
-        if arr.shape not in self.shapes:
-            raise ValueError(f"{name} must have shape in {list(self.shapes)}, got {value!r}")
-        ok = np.isfinite(arr)
-        ok &= (arr > self.low) if self.low_open else (arr >= self.low)
-        ok &= (arr < self.high) if self.high_open else (arr <= self.high)
-        if not np.all(ok):
-            raise ValueError(f"{name} must be {self.describe()}, got {value!r}")
+        check_array_range(
+            name,
+            value,
+            self.low,
+            self.high,
+            shapes=self.shapes,
+            low_open=self.low_open,
+            high_open=self.high_open,
+        )
 
 
 @dataclass(frozen=True)
@@ -121,14 +88,7 @@ class Integer:
     high: int
 
     def check(self, name: str, value: Any) -> None:
-        if isinstance(value, bool) or not isinstance(value, int | np.integer):
-            raise ValueError(
-                f"{name} must be an integer in [{self.low}, {self.high}], got {value!r}"
-            )
-        if not self.low <= value <= self.high:
-            raise ValueError(
-                f"{name} must be an integer in [{self.low}, {self.high}], got {value!r}"
-            )
+        check_int(name, value, self.low, self.high, allow_float=False)
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,14 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
-from impenv.envs.config import require_choice, require_nonnegative
+from impenv._checks import (
+    check_choice,
+    check_int,
+    check_interval,
+    check_nonnegative,
+    check_optional_range,
+    check_range,
+)
 from impenv.envs.sensors import CHUNK, impulse_energy
 
 #: Defaults of the ``excitation`` keys (N, Hz, s).
@@ -96,44 +103,29 @@ class ExcitationConfig:
                 f"unknown excitation key(s) {unknown}; allowed keys are {list(EXCITATION_DEFAULTS)}"
             )
         v = {**EXCITATION_DEFAULTS, **value}
-        require_choice("excitation['kind']", v["kind"], EXCITATION_KINDS)
-        rms = _finite("excitation['rms']", v["rms"])
-        require_nonnegative("excitation['rms']", rms)
-        if rms > max_rms:
-            raise ValueError(
-                f"excitation['rms'] must lie in [0, {max_rms}] N (max_assist_force), got {rms!r}"
-            )
-        band = v["band"]
-        if np.shape(band) != (2,):
-            raise ValueError(f"excitation['band'] must be (f_lo, f_hi) in Hz, got {band!r}")
-        lo = _finite("excitation['band']", band[0])
-        hi = _finite("excitation['band']", band[1])
-        nyquist = 0.5 / physics_dt
-        if not MIN_BAND_HZ <= lo < hi < nyquist:
-            raise ValueError(
-                f"excitation['band'] must satisfy {MIN_BAND_HZ} <= f_lo < f_hi < {nyquist} Hz "
-                f"(the physics Nyquist frequency), got {band!r}"
-            )
-        lines = v["lines"]
-        if isinstance(lines, bool) or not isinstance(lines, int | np.integer):
-            raise ValueError(f"excitation['lines'] must be an integer, got {lines!r}")
-        if not 1 <= lines <= MAX_LINES:
-            raise ValueError(f"excitation['lines'] must lie in [1, {MAX_LINES}], got {lines!r}")
-        start = _finite("excitation['start']", v["start"])
-        require_nonnegative("excitation['start']", start)
-        stop = v["stop"]
-        if stop is not None:
-            stop = _finite("excitation['stop']", stop)
-            if stop <= start:
-                raise ValueError(
-                    f"excitation['stop'] must be None or > start ({start} s), got {stop!r}"
-                )
-        require_choice("excitation['spectrum']", v["spectrum"], EXCITATION_SPECTRA)
-        period = v["period"]
+        check_choice("excitation['kind']", v["kind"], EXCITATION_KINDS)
+        rms = check_range(
+            "excitation['rms']", v["rms"], 0.0, max_rms, unit="N", note="max_assist_force"
+        )
+        lo, hi = check_interval(
+            "excitation['band']",
+            v["band"],
+            MIN_BAND_HZ,
+            0.5 / physics_dt,
+            unit="Hz",
+            note="the physics Nyquist frequency",
+            low_closed=True,
+        )
+        lines = check_int("excitation['lines']", v["lines"], 1, MAX_LINES)
+        start = check_nonnegative("excitation['start']", v["start"], unit="s")
+        stop = check_optional_range(
+            "excitation['stop']", v["stop"], start, unit="s", low_open=True, note="start"
+        )
+        check_choice("excitation['spectrum']", v["spectrum"], EXCITATION_SPECTRA)
+        period = check_optional_range(
+            "excitation['period']", v["period"], 0.0, unit="s", low_open=True
+        )
         if period is not None:
-            period = _finite("excitation['period']", period)
-            if period <= 0.0:
-                raise ValueError(f"excitation['period'] must be None or > 0 s, got {period!r}")
             # the narrowest (lowest) slot must hold a grid point (k + ½) / period
             narrowest = lo * ((hi / lo) ** (1.0 / (2 * lines)) - 1.0)
             if narrowest * period <= 1.0:
@@ -141,9 +133,7 @@ class ExcitationConfig:
                     f"excitation['period'] must exceed 1 / (narrowest line slot) = "
                     f"{1.0 / narrowest:.4g} s for this band and number of lines, got {period!r}"
                 )
-        return cls(
-            str(v["kind"]), rms, (lo, hi), int(lines), start, stop, period, str(v["spectrum"])
-        )
+        return cls(str(v["kind"]), rms, (lo, hi), lines, start, stop, period, str(v["spectrum"]))
 
 
 def _midway(freqs: np.ndarray, lo: np.ndarray, hi: np.ndarray, period: float) -> np.ndarray:
@@ -151,16 +141,6 @@ def _midway(freqs: np.ndarray, lo: np.ndarray, hi: np.ndarray, period: float) ->
     k = np.round(freqs * period - 0.5)
     first, last = np.ceil(lo * period - 0.5), np.ceil(hi * period - 0.5) - 1.0
     return (np.clip(k, first, last) + 0.5) / period
-
-
-def _finite(name: str, value: Any) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number, got {value!r}") from None
-    if not math.isfinite(out):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    return out
 
 
 class Excitation:

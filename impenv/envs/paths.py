@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from impenv.envs.config import require_nonnegative, require_positive
+from impenv._checks import check_nonnegative, check_positive
 
 PAPER_RADIUS = 0.04  # m, radius of the central circle and of the four arcs
 PAPER_RATE = 2.618  # rad/s, angular rate of the traversal along every arc
@@ -74,8 +74,8 @@ class PeriodicPath:
         n_table: int = 4096,
     ) -> None:
         pts = _as_points(points, "path points")
-        require_positive("path duration", duration)
-        require_nonnegative("path smoothing", smoothing)
+        check_positive("path duration", duration, unit="s")
+        check_nonnegative("path smoothing", smoothing, unit="m")
         self.name = name
         self.duration = float(duration)
         closed = np.vstack([pts, pts[:1]])
@@ -225,7 +225,7 @@ def waypoint_path(waypoints: np.ndarray, speed: float = 0.1) -> PeriodicPath:
     resampling's high-frequency content.
     """
     wp = _as_points(waypoints, "path waypoints")
-    require_positive("waypoint_speed", speed)
+    check_positive("waypoint_speed", speed, unit="m/s")
     closed = np.vstack([wp, wp[:1]])
     chord = np.linalg.norm(np.diff(closed, axis=0), axis=1)
     if np.any(chord <= 1e-9):

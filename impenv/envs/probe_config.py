@@ -14,7 +14,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from impenv.envs.config import Flag, Integer, Param, Real, require_range
+from impenv._checks import check_range
+from impenv.envs.config import Flag, Integer, Param, Real
 from impenv.envs.placement import contact_params, placement_depth
 from impenv.envs.surfaces import Surface, get_surface
 
@@ -88,13 +89,13 @@ def check_probe_config(c: dict[str, Any]) -> None:
 
 def check_perception_task(c: dict[str, Any], surface: str | Surface, angle: Any) -> None:
     """The perception task's surface (a preset name or :class:`Surface`) and inclination
-    ``angle`` (deg, in [-90, 90]): the PD target must reach the peak-force depth below the
+    ``angle`` (deg, in (-90, 90)): the PD target must reach the peak-force depth below the
     surface within the stroke's ``path_radius`` (ValueError otherwise)."""
     get_surface(surface)
-    require_range("angle", angle, -90.0, 90.0)
+    angle = check_range("angle", angle, -90.0, 90.0, unit="deg", low_open=True, high_open=True)
     k_s = contact_params(get_surface(surface), c)[0]
     mu = get_surface(surface).friction
-    z_t = placement_depth(c, k_s, mu, float(angle))
+    z_t = placement_depth(c, k_s, mu, angle)
     if -z_t >= c["path_radius"]:
         raise ValueError(
             f"path_radius must exceed the required target depth {-z_t:.4f} m "

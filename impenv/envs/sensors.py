@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
-from impenv.envs.config import require_nonnegative, require_positive
+from impenv._checks import check_int, check_nonnegative, check_positive, check_range
 
 
 def quantise(x: np.ndarray, resolution: float) -> np.ndarray:
@@ -36,16 +36,19 @@ class ButterworthLowPass:
     def __init__(
         self, order: int, cutoff_hz: float, sample_rate_hz: float, channels: int = 1
     ) -> None:
-        if int(order) != order or order < 1:
-            raise ValueError(f"filter_order must be a positive integer, got {order!r}")
-        require_positive("sample_rate_hz", sample_rate_hz)
-        require_positive("cutoff_hz", cutoff_hz)
-        if cutoff_hz >= 0.5 * sample_rate_hz:
-            raise ValueError(
-                f"cutoff_hz must be below the Nyquist frequency {0.5 * sample_rate_hz} Hz, "
-                f"got {cutoff_hz!r}"
-            )
-        self.sos = signal.butter(int(order), cutoff_hz, fs=sample_rate_hz, output="sos")
+        order = check_int("filter_order", order, 1)
+        fs = check_positive("sample_rate_hz", sample_rate_hz, unit="Hz")
+        check_range(
+            "cutoff_hz",
+            cutoff_hz,
+            0.0,
+            0.5 * fs,
+            unit="Hz",
+            low_open=True,
+            high_open=True,
+            note="below the Nyquist frequency",
+        )
+        self.sos = signal.butter(order, cutoff_hz, fs=sample_rate_hz, output="sos")
         self.channels = int(channels)
         self._zi_unit = signal.sosfilt_zi(self.sos)  # (sections, 2) steady state for input 1
         self.zi = np.zeros((self.sos.shape[0], 2, self.channels))
@@ -86,8 +89,8 @@ class ActuatorRipple:
     """
 
     def __init__(self, std: float, cutoff_hz: float, sample_rate_hz: float, axes: int = 2) -> None:
-        require_nonnegative("ripple_std", std)
-        require_positive("ripple_cutoff", cutoff_hz)
+        check_nonnegative("ripple_std", std, unit="N")
+        check_positive("ripple_cutoff", cutoff_hz, unit="Hz")
         self.std = float(std)
         self.axes = int(axes)
         self.filter = ButterworthLowPass(2, cutoff_hz, sample_rate_hz, channels=axes)
@@ -134,8 +137,8 @@ class ProbeSensors:
         order: int = 4,
         dim: int = 2,
     ) -> None:
-        require_nonnegative("encoder_resolution", encoder_resolution)
-        require_nonnegative("force_noise_std", force_noise_std)
+        check_nonnegative("encoder_resolution", encoder_resolution, unit="m")
+        check_nonnegative("force_noise_std", force_noise_std, unit="N")
         self.encoder_resolution = float(encoder_resolution)
         self.force_noise_std = float(force_noise_std)
         self.dim = int(dim)

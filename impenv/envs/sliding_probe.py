@@ -21,6 +21,7 @@ import numpy as np
 import pymunk
 from gymnasium import spaces
 
+from impenv._checks import check_choice
 from impenv.contracts import FeatureLayout, ProbeTruth, SensorBatch
 from impenv.envs.config import (
     NonFiniteStateError,
@@ -29,7 +30,6 @@ from impenv.envs.config import (
     check_action,
     defaults,
     merge_config,
-    require_choice,
     validate,
 )
 from impenv.envs.contact import PenaltyContact
@@ -153,8 +153,7 @@ class SlidingProbeEnv(EpisodeReplay, gym.Env):
         config: dict[str, Any] | None = None,
     ) -> None:
         EpisodeReplay.__init__(self, render_mode, surface, angle, config)
-        if render_mode is not None:
-            require_choice("render_mode", render_mode, self.metadata["render_modes"])
+        check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
         self.render_mode = render_mode
         self.config = merge_config(self.default_config(), config)
         validate(self.config_table, self.config)

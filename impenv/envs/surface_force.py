@@ -10,7 +10,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from impenv.envs.config import Check, Param, Real, require_choice, require_range
+from impenv._checks import check_array_range, check_choice, check_range
+from impenv.envs.config import Check, Param, Real
 from impenv.envs.placement import weight_force
 from impenv.envs.probe_config import SHARED_CONFIG
 from impenv.envs.sliding_probe import SlidingProbeEnv
@@ -24,14 +25,14 @@ def _check_materials(name: str, value: Any) -> None:
     if not materials:
         raise ValueError(f"{name} must be a non-empty sequence of preset names")
     for item in materials:
-        require_choice(name, item, PRESETS)
+        check_choice(name, item, PRESETS)
 
 
 def _check_angle_range(name: str, value: Any) -> None:
-    if np.shape(value) != (2,):
-        raise ValueError(f"{name} must be (low, high) in degrees, got {value!r}")
-    lo, hi = (float(v) for v in value)
-    require_range(name, [lo, hi], -90.0, 90.0)
+    angles = check_array_range(
+        name, value, -90.0, 90.0, shapes=((2,),), unit="deg", low_open=True, high_open=True
+    )
+    lo, hi = float(angles[0]), float(angles[1])
     if lo > hi:
         raise ValueError(f"{name} must be (low, high) with low <= high, got {(lo, hi)}")
 
@@ -99,7 +100,7 @@ class SurfaceForceEnv(SlidingProbeEnv):
         if surface is not None:
             get_surface(surface)
         if angle is not None:
-            require_range("angle", angle, -90.0, 90.0)
+            check_range("angle", angle, -90.0, 90.0, unit="deg", low_open=True, high_open=True)
 
     def _surface_point(self) -> np.ndarray:
         return np.zeros(2)  # the surface passes through the world origin

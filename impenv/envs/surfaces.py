@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
+
+from impenv._checks import as_real, check_nonnegative, check_range
 
 PRESET_NAMES = ("acrylic", "file", "sponge")
 
@@ -32,18 +35,10 @@ class Surface:
     name: str = "custom"
 
     def __post_init__(self) -> None:
-        mu = float(self.friction)
-        if not math.isfinite(mu) or mu < 0.0:
-            raise ValueError(f"friction must be finite and >= 0, got {self.friction!r}")
+        check_nonnegative("friction", self.friction)
         if self.stiffness is not None:
-            k = float(self.stiffness)
-            if math.isnan(k) or k <= 0.0:
-                raise ValueError(
-                    f"stiffness must be > 0 (N/m), or None/inf for rigid, got {self.stiffness!r}"
-                )
-        d = float(self.damping)
-        if not math.isfinite(d) or d < 0.0:
-            raise ValueError(f"damping must be finite and >= 0 (Ns/m), got {self.damping!r}")
+            _check_stiffness("stiffness", self.stiffness, "None or inf for rigid")
+        check_nonnegative("damping", self.damping, unit="Ns/m")
 
     @property
     def rigid(self) -> bool:
@@ -56,6 +51,14 @@ class Surface:
         return math.inf if self.rigid else float(self.stiffness)  # type: ignore[arg-type]
 
 
+def _check_stiffness(name: str, value: Any, rigid: str) -> float:
+    """A stiffness (N/m): finite and > 0, or ``inf`` (rigid, spelled ``rigid`` in the message)."""
+    k = as_real(name, value, f"> 0 N/m, or {rigid}")
+    if k == math.inf:
+        return k
+    return check_range(name, k, 0.0, unit="N/m", low_open=True, note=f"or {rigid}")
+
+
 def series_stiffness(k_a: float, k_b: float) -> float:
     """Stiffness (N/m) of two springs ``k_a``, ``k_b`` (N/m, > 0, ``inf`` = rigid) in series.
 
@@ -63,10 +66,8 @@ def series_stiffness(k_a: float, k_b: float) -> float:
     ``SlidingProbeEnv`` reports ``info["stiffness"]`` as the simulated contact stiffness in
     series with the virtual soft finger.
     """
-    a, b = float(k_a), float(k_b)
-    for name, k in (("k_a", a), ("k_b", b)):
-        if math.isnan(k) or k <= 0.0:
-            raise ValueError(f"{name} must be > 0 (N/m) or inf, got {k!r}")
+    a = _check_stiffness("k_a", k_a, "inf for rigid")
+    b = _check_stiffness("k_b", k_b, "inf for rigid")
     if math.isinf(a):
         return b
     if math.isinf(b):

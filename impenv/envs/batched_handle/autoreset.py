@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
+from impenv._checks import check_int
+
 
 def autoreset_mode(mode: AutoresetMode | str) -> AutoresetMode:
     """The :class:`AutoresetMode` named by ``mode`` (a member, its value or its name)."""
@@ -34,15 +36,13 @@ class Episodes:
     def __init__(
         self, num_envs: int, mode: AutoresetMode | str, max_episode_steps: int | None
     ) -> None:
-        if max_episode_steps is not None and not (
-            isinstance(max_episode_steps, int | np.integer) and max_episode_steps >= 1
-        ):
-            raise ValueError(
-                f"max_episode_steps must be an integer >= 1 or None, got {max_episode_steps!r}"
-            )
-        self.num_envs = num_envs
+        self.num_envs = num_envs = check_int("num_envs", num_envs, 1)
         self.mode = autoreset_mode(mode)
-        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        self.max_episode_steps = (
+            None
+            if max_episode_steps is None
+            else check_int("max_episode_steps", max_episode_steps, 1)
+        )
         self.pending = np.zeros(num_envs, dtype=bool)  # ended, reset at the next step
         self.steps = np.zeros(num_envs, dtype=np.int64)
         self._everyone = np.arange(num_envs)

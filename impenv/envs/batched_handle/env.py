@@ -9,6 +9,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from impenv._checks import check_choice
 from impenv.contracts import HandleTruth, RecordBatch, SensorBatch
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
 from impenv.envs.batched_handle.autoreset import AutoresetStep, Episodes, remask
@@ -21,7 +22,6 @@ from impenv.envs.batched_handle.randomness import (
     SubEnvRandom,
 )
 from impenv.envs.batched_handle.viewing import RendersSubEnvZero
-from impenv.envs.config import require_choice
 
 
 class BatchedAdmittanceHandleEnv(AutoresetStep, RendersSubEnvZero, VectorEnv):
@@ -64,16 +64,12 @@ class BatchedAdmittanceHandleEnv(AutoresetStep, RendersSubEnvZero, VectorEnv):
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     ) -> None:
-        if isinstance(num_envs, bool) or not (
-            isinstance(num_envs, int | np.integer) and num_envs >= 1
-        ):
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        require_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
-        N = int(num_envs)
-        self.episodes = Episodes(N, autoreset_mode, max_episode_steps)
+        self.episodes = Episodes(num_envs, autoreset_mode, max_episode_steps)
+        check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
+        N = self.episodes.num_envs
         # the single env validates human, preset, path and config and owns path and human model
         self.single = AdmittanceHandleEnv(human=human, preset=preset, path=path, config=config)
-        require_choice("human (batched)", human, tuple(BATCHED_HUMANS))
+        check_choice("human (batched)", human, tuple(BATCHED_HUMANS))
         cfg = self.single.config
         self.config = cfg
         self.num_envs = N

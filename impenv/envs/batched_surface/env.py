@@ -9,12 +9,13 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from impenv._checks import check_choice
 from impenv.contracts import ProbeTruth, RecordBatch, SensorBatch
 from impenv.envs.batched_handle.autoreset import AutoresetStep, Episodes, remask
 from impenv.envs.batched_handle.randomness import SubEnvRandom
 from impenv.envs.batched_handle.viewing import RendersSubEnvZero
 from impenv.envs.batched_surface.physics import ProbeBatch
-from impenv.envs.config import NonFiniteStateError, require_choice
+from impenv.envs.config import NonFiniteStateError
 from impenv.envs.sensors import ActuatorRipple, ButterworthLowPass, quantise
 from impenv.envs.surface_force import SurfaceForceEnv
 from impenv.envs.surfaces import Surface
@@ -85,13 +86,9 @@ class BatchedSurfaceForceEnv(AutoresetStep, RendersSubEnvZero, VectorEnv):
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     ) -> None:
-        if isinstance(num_envs, bool) or not (
-            isinstance(num_envs, int | np.integer) and num_envs >= 1
-        ):
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        require_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
-        N = int(num_envs)
-        self.episodes = Episodes(N, autoreset_mode, max_episode_steps)
+        self.episodes = Episodes(num_envs, autoreset_mode, max_episode_steps)
+        check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
+        N = self.episodes.num_envs
         # the single env validates surface, angle and config and resets each sub-env (it draws
         # the episode's surface and the filters' start from the sub-env's generator)
         self.single = SurfaceForceEnv(surface=surface, angle=angle, config=config)

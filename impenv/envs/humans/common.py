@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 import pymunk
 
-from impenv.envs.config import Param, Real, require_nonnegative
+from impenv._checks import check_array_range, check_range
+from impenv.envs.config import Param, Real
 
 MAX_FF_ERROR = 1.0  # bound of |ff_error| (relative feedforward scale error)
 MAX_NOISE = 1.0  # bound of the signal-dependent noise coefficient (relative std)
@@ -54,14 +55,10 @@ def scaled_draw(rng: np.random.Generator, nominal: np.ndarray, r: float) -> np.n
 def check_common_params(p: dict[str, Any]) -> None:
     """Validate the parameters both humans share: ``ff_error`` (2,) in [-1, 1], ``noise`` in
     [0, 1]."""
-    ff = np.asarray(p["ff_error"], dtype=float)
-    if not np.all(np.isfinite(ff)) or np.any(np.abs(ff) > MAX_FF_ERROR):
-        raise ValueError(
-            f"human_params['ff_error'] must lie in [-{MAX_FF_ERROR}, {MAX_FF_ERROR}], got {ff}"
-        )
-    require_nonnegative("human_params['noise']", p["noise"])
-    if p["noise"] > MAX_NOISE:
-        raise ValueError(f"human_params['noise'] must lie in [0, {MAX_NOISE}], got {p['noise']}")
+    check_array_range(
+        "human_params['ff_error']", p["ff_error"], -MAX_FF_ERROR, MAX_FF_ERROR, shapes=((2,),)
+    )
+    check_range("human_params['noise']", p["noise"], 0.0, MAX_NOISE)
 
 
 class NeuralNoise:

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import pymunk
 
-from impenv.envs.config import require_positive
+from impenv._checks import check_array_range
 from impenv.envs.humans.common import (
     SET_FORCE,
     SHARED_CONFIG,
@@ -64,11 +64,19 @@ class ImpedanceHuman(Human):
                 if key == "noise"
                 else np.broadcast_to(np.asarray(val, dtype=float), (2,)).copy()
             )
-        for key in ("mass", "damping", "stiffness"):
-            require_positive(f"human_params[{key!r}]", p[key])
-        if np.any(p["mass"] > self.MAX_MASS):
-            raise ValueError(
-                f"human_params['mass'] must lie in (0, {self.MAX_MASS}] kg, got {p['mass']}"
+        for key, high, unit in (
+            ("mass", self.MAX_MASS, "kg"),
+            ("damping", np.inf, "Ns/m"),
+            ("stiffness", np.inf, "N/m"),
+        ):
+            check_array_range(
+                f"human_params[{key!r}]",
+                p[key],
+                0.0,
+                high,
+                shapes=((2,),),
+                unit=unit,
+                low_open=True,
             )
         check_common_params(p)
         return p

@@ -9,7 +9,8 @@ import numpy as np
 import pymunk
 
 import impenv.envs.humans.arm_model as arm_model
-from impenv.envs.config import Param, Real, require_nonnegative
+from impenv._checks import check_nonnegative
+from impenv.envs.config import Param, Real
 from impenv.envs.humans.arm_model import (
     ARM_COM,
     ARM_DAMPING_RATIO,
@@ -90,7 +91,7 @@ class TwoLinkArmHuman(Human):
                 if key == "ff_error"
                 else float(val)
             )
-        require_nonnegative("human_params['u_cns']", p["u_cns"])
+        check_nonnegative("human_params['u_cns']", p["u_cns"])
         check_common_params(p)
         return p
 
