@@ -1,7 +1,10 @@
-"""Package-level contracts: registration, layering (estimators never see gymnasium/pymunk)."""
+"""Package-level contracts: registration, layering (estimators never see gymnasium/pymunk, the
+shared checks see neither side)."""
 
+import ast
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import pytest
@@ -54,6 +57,18 @@ def test_envs_do_not_import_estimators(module):
     loaded = _modules_after_import(module)
     assert not any(m.startswith("impenv.estimators") for m in loaded)
     assert "torch" not in loaded
+
+
+def test_shared_checks_import_only_the_standard_library_and_numpy():
+    """impenv._checks is the neutral layer under envs and estimators: it loads neither
+    simulator nor either side (checked on the loaded modules and on its import statements)."""
+    added = _modules_after_import("impenv._checks") - _modules_after_import("impenv")
+    assert added == {"impenv._checks"}
+    tree = ast.parse(Path(impenv.__file__).with_name("_checks.py").read_text())
+    imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    imported |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    roots = {name.split(".")[0] for name in imported}
+    assert roots <= set(sys.stdlib_module_names) | {"__future__", "numpy"}, roots
 
 
 @pytest.mark.parametrize("name", sorted(impenv._EXPORTS))

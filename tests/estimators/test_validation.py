@@ -7,12 +7,32 @@ import math
 import numpy as np
 import pytest
 
+from impenv import _checks
 from impenv.estimators import _validation as val
 from impenv.estimators.identification import HandImpedanceIdentifier
 from impenv.estimators.perception import DetectorConfig, ImpedancePerception
 
 Invalid = val.InvalidParameterError
 NOT_NUMBERS = ["1.0", None, True, np.bool_(True), [1.0], object()]
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "InvalidParameterError",
+        "as_real",
+        "check_choice",
+        "check_int",
+        "check_interval",
+        "check_nonnegative",
+        "check_optional_range",
+        "check_positive",
+        "check_range",
+    ],
+)
+def test_scalar_checks_are_the_shared_ones(name):
+    """One implementation: the estimators' scalar checks are impenv._checks' own objects."""
+    assert name in val.__all__ and getattr(val, name) is getattr(_checks, name)
 
 
 def test_invalid_parameter_error_is_both_a_type_and_a_value_error():
