@@ -10,12 +10,14 @@ truncated after ``max_episode_steps`` steps and never terminate.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
 
-from impenv._checks import check_int
+from impenv._checks import check_choice, check_int
 
 
 def autoreset_mode(mode: AutoresetMode | str) -> AutoresetMode:
@@ -106,17 +108,44 @@ def add_final(
 class AutoresetStep:
     """``step()`` of a batched env under the autoreset modes of the module docstring.
 
-    Subclasses keep ``episodes`` (:class:`Episodes`), ``autoreset_mode``, ``num_envs`` and
-    ``_started`` and provide ``_simulate(actions, active) -> raw`` (one agent step of the
-    ``active`` sub-envs into the raw step arrays), ``_autoreset(idx, raw)`` (reset sub-envs
-    ``idx`` unseeded, their reset sample written into ``raw``) and ``_observe(raw) -> (obs,
-    reward, info)``.
+    Subclasses set ``episodes`` (:class:`Episodes`), ``autoreset_mode``, ``num_envs`` and the
+    spaces with :meth:`_setup_vector`, keep ``_started`` and provide ``_simulate(actions,
+    active) -> raw`` (one agent step of the ``active`` sub-envs into the raw step arrays),
+    ``_autoreset(idx, raw)`` (reset sub-envs ``idx`` unseeded, their reset sample written into
+    ``raw``) and ``_observe(raw) -> (obs, reward, info)``.
     """
 
     episodes: Episodes
     autoreset_mode: AutoresetMode
     num_envs: int
     _started: bool
+
+    def _setup_vector(
+        self,
+        make_single: Callable[[], Any],
+        num_envs: int,
+        render_mode: str | None,
+        max_episode_steps: int | None,
+        autoreset_mode: AutoresetMode | str,
+    ) -> int:
+        """Check the vector arguments, build the single env (``make_single()``, which validates
+        the env's own arguments and config) and take its config, spaces (batched) and layout;
+        returns the number of sub-envs."""
+        self.episodes = Episodes(num_envs, autoreset_mode, max_episode_steps)
+        check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
+        self.single = single = make_single()
+        self.config = single.config
+        self.num_envs = N = self.episodes.num_envs
+        self.render_mode = render_mode
+        self.max_episode_steps = self.episodes.max_episode_steps
+        self.autoreset_mode = self.episodes.mode
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
+        self.single_observation_space = single.observation_space
+        self.single_action_space = single.action_space
+        self.observation_space = batch_space(single.observation_space, N)
+        self.action_space = batch_space(single.action_space, N)
+        self.observation_layout = single.observation_layout
+        return N
 
     def _reset_request(
         self, seed: Any, options: dict[str, Any] | None

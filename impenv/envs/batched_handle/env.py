@@ -7,12 +7,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
-from gymnasium.vector.utils import batch_space
 
 from impenv._checks import check_choice
 from impenv.contracts import HandleTruth, RecordBatch, SensorBatch
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
-from impenv.envs.batched_handle.autoreset import AutoresetStep, Episodes, remask
+from impenv.envs.batched_handle.autoreset import AutoresetStep, remask
 from impenv.envs.batched_handle.humans import BATCHED_HUMANS
 from impenv.envs.batched_handle.path_table import PathTable, rows_of
 from impenv.envs.batched_handle.physics import HandleBatch
@@ -64,26 +63,18 @@ class BatchedAdmittanceHandleEnv(AutoresetStep, RendersSubEnvZero, VectorEnv):
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     ) -> None:
-        self.episodes = Episodes(num_envs, autoreset_mode, max_episode_steps)
-        check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
-        N = self.episodes.num_envs
         # the single env validates human, preset, path and config and owns path and human model
-        self.single = AdmittanceHandleEnv(human=human, preset=preset, path=path, config=config)
+        N = self._setup_vector(
+            lambda: AdmittanceHandleEnv(human=human, preset=preset, path=path, config=config),
+            num_envs,
+            render_mode,
+            max_episode_steps,
+            autoreset_mode,
+        )
         check_choice("human (batched)", human, tuple(BATCHED_HUMANS))
-        cfg = self.single.config
-        self.config = cfg
-        self.num_envs = N
-        self.render_mode = render_mode
+        cfg = self.config
         self.human_name = human
         self.preset = preset
-        self.max_episode_steps = self.episodes.max_episode_steps
-        self.autoreset_mode = self.episodes.mode
-        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
-        self.single_observation_space = self.single.observation_space
-        self.single_action_space = self.single.action_space
-        self.observation_space = batch_space(self.single_observation_space, N)
-        self.action_space = batch_space(self.single_action_space, N)
-        self.observation_layout = self.single.observation_layout
         self.path = self.single.path
         self.human = self.single.human  # parameter draws and (two_link) kinematics
 

@@ -7,11 +7,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
-from gymnasium.vector.utils import batch_space
 
-from impenv._checks import check_choice
 from impenv.contracts import ProbeTruth, RecordBatch, SensorBatch
-from impenv.envs.batched_handle.autoreset import AutoresetStep, Episodes, remask
+from impenv.envs.batched_handle.autoreset import AutoresetStep, remask
 from impenv.envs.batched_handle.randomness import SubEnvRandom
 from impenv.envs.batched_handle.viewing import RendersSubEnvZero
 from impenv.envs.batched_surface.physics import ProbeBatch
@@ -86,24 +84,16 @@ class BatchedSurfaceForceEnv(AutoresetStep, RendersSubEnvZero, VectorEnv):
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
     ) -> None:
-        self.episodes = Episodes(num_envs, autoreset_mode, max_episode_steps)
-        check_choice("render_mode", render_mode, (None, *self.metadata["render_modes"]))
-        N = self.episodes.num_envs
         # the single env validates surface, angle and config and resets each sub-env (it draws
         # the episode's surface and the filters' start from the sub-env's generator)
-        self.single = SurfaceForceEnv(surface=surface, angle=angle, config=config)
-        cfg = self.single.config
-        self.config = cfg
-        self.num_envs = N
-        self.render_mode = render_mode
-        self.max_episode_steps = self.episodes.max_episode_steps
-        self.autoreset_mode = self.episodes.mode
-        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
-        self.single_observation_space = self.single.observation_space
-        self.single_action_space = self.single.action_space
-        self.observation_space = batch_space(self.single_observation_space, N)
-        self.action_space = batch_space(self.single_action_space, N)
-        self.observation_layout = self.single.observation_layout
+        N = self._setup_vector(
+            lambda: SurfaceForceEnv(surface=surface, angle=angle, config=config),
+            num_envs,
+            render_mode,
+            max_episode_steps,
+            autoreset_mode,
+        )
+        cfg = self.config
 
         self._n = self.single._n_sub  # physics steps per agent step
         self._per_sample = self.single._n_per_sample  # physics steps per sensor sample
