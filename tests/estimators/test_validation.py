@@ -16,23 +16,15 @@ Invalid = val.InvalidParameterError
 NOT_NUMBERS = ["1.0", None, True, np.bool_(True), [1.0], object()]
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        "InvalidParameterError",
-        "as_real",
-        "check_choice",
-        "check_int",
-        "check_interval",
-        "check_nonnegative",
-        "check_optional_range",
-        "check_positive",
-        "check_range",
-    ],
-)
+@pytest.mark.parametrize("name", sorted(set(_checks.__all__) & set(val.__all__)))
 def test_scalar_checks_are_the_shared_ones(name):
     """One implementation: the estimators' scalar checks are impenv._checks' own objects."""
-    assert name in val.__all__ and getattr(val, name) is getattr(_checks, name)
+    assert getattr(val, name) is getattr(_checks, name)
+
+
+def test_every_shared_scalar_check_is_re_exported():
+    # the shared module's array helpers serve as building blocks and need no re-export
+    assert set(_checks.__all__) - set(val.__all__) == {"as_real_array", "check_array_range"}
 
 
 def test_invalid_parameter_error_is_both_a_type_and_a_value_error():
