@@ -22,6 +22,8 @@ from typing import Any, NoReturn
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
 
+from impenv._checks import check_int, check_interval
+
 Color = tuple[int, int, int]
 
 #: pixel size (width, height) of the envs' frames
@@ -40,15 +42,15 @@ class RenderView(dict):
     __slots__ = ()
 
     def __init__(self, bounds: Sequence[float], size: Sequence[int]) -> None:
-        b = tuple(float(v) for v in bounds)
-        s = tuple(int(v) for v in size)
-        if len(b) != 4 or not all(math.isfinite(v) for v in b) or b[1] <= b[0] or b[3] <= b[2]:
+        if len(bounds) != 4 or len(size) != 2:
             raise ValueError(
-                f"bounds must be finite (x0, x1, y0, y1) m, x0 < x1, y0 < y1, got {bounds!r}"
+                f"bounds must be (x0, x1, y0, y1) m and size (width, height) px, got {bounds!r} "
+                f"and {size!r}"
             )
-        if len(s) != 2 or min(s) < 1:
-            raise ValueError(f"size must be (width, height) px, both >= 1, got {size!r}")
-        super().__init__(bounds=b, size=s)
+        xs = check_interval("bounds (x0, x1)", bounds[:2], -math.inf, math.inf, note="m")
+        ys = check_interval("bounds (y0, y1)", bounds[2:], -math.inf, math.inf, note="m")
+        s = (check_int("size width", size[0], 1), check_int("size height", size[1], 1))
+        super().__init__(bounds=xs + ys, size=s)
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
