@@ -1,6 +1,7 @@
 """Physics validity: unstable or allocation-driving parameters are rejected up front; the
 issue's reproducers raise ValueError naming the parameter; a diverged state never returns NaN."""
 
+import math
 import tracemalloc
 
 import numpy as np
@@ -8,8 +9,10 @@ import pytest
 
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
 from impenv.envs.config import NonFiniteStateError
+from impenv.envs.sensors import ButterworthLowPass
 from impenv.envs.sliding_probe import SlidingProbeEnv
 from impenv.envs.surface_force import SurfaceForceEnv
+from impenv.envs.surfaces import Surface, series_stiffness
 
 
 @pytest.mark.parametrize(
@@ -121,3 +124,57 @@ def test_non_finite_state_raises_instead_of_returning_nan(make):
     with pytest.raises(RuntimeError, match="reset"):
         env.step(np.zeros(2))
     assert issubclass(NonFiniteStateError, ValueError)
+
+
+def _reset_with(human: str, params: dict) -> None:
+    AdmittanceHandleEnv(human=human).reset(seed=0, options={"human_params": params})
+
+
+@pytest.mark.parametrize(
+    ("build", "message"),
+    [
+        (
+            lambda: ButterworthLowPass(4, 250.0, 500.0),
+            r"cutoff_hz must be in \(0, 250\) Hz \(below the Nyquist frequency\), got 250.0",
+        ),
+        (
+            lambda: AdmittanceHandleEnv(config={"excitation": {"band": (2.0, 600.0)}}),
+            r"excitation\['band'\] must be a pair \(low, high\) with 0.05 <= low < high < 500 Hz"
+            r" \(the physics Nyquist frequency\), got \(2.0, 600.0\)",
+        ),
+        (
+            lambda: _reset_with("impedance", {"mass": 200.0}),
+            r"human_params\['mass'\] must be in \(0, 100\] kg, got array\(\[200., 200.\]\)",
+        ),
+        (
+            lambda: _reset_with("impedance", {"ff_error": (0.0, 2.0)}),
+            r"human_params\['ff_error'\] must be in \[-1, 1\], got array\(\[0., 2.\]\)",
+        ),
+        (
+            lambda: _reset_with("two_link", {"u_cns": -1.0}),
+            r"human_params\['u_cns'\] must be finite and >= 0, got -1.0",
+        ),
+        (lambda: Surface(friction=-1.0), r"friction must be finite and >= 0, got -1.0"),
+        (
+            lambda: Surface(friction=0.1, stiffness=math.nan),
+            r"stiffness must be finite and > 0 N/m \(or None or inf for rigid\), got nan",
+        ),
+        (
+            lambda: series_stiffness(0.0, 1.0),
+            r"k_a must be finite and > 0 N/m \(or inf for rigid\), got 0.0",
+        ),
+        (lambda: SlidingProbeEnv(angle=90.0), r"angle must be in \(-90, 90\) deg, got 90.0"),
+        (
+            lambda: AdmittanceHandleEnv(config={"robot_mass": (1.0, -1.0)}),
+            r"robot_mass must be in \(0, 1000\], got \(1.0, -1.0\)",
+        ),
+        (
+            lambda: SlidingProbeEnv(config={"filter_order": 2.0}),
+            r"filter_order must be an integer in \[1, 8\], got 2.0",
+        ),
+    ],
+)
+def test_messages_name_the_parameter_the_range_and_the_value(build, message):
+    """The envs' scalar checks are the shared ones (impenv._checks): one message style."""
+    with pytest.raises(ValueError, match=f"^{message}$"):
+        build()
