@@ -50,7 +50,6 @@ from impenv._checks import (
     check_interval,
     check_nonnegative,
     check_optional_range,
-    check_range,
 )
 from impenv.envs.sensors import CHUNK, impulse_energy
 
@@ -104,9 +103,11 @@ class ExcitationConfig:
             )
         v = {**EXCITATION_DEFAULTS, **value}
         check_choice("excitation['kind']", v["kind"], EXCITATION_KINDS)
-        rms = check_range(
-            "excitation['rms']", v["rms"], 0.0, max_rms, unit="N", note="max_assist_force"
-        )
+        rms = check_nonnegative("excitation['rms']", v["rms"], unit="N")
+        if rms > max_rms:  # wording pinned by tests/agents/test_probing.py
+            raise ValueError(
+                f"excitation['rms'] must lie in [0, {max_rms}] N (max_assist_force), got {rms!r}"
+            )
         lo, hi = check_interval(
             "excitation['band']",
             v["band"],
