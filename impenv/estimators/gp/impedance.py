@@ -323,6 +323,7 @@ class StateImpedanceRows:
         w = model.k_xd.weights(2 * self.dim)
         self.w = w
         self.k_hat = model.k_hat
+        self._wl = w.tolist()  # the weights as floats (the coefficients of :meth:`geometry`)
 
     def beta(self, U: np.ndarray) -> np.ndarray:
         """β = −2 Σ ẋ_U w ẋ_U of input rows ``U`` (depends on U only; precomputable)."""
@@ -367,27 +368,30 @@ class StateImpedanceRows:
         r = u − z expanded, the exponent, α, α' and γ are one product of the :meth:`prepared`
         features with coefficients of ``z1``."""
         D = self.dim
-        w = self.w
-        wp = w[:D]
         if pre is None:
             pre = self.prepared(U)
-        z = z1[: 2 * D]
-        b = z1[D : 2 * D]
-        bwp = b * wp
-        M = np.zeros((pre.shape[-1], 4))
-        M[0, 0] = -float((z * z) @ w)  # exponent −Σ w (u − z)²
-        M[1, 0] = -1.0
-        M[3 : 3 + 2 * D, 0] = 2.0 * w * z
-        M[2, 1] = -2.0  # α = −2 Σ ẋ_U w_p (x_U − x)
-        M[3 + 2 * D : 3 + 3 * D, 1] = 2.0 * z[:D]
-        M[0, 2] = -2.0 * float(bwp @ z[:D])  # α' = 2 Σ ẋ w_p (x_U − x)
-        M[3 : 3 + D, 2] = 2.0 * bwp
-        M[3 + 2 * D : 3 + 3 * D, 3] = 2.0 * b  # γ = 2 Σ ẋ_U w_p ẋ
-        g = pre @ M
-        e = np.exp(np.minimum(g[:, 0], 0.0))
-        bep = -2.0 * float(b @ bwp)
+        z = z1[: 2 * D].tolist()
+        w = self._wl
+        x, b = z[:D], z[D:]
+        wz = [wi * zi for wi, zi in zip(w, z, strict=True)]
+        bwp = [bi * wi for bi, wi in zip(b, w, strict=False)]  # ẋ w_p (w_p: w[:D])
+        # rows of Mᵀ (one per quantity, coefficients of the prepared features
+        # [1, Σ w u², Σ ẋ w_p x, u, ẋ w_p, β]): the exponent −Σ w (u − z)² = −Σ w z² − Σ w u²
+        # + 2 Σ w z u; α = −2 Σ ẋ_U w_p (x_U − x); α' = 2 Σ ẋ w_p (x_U − x); γ = 2 Σ ẋ_U w_p ẋ
+        zero_d, zero_2d = [0.0] * D, [0.0] * (2 * D)
+        mt = [
+            [-sum(a * c for a, c in zip(wz, z, strict=True)), -1.0, 0.0]
+            + [2.0 * a for a in wz] + zero_d + [0.0],
+            [0.0, 0.0, -2.0] + zero_2d + [2.0 * a for a in x] + [0.0],
+            [-2.0 * sum(a * c for a, c in zip(bwp, x, strict=True)), 0.0, 0.0]
+            + [2.0 * a for a in bwp] + zero_d + zero_d + [0.0],
+            [0.0, 0.0, 0.0] + zero_2d + [2.0 * a for a in b] + [0.0],
+        ]  # fmt: skip
+        g = np.dot(np.array(mt), pre.T)  # (4, n), one row per quantity
+        e = np.exp(np.minimum(g[0], 0.0))
+        bep = -2.0 * sum(a * c for a, c in zip(b, bwp, strict=True))
         bw = -bep  # γ at coincident points; α = α' = 0 there
-        return e, g[:, 1], g[:, 2], pre[:, -1], bep, g[:, 3], bw
+        return e, g[1], g[2], pre[:, -1], bep, g[3], bw
 
     def combine(
         self, geom: tuple[np.ndarray, ...], U: np.ndarray, z1: np.ndarray
@@ -398,11 +402,15 @@ class StateImpedanceRows:
         mk, md, mm = self.mu
         # Σ_ij μ_i μ_j P_ij factorises as A·B' + γ·(md² + 2 md mm (α + α') + mm² (4αα' + 2γ))
         # with A = Σ_i μ_i P_i0 (the x_d cross term) and B' = Σ_j μ_j P_0j.
-        cross = mk + md * al + mm * (al * al + be)
-        other = mk + md * alp + mm * (alp * alp + bep)
-        k = cross * other + ga * (
-            md * md + mm * (2.0 * md * (al + alp) + mm * (4.0 * al * alp + 2.0 * ga))
-        )
+        if mm == 0.0:
+            cross = mk + md * al
+            k = cross * (mk + md * alp) + (md * md) * ga
+        else:
+            cross = mk + md * al + mm * (al * al + be)
+            other = mk + md * alp + mm * (alp * alp + bep)
+            k = cross * other + ga * (
+                md * md + mm * (2.0 * md * (al + alp) + mm * (4.0 * al * alp + 2.0 * ga))
+            )
         kzz = self.var * (
             mk * mk + md * md * bw + mm * mk * (-2.0 * bw) + mm * mm * (bw * bw + 2.0 * bw * bw)
         )
@@ -444,38 +452,58 @@ class StackedImpedanceRows:
             W[:6, g, 0] = [mk * mk, mk * md, mk * mm, md * md, md * mm, mm * mm]
             W[[0, 6, 7], g, 1] = [mk, md, mm]
             W[:, g] *= ev.var
-        self._w = W.reshape(8, 2 * G)
-        self._wk = W[:6, :, 0].copy()  # (6, G): the k_zz coefficients
+        self._wk = W[:6, :, 0].T.tolist()  # per evaluator: the k_zz coefficients
         self._khat = [g for g, ev in enumerate(self.evaluators) if ev.k_hat is not None]
+        #: no mass term in any evaluator (μ_m = 0): only Φ's columns 1, α + α', αα' + γ, α
+        #: carry weight
+        self.massless = all(ev.mu[2] == 0.0 for ev in self.evaluators)
+        cols = [0, 1, 3, 6] if self.massless else list(range(8))
+        self._wt = W[cols].reshape(len(cols), 2 * G).T.copy()  # (2G, ncols)
 
     def rows(
         self, geom: tuple[np.ndarray, ...], U: np.ndarray, z1: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """``[k, c]`` (n, G, 2) and ``k_zz`` (G,) of every evaluator for a geometry of ``U``,
         ``z1`` (:meth:`StateImpedanceRows.geometry`)."""
+        kc, kzz = self.rows_by_evaluator(geom, U, z1)
+        return kc.transpose(2, 0, 1), np.array(kzz)
+
+    def rows_by_evaluator(
+        self, geom: tuple[np.ndarray, ...], U: np.ndarray, z1: np.ndarray
+    ) -> tuple[np.ndarray, list[float]]:
+        """:meth:`rows` laid out per evaluator: ``[k; c]`` (G, 2, n) and ``k_zz`` (G floats)."""
         e, al, alp, be, bep, ga, bw = geom
         n = e.shape[0]
-        a2 = al * al + be
-        b2 = alp * alp + bep
-        phi = np.empty((8, n))
-        phi[0] = 1.0
-        np.add(al, alp, out=phi[1])
-        np.add(a2, b2, out=phi[2])
-        aa = al * alp
-        np.add(aa, ga, out=phi[3])
-        phi[4] = al * b2 + alp * a2 + 2.0 * ga * phi[1]
-        phi[5] = a2 * b2 + ga * (4.0 * aa + 2.0 * ga)
-        phi[6] = al
-        phi[7] = a2
-        phi *= e
-        kc = (self._w.T @ phi).T.reshape(n, -1, 2)
-        kzz = np.array([1.0, 0.0, -2.0 * bw, bw, 0.0, 3.0 * bw * bw]) @ self._wk
+        if self.massless:
+            phi = np.empty((4, n))
+            phi[0] = 1.0
+            np.add(al, alp, out=phi[1])
+            np.multiply(al, alp, out=phi[2])
+            phi[2] += ga
+            phi[3] = al
+            phi *= e
+        else:
+            a2 = al * al + be
+            b2 = alp * alp + bep
+            phi = np.empty((8, n))
+            phi[0] = 1.0
+            np.add(al, alp, out=phi[1])
+            np.add(a2, b2, out=phi[2])
+            aa = al * alp
+            np.add(aa, ga, out=phi[3])
+            phi[4] = al * b2 + alp * a2 + 2.0 * ga * phi[1]
+            phi[5] = a2 * b2 + ga * (4.0 * aa + 2.0 * ga)
+            phi[6] = al
+            phi[7] = a2
+            phi *= e
+        kc = (self._wt @ phi).reshape(-1, 2, n)
+        kzz = [a + bw * (d - 2.0 * c) + 3.0 * bw * bw * f for a, _, c, d, _, f in self._wk]
         if self._khat:
             D = self.evaluators[0].dim
             xi_u = U[:, : 2 * D]
             xi_z = z1[None, : 2 * D]
             for g in self._khat:
                 kh = self.evaluators[g].k_hat
-                kc[:, g, 0] += kh(xi_u, xi_z)[:, 0]
+                kc[g, 0] += kh(xi_u, xi_z)[:, 0]
                 kzz[g] += float(kh.diag(xi_z)[0])
         return kc, kzz

@@ -134,17 +134,6 @@ class RowEvaluator(Protocol):
         ...
 
 
-def _ger_copy(
-    alpha: float, x: np.ndarray, y: np.ndarray, a: np.ndarray, overwrite_a: bool = True
-) -> np.ndarray:
-    """``a += alpha x yᵀ`` for any layout of ``a`` (BLAS ``dger``, copied back unless it
-    worked in place); the signature of ``dger``."""
-    out = dger(alpha, x, y, a=a, overwrite_a=overwrite_a)
-    if out is not a:
-        a[...] = out
-    return a
-
-
 class columns_to_inputs:
     """``z = [x, ẋ]`` (n, 2·dim) or ``[x, ẋ, ẍ]`` (n, 3·dim) rows → :class:`GPInputs`."""
 
@@ -276,8 +265,14 @@ class LocalSparseGP:
         if np.any(lw <= 0):
             raise ValueError("weight_lengthscale must be > 0")
         self._inv_lw = 1.0 / lw
+        # single-row weights (:meth:`_touched`): log w_l − max = h_l − max h with
+        # h_l = c_l·p/λ² − |c_l/λ|²/2 (the |p/λ|² term is common to all models)
+        self._wcols = slice(0, p) if weight_columns is None else self.weight_columns
+        self._wc = self.centres * lw**-2
+        self._wn = 0.5 * ((self.centres * self._inv_lw) ** 2).sum(axis=1)
         self.noise_var = noise_var
         self.threshold = float(threshold)
+        self._log_threshold = math.log(threshold) if threshold > 0 else -math.inf
         self.forgetting = float(forgetting)
         self.n_outputs = len(self.models)
         cov_model = self.models[0]
@@ -292,8 +287,8 @@ class LocalSparseGP:
         self.projected = desired_variance == "projected"
         self._prior_matrices()
         self.n_updates = np.zeros(L, dtype=np.int64)
-        #: the last fast update's input key, used models, weights and the x_d posterior mean
-        #: (nt, P) and variance (nt,) of each used model at that input
+        #: the last fast update's input key and the x_d posterior there: the mean minus the
+        #: prior mean (P,) and the variance (the local models combined)
         self._cache: tuple | None = None
         self.record_innovations = False
         self.reset()
@@ -303,9 +298,19 @@ class LocalSparseGP:
         pickled), filled lazily the first time a model absorbs data (:meth:`_prepare`): a
         model that never does needs neither (its α and C stay 0)."""
         L, B = self.inducing.shape[:2]
+        P = self.n_outputs
         self._kuu = np.zeros((L, B, B))
-        # Q = K_UU⁻¹ and C stacked per model so that one product gives both Q k and C k
-        self._qc = np.zeros((L, 2 * B, B))
+        # Q = K_UU⁻¹, C and αᵀ stacked per model: one product gives Q k, C k and αᵀk, and
+        # one rank-one update (BLAS dger) moves C and α together
+        self._qca = np.zeros((L, 2 * B + P, B))
+        self._work = np.zeros((2, 2 * B + P))  # [S k; S c] of one model, S its stack
+        self._vy = np.zeros(B + P)  # [v; e] of one rank-one update
+        # views of one update: [[Q k, C k], [Q c, C c]], [αᵀk; αᵀc], Q k, C k; per model S and
+        # the (Fortran-ordered) transpose of its [C; αᵀ] rows
+        w = self._work
+        self._views = (w[:, : 2 * B].reshape(2, 2, B), w[:, 2 * B :], w[0, :B], w[0, B : 2 * B])
+        self._stacks = list(self._qca)
+        self._ca_t = [S[B:].T for S in self._stacks]
         self._ready = np.zeros(L, dtype=bool)
         self._pre = self._fast.prepared(self.inducing) if self._fast is not None else None
         self._rows_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
@@ -321,43 +326,51 @@ class LocalSparseGP:
             Ul = self.to_inputs(self.inducing[l_])
             kuu = self.models[0].cov(Ul, Ul)
             self._kuu[l_] = 0.5 * (kuu + kuu.T)
-            self._qc[l_, :B] = jittered_inverse(self._kuu[l_], self.jitter)
+            self._qca[l_, :B] = jittered_inverse(self._kuu[l_], self.jitter)
         self._ready[todo] = True
 
     @property
     def _q(self) -> np.ndarray:
-        """Q = K_UU⁻¹ per local model (L, B, B), a view into the stacked ``[Q; C]``."""
-        return self._qc[:, : self.inducing.shape[1]]
+        """Q = K_UU⁻¹ per local model (L, B, B), a view into the stacked ``[Q; C; αᵀ]``."""
+        return self._qca[:, : self.inducing.shape[1]]
 
     @property
     def C(self) -> np.ndarray:
-        """C = Q − QΣQ per local model (L, B, B), a view into the stacked ``[Q; C]``."""
-        return self._qc[:, self.inducing.shape[1] :]
+        """C = Q − QΣQ per local model (L, B, B), a view into the stacked ``[Q; C; αᵀ]``."""
+        B = self.inducing.shape[1]
+        return self._qca[:, B : 2 * B]
+
+    @property
+    def alpha(self) -> np.ndarray:
+        """α = Q a per local model (L, B, P), a view into the stacked ``[Q; C; αᵀ]``."""
+        return self._qca[:, 2 * self.inducing.shape[1] :].transpose(0, 2, 1)
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickle the data-dependent state only: α, and C of the models that were updated."""
         state = self.__dict__.copy()
-        for key in ("_kuu", "_qc", "_pre", "_rows_cache"):
+        for key in ("_kuu", "_qca", "_work", "_vy", "_views", "_stacks", "_ca_t", "_pre",
+                    "_rows_cache"):  # fmt: skip
             del state[key]
         state["_ready"] = self._ready.copy()
         used = np.flatnonzero(np.any(self.C != 0.0, axis=(1, 2)))
         state["_c_used"] = (used, self.C[used].copy())
+        state["_alpha"] = self.alpha.copy()
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         used, c_used = state.pop("_c_used")
         ready = state.pop("_ready")
+        alpha = state.pop("_alpha")
         self.__dict__.update(state)
         self._prior_matrices()  # deterministic: the same K_UU and Q as before pickling
         self._prepare(np.flatnonzero(ready))
         self.C[used] = c_used
+        self.alpha[...] = alpha
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Back to the prior: Σ_l = K_UU, a_l = 0 (α = 0, C = 0)."""
-        L, B = self.inducing.shape[:2]
-        self.alpha = np.zeros((L, B, self.n_outputs))
-        self.C[...] = 0.0
+        self._qca[:, self.inducing.shape[1] :] = 0.0  # C and α
         self.n_updates[:] = 0
         self._cache = None
         self._innov: list[np.ndarray] = []
@@ -401,22 +414,19 @@ class LocalSparseGP:
 
     def _touched(self, z1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Indices and normalised weights of the models used for one input row ``z1`` (D,)."""
-        d = (self.centres - z1[self.weight_columns]) * self._inv_lw
-        logw = -0.5 * (d * d).sum(axis=1)
-        w = np.exp(logw - logw.max())
-        idx = (w >= self.threshold).nonzero()[0]
-        return idx, w[idx]
+        h = self._wc @ z1[self._wcols]
+        h -= self._wn
+        top = h.max()
+        idx = (h >= top + self._log_threshold).nonzero()[0]
+        return idx, np.exp(h[idx] - top)
 
     def _touched_rows(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        """Used models, weights, rows ``[k, c]`` (nt, B, 2) and k_zz of one sample ``z`` (1, D)
+        """Used models, weights, rows ``[k; c]`` (2, nt·B) and k_zz of one sample ``z`` (1, D)
         (closed-form rows)."""
         idx, w = self._touched(z[0])
         U, pre = self._inducing_rows(idx)
         k, kzz, c = self._fast.rows(U, z[0], pre)
-        kc = np.empty((idx.size, self.inducing.shape[1], 2))
-        kc[..., 0] = k.reshape(idx.size, -1)
-        kc[..., 1] = c.reshape(idx.size, -1)
-        return idx, w, kc, kzz
+        return idx, w, np.stack((k, c)), kzz
 
     def _inducing_rows(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Inducing rows (nt·B, D) and their precomputed features (``prepared``) of the models
@@ -450,14 +460,13 @@ class LocalSparseGP:
         """One observation: ``z`` (D,), ``y`` (P,) in N. O(B²) per used local model.
 
         With closed-form rows the x_d posterior at ``z`` after the update is computed on the
-        way (``[Q; C] [k, c]`` in one product, then O(B) per model) and kept for a
-        ``predict_desired`` at the same input."""
+        way (:meth:`_update_fast`) and kept for a ``predict_desired`` at the same input."""
         z = np.asarray(z, dtype=float).reshape(1, -1)
         y = np.asarray(y, dtype=float).reshape(-1)
         self._cache = None
         if self._fast is not None:
             idx, w, kc, kzz = self._touched_rows(z)
-            self._update_fast(z, y, idx, w, kc, kzz)
+            self._update_fast(z.tobytes(), y, idx, w, kc, kzz)
             return
         idx, w = self._touched(z[0])
         k, kzz, _ = self._rows(idx, z, need_k=True, need_c=False)
@@ -474,7 +483,7 @@ class LocalSparseGP:
             if lam < 1.0:
                 C *= lam
                 al *= np.sqrt(lam)
-            qc = self._qc[l_] @ kj  # [Q k; C k]
+            qc = self._qca[l_, : 2 * B] @ kj  # [Q k; C k]
             ck = qc[B:]
             v = qc[:B] - ck
             s = self.noise_var + max(kzz - kj @ ck, 0.0)
@@ -491,49 +500,63 @@ class LocalSparseGP:
         self.n_pending_innovations += 1
 
     def _update_fast(
-        self, z: np.ndarray, y: np.ndarray, idx: np.ndarray, w: np.ndarray, kc: np.ndarray,
+        self, key: bytes, y: np.ndarray, idx: np.ndarray, w: np.ndarray, kc: np.ndarray,
         kzz: float,
     ) -> None:  # fmt: skip
-        """:meth:`update` with closed-form rows ``kc`` (nt, B, 2) = [k, c] (zero prior force
-        mean). Per used model one product ``[Q; C] [k, c]`` and one of its blocks with
-        ``[k, c]ᵀ`` give every scalar of the update and the x_d posterior at ``z`` after it
-        (``cᵀα + (cᵀv) e / s``, ``k_xd − cᵀCc − (cᵀv)² / s``, kept for ``predict_desired``);
-        the rank-one updates are in place (BLAS ``dger``)."""
+        """:meth:`update` of the input with bytes ``key``, used models ``idx``, weights ``w``
+        and closed-form rows ``kc`` (2, nt·B) = [k; c] (zero prior force mean).
+
+        Per used model, with S = [Q; C; αᵀ] its stack: two products ``S k``, ``S c`` and one
+        (2, 2, B) × (B, 2) product with ``[k, c]`` give every scalar of the update and the x_d
+        posterior at the input after it (``cᵀα + (cᵀv) e / s``, ``k_xd − cᵀCc − (cᵀv)² / s``
+        or, projected, ``cᵀQc − …``); one in-place BLAS ``dger`` on ``[C; αᵀ]`` does
+        ``C ← C + v vᵀ / s`` and ``α ← α + v eᵀ / s``. The models' posteriors are combined
+        and kept for ``predict_desired`` at the same input."""
         self._prepare(idx)
         lam = self.forgetting
-        B = kc.shape[1]
+        B = self.inducing.shape[1]
         pv, noise = self._fast.var, self.noise_var
         record = self.record_innovations
-        means = np.empty((idx.size, self.n_outputs))
-        varis = np.empty(idx.size)
-        qcs, alpha = self._qc, self.alpha
-        # per-model blocks of C-ordered storage are Fortran-ordered when transposed: dger
-        # updates them in place (else _ger_copy copies back)
-        ger = dger if alpha.flags.c_contiguous and qcs.flags.c_contiguous else _ger_copy
         projected = self.projected
-        kct = kc.transpose(0, 2, 1).copy()  # [k, c]ᵀ per model (nt, 2, B)
+        stacks, ca_t, work, vy = self._stacks, self._ca_t, self._work, self._vy
+        work_qc, tail, qk, ck = self._views
+        v = vy[:B]
+        yl = y.tolist()
+        means, varis = [], []
+        wl = w.tolist()
         for j, l_ in enumerate(idx.tolist()):
-            al = alpha[l_]
-            kcj = kc[j]
+            S = stacks[l_]
             if lam < 1.0:
-                qcs[l_, B:] *= lam
-                al *= math.sqrt(lam)
-            qc = qcs[l_] @ kcj  # [Q k, Q c; C k, C c]
-            (_, (cqk, cqc)), ((kck, _), (cck, ccc)) = (kct[j] @ qc.reshape(2, B, 2)).tolist()
-            ka = kct[j] @ al  # [kᵀα; cᵀα]
+                S[B : 2 * B] *= lam
+                S[2 * B :] *= math.sqrt(lam)
+            kcj = kc[:, j * B : (j + 1) * B]
+            np.dot(S, kcj[0], out=work[0])
+            np.dot(S, kcj[1], out=work[1])
+            # [x_s · (S_q x_r)] for x = (k, c), S_q = (Q, C)
+            ((_, cqk), (kck, cck)), ((_, cqc), (_, ccc)) = (work_qc @ kcj.T).tolist()
+            ak, ac = tail.tolist()  # αᵀk, αᵀc
             s = noise + max(kzz - kck, 0.0)
-            e = y - ka[0]  # innovation: y − E[y | past] of this model
-            if record and w[j] == 1.0:  # the nearest model's
-                self._record((e / math.sqrt(s))[None])
+            e = [a - b for a, b in zip(yl, ak, strict=True)]  # y − E[y | past] of this model
+            if record and wl[j] == 1.0:  # the nearest model's
+                self._record(np.array([e]) / math.sqrt(s))
                 record = False
-            v = qc[:B, 0] - qc[B:, 0]  # Q k − C k
-            ger(1.0 / s, e, v, a=al.T, overwrite_a=True)  # α ← α + v eᵀ / s
-            ger(1.0 / s, v, v, a=qcs[l_, B:].T, overwrite_a=True)  # C ← C + v vᵀ / s
-            cv = cqk - cck
-            means[j] = ka[1] + (cv / s) * e
-            varis[j] = (cqc if projected else pv) - (ccc + cv * cv / s)
+            f = (cqk - cck) / s  # cᵀv / s
+            means.append([a + f * b for a, b in zip(ac, e, strict=True)])
+            varis.append((cqc if projected else pv) - ccc - f * (cqk - cck))
+            np.subtract(qk, ck, out=v)  # v = Q k − C k
+            vy[B:] = e
+            dger(1.0 / s, v, vy, a=ca_t[l_], overwrite_a=True)  # [C, α] += v [v; e]ᵀ / s
         self.n_updates[idx] += 1
-        self._cache = (z.tobytes(), idx, w, means, varis)
+        if len(wl) == 1:
+            mbar, var = np.array(means[0]), varis[0]
+        else:
+            wsum = sum(wl)
+            m = np.array(means)
+            mbar = (w @ m) / wsum
+            var = sum(a * b for a, b in zip(wl, varis, strict=True)) / wsum
+            if projected:  # the local models as a mixture
+                var += float(w @ ((m - mbar) ** 2).mean(axis=1)) / wsum
+        self._cache = (key, mbar, max(var, 1e-12 * max(pv, 1e-300)))
 
     def update_batch(self, Z: np.ndarray, Y: np.ndarray, chunk: int = 256) -> None:
         """Observations ``Z`` (n, D), ``Y`` (n, P) in order; equal to :meth:`update` per row.
@@ -591,16 +614,11 @@ class LocalSparseGP:
             self.n_pending_innovations += innov.shape[0]
 
     # ---------------------------------------------------------------- predict
-    def _desired_at_update(self, prior_mean: np.ndarray, pv: float) -> tuple[np.ndarray, float]:
+    def _desired_at_update(self, prior_mean: np.ndarray) -> tuple[np.ndarray, float]:
         """x_d posterior mean (P,) and variance at the last fast update's input (kept by
-        :meth:`_update_fast`), for its prior mean (P,) and variance ``pv`` there."""
-        _, _, w, means, varis = self._cache
-        wsum = float(w.sum())
-        mbar = (w @ means) / wsum
-        var = float(w @ varis) / wsum
-        if self.projected and w.size > 1:  # the local models as a mixture
-            var += float(w @ ((means - mbar) ** 2).mean(axis=1)) / wsum
-        return prior_mean + mbar, max(var, 1e-12 * max(pv, 1e-300))
+        :meth:`_update_fast`), for its prior mean (P,) there."""
+        _, dev, var = self._cache
+        return prior_mean + dev, var
 
     def _combine_one(self, z: np.ndarray, cross: bool) -> tuple[np.ndarray, np.ndarray]:
         """Single-row prediction: one kernel evaluation for all used models."""
@@ -612,11 +630,11 @@ class LocalSparseGP:
                 prior_mean = np.array([float(m.prior_mean_xd(zi)[0]) for m in self.models])
                 pv = float(self.models[0].prior_var_xd(zi)[0])
             if self._cache is not None and self._cache[0] == z.tobytes():
-                mean, var = self._desired_at_update(prior_mean, pv)
+                mean, var = self._desired_at_update(prior_mean)
                 return mean.reshape(1, -1), np.full((1, self.n_outputs), var)
             if self._fast is not None:
                 idx, w, kc, _ = self._touched_rows(z)
-                k = kc[..., 1]
+                k = kc[1].reshape(idx.size, -1)
             else:
                 idx, w = self._touched(z[0])
                 k = self._rows(idx, z, need_k=False, need_c=True)[2]
@@ -627,7 +645,7 @@ class LocalSparseGP:
                 prior_mean = np.array([float(m.mean(zi)[0]) for m in self.models])
             if self._fast is not None:
                 idx, w, kc, pv = self._touched_rows(z)
-                k = kc[..., 0]
+                k = kc[0].reshape(idx.size, -1)
             else:
                 idx, w = self._touched(z[0])
                 k, pv, _ = self._rows(idx, z, need_k=True, need_c=False)
@@ -640,7 +658,7 @@ class LocalSparseGP:
         for j, l_ in enumerate(idx):
             kj = k[j]
             means[j] = kj @ self.alpha[l_]
-            qc = self._qc[l_] @ kj  # [Q k; C k]
+            qc = self._qca[l_, : 2 * B] @ kj  # [Q k; C k]
             varis[j] = (kj @ qc[:B] if projected else pv) - kj @ qc[B:]
         wsum = float(np.sum(w))
         mean = (w @ means) / wsum
@@ -744,14 +762,16 @@ class FusedLocalGPs:
         """One observation ``z`` (D,) for every GP, ``ys[g]`` (P_g,) in N: equal to
         ``gps[g].update(z, ys[g])`` for each ``g``."""
         z = np.asarray(z, dtype=float).reshape(1, -1)
+        z1 = z[0]
         lead = self._lead
-        idx, w = lead._touched(z[0])
+        idx, w = lead._touched(z1)
         U, pre = lead._inducing_rows(idx)
-        geom = lead._fast.geometry(U, z[0], pre)
-        kc, kzz = self._stacked.rows(geom, U, z[0])
-        kc = kc.reshape(idx.size, lead.inducing.shape[1], len(self.gps), 2)
-        for g, gp in enumerate(self.gps):
-            gp._update_fast(z, np.asarray(ys[g], dtype=float), idx, w, kc[:, :, g], float(kzz[g]))
+        kc, kzz = self._stacked.rows_by_evaluator(lead._fast.geometry(U, z1, pre), U, z1)
+        key = z.tobytes()
+        for g, kz in enumerate(kzz):
+            gp = self.gps[g]
+            gp._cache = None
+            gp._update_fast(key, np.asarray(ys[g], dtype=float), idx, w, kc[g], kz)
 
     def predict_desired_one(
         self, z: np.ndarray, axes: Sequence[np.ndarray], mean: np.ndarray, var: np.ndarray
@@ -762,7 +782,7 @@ class FusedLocalGPs:
         key = z.tobytes()
         for gp, ax in zip(self.gps, axes, strict=True):
             if gp._cache is not None and gp._cache[0] == key:
-                m, v = gp._desired_at_update(z[0, gp._axes], gp._fast.var)
+                m, v = gp._desired_at_update(z[0, gp._axes])
             else:
                 m, v = gp.predict_desired(z)
             mean[0, ax] = m

@@ -385,14 +385,21 @@ def test_kept_posterior_is_not_served_for_another_input_or_after_a_batch():
     assert fast._cache is None
 
 
-def test_rank_one_update_falls_back_for_non_contiguous_storage():
-    """dger works in place only on Fortran-ordered blocks; another layout must still update."""
-    from impenv.estimators.gp.sparse import _ger_copy
+def test_rank_one_update_of_a_stacked_block_is_in_place():
+    """The fast update relies on BLAS dger updating the transposed block of C-ordered stacked
+    storage [Q; C; αᵀ] in place (rows [C; αᵀ] of one model): the storage itself changes by
+    exactly x yᵀ, the other model and the Q rows stay."""
+    from scipy.linalg.blas import dger
 
-    a = np.arange(12.0).reshape(3, 4)[:, ::2]  # not contiguous
-    want = a + 0.5 * np.outer([1.0, 2.0, 3.0], [4.0, 5.0])
-    _ger_copy(0.5, np.array([1.0, 2.0, 3.0]), np.array([4.0, 5.0]), a=a)
-    np.testing.assert_allclose(a, want, rtol=1e-15)
+    rng = np.random.default_rng(21)
+    B, P = 4, 2
+    S = rng.normal(size=(3, 2 * B + P, B))
+    before = S.copy()
+    x, y = rng.normal(size=B), rng.normal(size=B + P)
+    dger(0.5, x, y, a=S[1, B:].T, overwrite_a=True)
+    np.testing.assert_allclose(S[1, B:], before[1, B:] + 0.5 * np.outer(y, x), rtol=1e-14)
+    assert np.array_equal(S[1, :B], before[1, :B])
+    assert np.array_equal(S[[0, 2]], before[[0, 2]])
 
 
 def test_row_log_keeps_the_latest_rows_like_vstack():
