@@ -16,6 +16,16 @@ lengths ``h`` = 1, 2, 4, … samples up to a horizon, ``ρ_h = (n_0 + Σ_b S_b²
 n_b)`` (``S_b`` the block sums; ``n_0`` prior blocks at 1, a conjugate-style shrinkage so that
 few blocks stay near the model's value), and the largest ``ρ_h`` is used: correlation at any
 lag up to the horizon widens the band, none narrows it beyond what the shortest blocks show.
+An optional ``floor`` (1: ρ only widens) keeps innovations smaller than the model's from
+narrowing the band: a filtered or over-stated force noise makes them small, while the x_d
+errors the GP's x_d(θ) absorbs (an impedance error, a structural misfit) never show in them.
+
+Damping and mass uncertainty (:func:`dynamic_variance`). Quasi-statically ``K̂ e + D̂ ė +
+M̂ ë = u``; relative errors ``ε_d``, ``ε_m`` of D̂ and M̂ move the deviation by ``−K̂⁻¹ (ε_d
+D̂ ė + ε_m M̂ ë)`` to first order, on top of the stiffness term the mixture carries. With
+independent zero-mean errors of relative variances ``s_d²``, ``s_m²`` this adds ``s_d² a² +
+s_m² b²`` per axis, ``a = K̂⁻¹ D̂ ė`` and ``b = K̂⁻¹ M̂ ë`` the deviation shares (m) of the
+damping and the mass (e.g. from the mass observer's state).
 
 Matrix-valued stiffness uncertainty (:class:`StiffnessMixture`). Quasi-statically the GP's
 deviation is ``x̂_d − x ≈ K̂⁻¹ u``; with the true stiffness K it is ``K⁻¹ u = T (x̂_d − x)``,
@@ -37,7 +47,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["LongRunVariance", "StiffnessMixture", "doubling_horizons"]
+__all__ = ["LongRunVariance", "StiffnessMixture", "doubling_horizons", "dynamic_variance"]
 
 #: samples of S in the stiffness mixture (antithetic pairs)
 MIXTURE_SAMPLES = 512
@@ -60,11 +70,18 @@ class LongRunVariance:
     """Batch-means long-run variance of standardised innovations, per channel (module doc).
 
     ``dim`` channels, block lengths ``horizons`` (samples, >= 1), ``prior_blocks`` the weight
-    ``n_0`` of the model's value 1. :meth:`add` buffers rows; :meth:`ratio` returns ρ (dim,).
+    ``n_0`` of the model's value 1, ``floor`` (>= 0) the smallest ρ returned (0: none; 1: ρ
+    only widens the band). :meth:`add` buffers rows; :meth:`ratio` returns ρ (dim,).
     Non-finite rows are ignored.
     """
 
-    def __init__(self, dim: int, horizons: Sequence[int], prior_blocks: float = 4.0) -> None:
+    def __init__(
+        self,
+        dim: int,
+        horizons: Sequence[int],
+        prior_blocks: float = 4.0,
+        floor: float = 0.0,
+    ) -> None:
         self.dim = int(dim)
         self.horizons = tuple(max(1, int(h)) for h in horizons)
         if not self.horizons:
@@ -72,6 +89,9 @@ class LongRunVariance:
         self.prior_blocks = float(prior_blocks)
         if not (np.isfinite(self.prior_blocks) and self.prior_blocks > 0):
             raise ValueError(f"prior_blocks must be finite > 0, got {prior_blocks!r}")
+        self.floor = float(floor)
+        if not (np.isfinite(self.floor) and self.floor >= 0):
+            raise ValueError(f"floor must be finite >= 0, got {floor!r}")
         self.reset()
 
     def reset(self) -> None:
@@ -82,7 +102,7 @@ class LongRunVariance:
         self._nb = np.zeros(nh)
         self._part = [np.empty((0, self.dim)) for _ in self.horizons]
         self.n = 0
-        self._ratio = np.ones(self.dim)
+        self._ratio = np.full(self.dim, max(1.0, self.floor))
         self._fresh = True
 
     def add(self, z: np.ndarray) -> None:
@@ -108,14 +128,33 @@ class LongRunVariance:
                 self._nb[k] += nb
             self._part[k] = data[nb * h :]
         n0 = self.prior_blocks
-        self._ratio = np.max((n0 + self._ss) / (n0 + self._nb[:, None]), axis=0)
+        rho = np.max((n0 + self._ss) / (n0 + self._nb[:, None]), axis=0)
+        self._ratio = np.maximum(rho, self.floor)
 
     def ratio(self) -> np.ndarray:
-        """ρ per channel (1 before any innovation): the largest shrunk batch-means estimate."""
+        """ρ per channel (``max(1, floor)`` before any innovation): the largest shrunk
+        batch-means estimate, at least ``floor``."""
         if not self._fresh:
             self._flush()
             self._fresh = True
         return self._ratio.copy()
+
+
+def dynamic_variance(
+    damping_part: np.ndarray,
+    mass_part: np.ndarray,
+    damping_rel_var: float | np.ndarray,
+    mass_rel_var: float | np.ndarray,
+) -> np.ndarray:
+    """Extra x_d variance (n, dim) m² from relative damping and mass uncertainty (module doc):
+    ``s_d² a² + s_m² b²`` for the deviation shares ``a = K̂⁻¹ D̂ ė`` and ``b = K̂⁻¹ M̂ ë``
+    ((n, dim), m) and relative variances ``s_d²``, ``s_m²`` (>= 0, scalar or per axis)."""
+    sd, sm = (np.asarray(v, dtype=float) for v in (damping_rel_var, mass_rel_var))
+    for name, v in (("damping_rel_var", sd), ("mass_rel_var", sm)):
+        if not np.all(np.isfinite(v) & (v >= 0)):
+            raise ValueError(f"{name} must be finite >= 0, got {v!r}")
+    a, b = np.asarray(damping_part, dtype=float), np.asarray(mass_part, dtype=float)
+    return sd * a * a + sm * b * b
 
 
 def _unvech(v: np.ndarray, dim: int) -> np.ndarray:

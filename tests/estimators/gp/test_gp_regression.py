@@ -176,3 +176,112 @@ def test_non_finite_samples_are_skipped_and_counted():
     np.testing.assert_allclose(gp.predict(A), ref.predict(A), rtol=1e-12)
     with pytest.raises(RuntimeError, match="fit"):
         ExactGP(model).predict(A)
+
+
+def _time_model_data(rng, stiffness_factor: float, reps: int = 120):
+    """θ = t exact GP (k_xd SE 1 cm, 0.1 s; equilibrium-free prior 0 m) on 3 s of 100 Hz forces
+    from a spring-damper hand whose x_d is a prior draw; the hand's K and D are
+    ``stiffness_factor`` × the model's. Returns the z-scores of x_d at the last sample and ρ
+    (batch means of the window's whitened innovations L⁻¹(u − m), as ModelSet gives them)."""
+    from scipy.linalg import solve_triangular
+
+    from impenv.estimators.gp.calibration import LongRunVariance, doubling_horizons
+
+    K, D = 300.0, 15.0
+    model = ImpedanceModel(
+        dim=1, theta="time", mu_m=0.0, mu_d=D, mu_k=K, k_xd=SquaredExponential(1e-4, 0.1),
+        noise_variance=1e-2, xd_prior=0.0,
+    )  # fmt: skip
+    n = 300
+    t = np.arange(n) * 0.01
+    x, v = 0.02 * np.sin(2 * t), 0.04 * np.cos(2 * t)
+    A = GPInputs(x[:, None], v[:, None], -0.08 * np.sin(2 * t)[:, None], t=t)
+    S = GPInputs(x[-1:, None], v[-1:, None], np.zeros((1, 1)), t=t[-1:])
+    z, rho = [], []
+    th = t[:, None]
+    for _ in range(reps):
+        f = rff(model.k_xd, 1, 400, rng)
+        xd, dxd, _ = f(th, np.ones_like(th), np.zeros_like(th))
+        c = stiffness_factor
+        y = c * K * (xd - x) + c * D * (dxd - v) + rng.normal(0, 0.1, n)
+        gp = ExactGP(model).fit(A, y)
+        mean, std = gp.predict_desired(S)
+        z.append((xd[-1] - mean[0]) / std[0])
+        lrv = LongRunVariance(1, doubling_horizons(32))
+        lrv.add(solve_triangular(gp.L_, y - model.mean(A), lower=True)[:, None])
+        rho.append(lrv.ratio()[0])
+    return np.array(z), np.array(rho)
+
+
+def test_exact_time_band_is_calibrated_on_model_data_and_blind_to_a_stiffness_error():
+    """θ = t, exact GP, data from the model: x_d z-scores ~ N(0, 1), 2σ coverage nominal, and
+    the whitened innovations give ρ near 1. The broken variant (the hand 20 % stiffer and more
+    damped than the model) makes the band cover almost nothing while ρ stays small: the GP's
+    x_d(t) absorbs an impedance error, so only a declared impedance spread can cover it."""
+    rng = np.random.default_rng(4)
+    z, rho = _time_model_data(rng, 1.0)
+    assert 0.9 <= np.mean(np.abs(z) <= 2.0) <= 0.99
+    assert 0.8 < np.std(z) < 1.2 and abs(np.mean(z)) < 0.25
+    assert 0.8 < np.median(rho) < 1.3
+    zb, rhob = _time_model_data(rng, 1.2, reps=40)
+    assert np.mean(np.abs(zb) <= 2.0) < 0.5
+    assert np.median(rhob) < 2.0  # the innovations do not show it
+
+
+def test_long_run_variance_floor_only_widens():
+    """Innovations of variance 1/4 (an over-stated noise): without a floor ρ follows them down
+    (the old behaviour), with ``floor=1`` it stays 1; above the floor both agree."""
+    from impenv.estimators.gp.calibration import LongRunVariance
+
+    rng = np.random.default_rng(5)
+    small = 0.5 * rng.standard_normal((4000, 2))
+    plain, floored = LongRunVariance(2, (1, 4)), LongRunVariance(2, (1, 4), floor=1.0)
+    for lrv in (plain, floored):
+        lrv.add(small)
+    assert np.all(plain.ratio() < 0.35)
+    np.testing.assert_array_equal(floored.ratio(), np.ones(2))
+    big = 2.0 * rng.standard_normal((4000, 2))
+    plain.reset(), floored.reset()
+    for lrv in (plain, floored):
+        lrv.add(big)
+    np.testing.assert_array_equal(floored.ratio(), plain.ratio())
+    assert np.all(plain.ratio() > 3.0)
+    with pytest.raises(ValueError, match="floor"):
+        LongRunVariance(2, (1,), floor=-1.0)
+
+
+def test_dynamic_variance_is_the_first_order_error_of_uncertain_damping_and_mass():
+    """A hand K e + D ė + M ë = u with a two-tone deviation; the quasi-static deviation solve
+    ê = K̂⁻¹ (u − D̂ ė − M̂ ë) with K̂, D̂, M̂ each off by an independent relative error of
+    std 0.1. The stiffness mixture plus :func:`dynamic_variance` covers the error at the
+    nominal rate and matches its variance; the stiffness mixture alone (the broken variant,
+    the damping and mass terms as large as K e) under-covers."""
+    from impenv.estimators.gp.calibration import StiffnessMixture, dynamic_variance
+
+    rng = np.random.default_rng(6)
+    K, D, M, s = 300.0, 15.0, 1.5, 0.1
+    t = np.linspace(0, 3, 301)
+    w1, w2 = 2 * np.pi * 2.0, 2 * np.pi * 3.3  # D ω / K ~ 0.6-1, M ω² / K ~ 0.8-2
+    e = 0.003 * np.sin(w1 * t) + 0.002 * np.cos(w2 * t)
+    de = 0.003 * w1 * np.cos(w1 * t) - 0.002 * w2 * np.sin(w2 * t)
+    dde = -0.003 * w1**2 * np.sin(w1 * t) - 0.002 * w2**2 * np.cos(w2 * t)
+    u = K * e + D * de + M * dde
+    hits_full, hits_k, errs, preds = [], [], [], []
+    for _ in range(400):
+        kh, dh, mh = (c * (1 + s * rng.standard_normal()) for c in (K, D, M))
+        eh = (u - dh * de - mh * dde) / kh
+        err = eh - e
+        mix = StiffnessMixture.scale(np.log1p(s**2), 1)
+        var_k = mix.variance(np.full((t.size, 1, 1), 1e-12), eh[:, None])[:, 0]
+        var = var_k + dynamic_variance(
+            (dh * de / kh)[:, None], (mh * dde / kh)[:, None], s**2, s**2
+        )[:, 0]  # fmt: skip
+        hits_full.append(np.abs(err) <= 2 * np.sqrt(var))
+        hits_k.append(np.abs(err) <= 2 * np.sqrt(var_k))
+        errs.append(err**2)
+        preds.append(var)
+    assert 0.9 <= np.mean(hits_full) <= 0.99
+    assert np.mean(hits_k) < 0.8
+    assert 0.8 < np.mean(errs) / np.mean(preds) < 1.2
+    with pytest.raises(ValueError, match="damping_rel_var"):
+        dynamic_variance(np.zeros((1, 1)), np.zeros((1, 1)), -1.0, 0.0)
