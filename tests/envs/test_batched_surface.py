@@ -284,11 +284,11 @@ def test_render_draws_sub_env_zero_like_the_single_env():
 
 
 def test_row_dot_products_go_through_the_single_envs_blas_call():
-    """The pitfall the batched leash and reward avoid: a row-wise ``(a * b).sum(1)`` is not
-    the single env's ``a @ b`` (BLAS, fused multiply-add) in the last bit; the stacked
-    ``matmul`` of (1, 2) @ (2, 1) is, row for row."""
+    """The batched leash and reward take the stacked ``matmul`` of (1, 2) @ (2, 1), which is
+    the single env's ``a @ b`` row for row on any BLAS. A row-wise ``(a * b).sum(1)`` is not
+    guaranteed to be: where the BLAS dot fuses multiply and add it differs in the last bit
+    (the machine this test runs on may or may not show it, so it is not asserted)."""
     rng = np.random.default_rng(0)
     a, b = rng.normal(size=(2000, 2)) * 0.03, rng.normal(size=(2000, 2))
     single = np.array([x @ y for x, y in zip(a, b, strict=True)])
     assert np.array_equal(np.matmul(a[:, None, :], b[:, :, None])[:, 0, 0], single)
-    assert not np.array_equal((a * b).sum(axis=1), single)
