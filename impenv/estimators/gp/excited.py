@@ -110,12 +110,30 @@ class ExcitationSplit:
         step = np.block([[eye - dt * dt * ak, dt * (eye - dt * ad)], [-dt * ak, eye - dt * ad]])
         self.stable = bool(np.max(np.abs(np.linalg.eigvals(step))) < 1.0)
         self._gain, self._ad, self._ak = a, ad, ak
+        # one step as one affine map: [ẍ_f; x_f'; ẋ_f'] = T [x_f; ẋ_f; e] (:meth:`run_one`)
+        zero = np.zeros_like(eye)
+        acc = np.hstack([-ak, -ad, a])  # ẍ_f = a e − a_k x_f − a_d ẋ_f
+        vel = np.hstack([zero, eye, zero]) + dt * acc  # ẋ_f' = ẋ_f + dt ẍ_f
+        pos = np.hstack([eye, zero, zero]) + dt * vel  # x_f' = x_f + dt ẋ_f'
+        self._step = np.vstack([acc, pos, vel])
         if not self.stable:
             self.reset()
 
     def run(self, excitation: np.ndarray) -> np.ndarray:
         """``excitation`` (n, dim) N -> (n, 3, dim): x_f (m), ẋ_f (m/s), ẍ_f (m/s²)."""
         out, self._x, self._v = self._simulate(excitation, self._x, self._v)
+        return out
+
+    def run_one(self, excitation: np.ndarray) -> np.ndarray:
+        """:meth:`run` of one sample ``excitation`` (dim,) N -> (1, 3, dim), by one product
+        with the step's affine map."""
+        d = self.dim
+        if not self.stable:
+            return np.zeros((1, 3, d))
+        sv = np.concatenate((self._x, self._v, excitation))
+        y = self._step @ sv  # [ẍ_f, x_f', ẋ_f']
+        out = np.concatenate((sv[: 2 * d], y[:d])).reshape(1, 3, d)
+        self._x, self._v = y[d : 2 * d], y[2 * d :]
         return out
 
     def restart(self, excitation: np.ndarray) -> np.ndarray:
@@ -197,6 +215,11 @@ class MassTermObserver:
 
     def run(self, force: np.ndarray) -> np.ndarray:
         """Slow-force rows (n, dim) N, consecutive at ``step`` -> ``D ė + K e`` (n, dim) N."""
+        if force.shape[0] == 1 and self._u is not None:  # one row: one product
+            u = force[0]
+            self._s = self._ad @ self._s + self._bd @ (self._u + u)
+            self._u = u.copy()
+            return (self._c @ self._s)[None]
         out = np.empty_like(force, dtype=float)
         s, prev, ad, bd = self._s, self._u, self._ad, self._bd
         for i in range(force.shape[0]):
@@ -237,6 +260,11 @@ class ExcitationHistory:
         self._buf[i : i + head] = rows[:head]
         self._buf[: n - head] = rows[head:]
         self.count += n
+
+    def append_one(self, row: np.ndarray) -> None:
+        """Add one sample (dim,)."""
+        self._buf[self.count % self.capacity] = row
+        self.count += 1
 
     def since(self, start: int) -> np.ndarray:
         """Samples ``start`` .. the latest (``start >= first``), (count − start, dim)."""

@@ -214,7 +214,9 @@ class StreamMixin:
             return Z
         d = self.dim
         nb = (self._ncols - int(self.uses_time)) // d
-        if Z.shape[0] == 1:  # one product for the blocks of a single row
+        if Z.shape[0] == 1 and not self.uses_time:  # one product for a single row's blocks
+            return (Z[0].reshape(nb, d) @ self.rotation.T).reshape(1, -1)
+        if Z.shape[0] == 1:
             out = Z.copy()
             out[0, : nb * d] = (Z[0, : nb * d].reshape(nb, d) @ self.rotation.T).ravel()
             return out
@@ -234,6 +236,12 @@ class StreamMixin:
     ) -> tuple[np.ndarray, ...]:
         """Validated (n, dim) X, V, A, U, E and (n,) T; ``ValueError`` on a bad shape."""
         d = self.dim
+        if (
+            one and t is None and _is_row(x, d) and _is_row(xdot, d) and _is_row(u, d)
+            and (xddot is None or _is_row(xddot, d))
+            and (excitation is None or _is_row(excitation, d))
+        ):  # fmt: skip
+            return self._signals_one(x, xdot, xddot, u, excitation)
         X = (
             as_vector("x", x, d, allow_row=True)[None]
             if one
@@ -262,6 +270,19 @@ class StreamMixin:
         else:
             T = np.zeros(n) if t is None else as_batch("t", t, None, n, allow_single=True)
         return X, V, A, U, E, T
+
+    def _signals_one(self, x, xdot, xddot, u, excitation) -> tuple[np.ndarray, ...]:
+        """:meth:`_signals` of one sample given as float64 (dim,) rows and no ``t``."""
+        if xddot is None and (self.uses_acceleration or self.split_excitation):
+            raise ValueError(f"xddot is required for theta={self.theta!r} / split_excitation")
+        if self.uses_time:
+            raise ValueError("theta='time' needs the sample times t (s)")
+        X = x[None]
+        zero = np.zeros_like(X)
+        A = zero if xddot is None else xddot[None]
+        E = zero if excitation is None else excitation[None]
+        T = np.array([self._calls * self.dt]) if self.split_excitation else np.zeros(1)
+        return X, xdot[None], A, u[None], E, T
 
     def _cartesian_rows(self, X, V, A, T) -> np.ndarray:
         cols = (
@@ -310,36 +331,52 @@ class StreamMixin:
             start = end
         return int(ok.sum())
 
-    def _one_within_limits(self, X, V, A, U, T) -> bool:
-        """``rows_within_limits`` of one sample ((1, dim) each, T (1,)), in one comparison."""
+    def _limits_row(self) -> np.ndarray:
+        """:data:`SAMPLE_LIMITS` of one sample's row [x, ẋ, ẍ, u, t, excitation]."""
         lim = self.__dict__.get("_sample_limits")
         if lim is None:
             names = ("x", "xdot", "xddot", "u")
             lim = np.repeat([SAMPLE_LIMITS[k] for k in names], self.dim)
-            lim = self._sample_limits = np.append(lim, SAMPLE_LIMITS["t"])
+            lim = np.concatenate(
+                [lim, [SAMPLE_LIMITS["t"]], np.full(self.dim, SAMPLE_LIMITS["excitation"])]
+            )
+            self._sample_limits = lim
+        return lim
+
+    def _one_within_limits(self, X, V, A, U, T) -> bool:
+        """``rows_within_limits`` of one sample ((1, dim) each, T (1,)), in one comparison."""
         row = np.concatenate((X[0], V[0], A[0], U[0], T))
-        return bool((np.abs(row) <= lim).all())
+        return bool((np.abs(row) <= self._limits_row()[: row.size]).all())
 
     def _stream_one(self, X, V, A, U, E, T) -> int:
         """:meth:`_stream` for one sample (X, V, A, U, E (1, dim), T (1,)): the same steps
-        without the chunk bookkeeping."""
-        ok = self._one_within_limits(X, V, A, U, T)
+        without the chunk bookkeeping, on one row [x, ẋ, ẍ, u, t, excitation] screened in
+        one comparison."""
+        d = self.dim
+        row = np.concatenate((X[0], V[0], A[0], U[0], T, E[0]))
+        good = (np.abs(row) <= self._limits_row()).tolist()
+        ok = all(good[: 4 * d + 1])
         if not self.split_excitation:
             if ok:
                 self._absorb_rows(X, V, A, U, T, None)
             self._count_one(ok, X, V, A, T)
             return int(ok)
-        if not (np.abs(E) <= SAMPLE_LIMITS["excitation"]).all():
-            E = np.zeros_like(E)
-        F = self._split.run(E)
+        if not all(good[4 * d + 1 :]):
+            row[4 * d + 1 :] = 0.0
+        e = row[4 * d + 1 :]
+        F = self._split.run_one(e)
         if self._ehist is not None:
-            self._ehist.append(E)
+            self._ehist.append_one(e)
         if self._source.identifier is not None:
-            self._defer_identifier(X, V, A, U, E)
+            self._defer_identifier(row)
         pos = self._calls
-        Xs, Vs, As = X - F[:, 0], V - F[:, 1], A - F[:, 2]
+        slow = (row[: 3 * d] - F.reshape(-1))[None]  # [x_s, ẋ_s, ẍ_s]
+        Xs, Vs, As = slow[:, :d], slow[:, d : 2 * d], slow[:, 2 * d :]
         if ok and pos % self.gp_every == 0:
-            self._absorb_rows(Xs, Vs, As, U, T, F, np.array([pos]))
+            Z = slow if self.uses_acceleration else slow[:, : 2 * d]
+            if self.uses_time:
+                Z = np.concatenate((Z, T[:, None]), axis=1)
+            self._absorb_one(Z, U, F, pos)
         self._count_one(ok, Xs, Vs, As, T, F, pos)
         if self._calls % self._check_every == 0:
             self._flush_identifier()
@@ -350,19 +387,26 @@ class StreamMixin:
                 self._mixture = self._source.mixture()
         return int(ok)
 
-    def _defer_identifier(self, X, V, A, U, E) -> None:
-        """Hold one sample for the identifier until it is next read (``check_time``, or the
-        :attr:`identifier` property), then feed the held samples in one ``update_batch``
-        (equal to per-sample updates to rounding). A hold that does not end at the current
-        sample is from before a reset and is dropped."""
+    def _absorb_one(self, Z: np.ndarray, U: np.ndarray, F: np.ndarray, pos: int) -> None:
+        """:meth:`_absorb_rows` of one slow row ``Z`` (1, ncols), its force
+        ``U`` (1, dim), excitation response ``F`` (1, 3, dim) and sample index ``pos``."""
+        if self._source.identifier is not None:  # kept for rebuilds
+            self._hist_log.append(Z, U, F, np.array([pos]))
+        self._set.absorb(self._rows_to_model(Z), self._to_model(self._slow_force(U, F)))
+
+    def _defer_identifier(self, row: np.ndarray) -> None:
+        """Hold one sample's row [x, ẋ, ẍ, u, t, excitation] for the identifier until it is
+        next read (``check_time``, or the :attr:`identifier` property), then feed the held
+        samples in one ``update_batch`` (equal to per-sample updates to rounding). A hold that
+        does not end at the current sample is from before a reset and is dropped."""
         held = self.__dict__.get("_idf_held")
-        if held is None or held[0].shape[0] < self._check_every:
-            held = self._idf_held = [np.empty((self._check_every, 5, self.dim)), 0, 0]
+        if held is None or held[0].shape != (self._check_every, row.size):
+            held = self._idf_held = [np.empty((self._check_every, row.size)), 0, 0]
         buf, start, n = held
         if start + n != self._calls or n == buf.shape[0]:
             self._flush_identifier()
             start, n = self._calls, 0
-        buf[n] = (X[0], V[0], A[0], U[0], E[0])
+        buf[n] = row
         held[1:] = start, n + 1
 
     def _flush_identifier(self) -> None:
@@ -373,8 +417,9 @@ class StreamMixin:
         buf, start, n = held
         held[2] = 0
         if start + n == self._calls and self._source.identifier is not None:
-            self._source.identifier.update_batch(buf[:n, 0], buf[:n, 1], buf[:n, 2], buf[:n, 3],
-                                                 buf[:n, 4])  # fmt: skip
+            d = self.dim
+            x, v, a, u = (buf[:n, j * d : (j + 1) * d] for j in (0, 1, 2, 3))
+            self._source.identifier.update_batch(x, v, a, u, buf[:n, 4 * d + 1 :])
 
     def _count_one(self, ok: bool, X, V, A, T, F=None, pos: int = 0) -> None:
         """:meth:`_count` of one sample (``F`` (1, 3, dim) and its index ``pos`` if split)."""
@@ -383,8 +428,12 @@ class StreamMixin:
             self.n_skipped += 1
             return
         self.n_samples += 1
-        self._last = (X[0].copy(), V[0].copy(), A[0].copy(), float(T[0]))
-        self._last_split = None if F is None else (int(pos), F[0].copy())
+        if F is None:
+            self._last = (X[0].copy(), V[0].copy(), A[0].copy(), float(T[0]))
+            self._last_split = None
+        else:  # split: the slow state and the response are this sample's own arrays
+            self._last = (X[0], V[0], A[0], float(T[0]))
+            self._last_split = (int(pos), F[0])
 
     def _count(self, ok, X, V, A, T, F=None, P=None) -> None:
         """Count the samples; the latest accepted one is the state for predictions (with its
@@ -498,10 +547,12 @@ class StreamMixin:
         """:meth:`_query` of one state (x, ẋ float64 (dim,); ẍ and t zero): the same rows."""
         if self.uses_time:
             raise ValueError("theta='time' needs the sample times t (s)")
-        X, V = x[None], xdot[None]
-        zero = np.zeros_like(X)
-        ok = np.array([self._one_within_limits(X, V, zero, zero, np.zeros(1))])
-        return self._rows_to_model(self._cartesian_rows(X, V, zero, None)), ok, X
+        d = self.dim
+        row = np.concatenate((x, xdot))  # ẍ, u and t are zero: within their limits
+        ok = np.array([bool((np.abs(row) <= self._limits_row()[: 2 * d]).all())])
+        if self.uses_acceleration:
+            row = np.concatenate((row, np.zeros(d)))
+        return self._rows_to_model(row[None]), ok, x[None]
 
     def _query(self, x, xdot, xddot, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Validated model-frame rows, their finite/in-limits mask and Cartesian x (n, dim)."""
