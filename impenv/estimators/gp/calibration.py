@@ -21,11 +21,12 @@ narrowing the band: a filtered or over-stated force noise makes them small, whil
 errors the GP's x_d(θ) absorbs (an impedance error, a structural misfit) never show in them.
 
 Damping and mass uncertainty (:func:`dynamic_variance`). Quasi-statically ``K̂ e + D̂ ė +
-M̂ ë = u``; relative errors ``ε_d``, ``ε_m`` of D̂ and M̂ move the deviation by ``−K̂⁻¹ (ε_d
-D̂ ė + ε_m M̂ ë)`` to first order, on top of the stiffness term the mixture carries. With
-independent zero-mean errors of relative variances ``s_d²``, ``s_m²`` this adds ``s_d² a² +
-s_m² b²`` per axis, ``a = K̂⁻¹ D̂ ė`` and ``b = K̂⁻¹ M̂ ë`` the deviation shares (m) of the
-damping and the mass (e.g. from the mass observer's state).
+M̂ ë = u``; errors ``ΔD``, ``ΔM`` of D̂ and M̂ move the deviation by ``−K̂⁻¹ (ΔD ė + ΔM ë)``
+to first order, on top of the stiffness term the mixture carries: the GP's x_d absorbs them
+as it absorbs a stiffness error, and near the hand's resonance ``D ė`` and ``M ë`` are as
+large as ``K e``. With independent zero-mean ``vech ΔD``, ``vech ΔM`` of covariances
+``Σ_D``, ``Σ_M`` this adds the variance of that linear map per axis; ``ė`` and ``ë`` of the
+deviation come e.g. from the mass observer's state at the latest row.
 
 Matrix-valued stiffness uncertainty (:class:`StiffnessMixture`). Quasi-statically the GP's
 deviation is ``x̂_d − x ≈ K̂⁻¹ u``; with the true stiffness K it is ``K⁻¹ u = T (x̂_d − x)``,
@@ -141,20 +142,36 @@ class LongRunVariance:
 
 
 def dynamic_variance(
-    damping_part: np.ndarray,
-    mass_part: np.ndarray,
-    damping_rel_var: float | np.ndarray,
-    mass_rel_var: float | np.ndarray,
+    stiffness: np.ndarray,
+    rate: np.ndarray,
+    accel: np.ndarray,
+    damping_cov: np.ndarray,
+    mass_cov: np.ndarray,
 ) -> np.ndarray:
-    """Extra x_d variance (n, dim) m² from relative damping and mass uncertainty (module doc):
-    ``s_d² a² + s_m² b²`` for the deviation shares ``a = K̂⁻¹ D̂ ė`` and ``b = K̂⁻¹ M̂ ë``
-    ((n, dim), m) and relative variances ``s_d²``, ``s_m²`` (>= 0, scalar or per axis)."""
-    sd, sm = (np.asarray(v, dtype=float) for v in (damping_rel_var, mass_rel_var))
-    for name, v in (("damping_rel_var", sd), ("mass_rel_var", sm)):
-        if not np.all(np.isfinite(v) & (v >= 0)):
-            raise ValueError(f"{name} must be finite >= 0, got {v!r}")
-    a, b = np.asarray(damping_part, dtype=float), np.asarray(mass_part, dtype=float)
-    return sd * a * a + sm * b * b
+    """Extra x_d variance (n, dim) m² from damping and mass uncertainty (module doc): the
+    variance of ``K̂⁻¹ (ΔD ė + ΔM ë)`` for deviation rates ``ė`` (n, dim) m/s and
+    accelerations ``ë`` (n, dim) m/s², stiffness K̂ (dim, dim) SPD N/m, and independent
+    zero-mean ``vech ΔD``, ``vech ΔM`` with covariances ``damping_cov`` (q, q) N²s²/m² and
+    ``mass_cov`` (q, q) kg² (upper triangle row by row, as :meth:`StiffnessMixture.matrix`).
+    A relative uncertainty ``s`` of a given D̂ is ``s² vech D̂ vech D̂ᵀ``."""
+    dim = stiffness.shape[0]
+    iu = np.triu_indices(dim)
+    kinv = np.linalg.inv(0.5 * (stiffness + stiffness.T))
+    out = np.zeros(np.shape(rate))
+    for vec, cov in ((rate, damping_cov), (accel, mass_cov)):
+        cov = 0.5 * (np.asarray(cov, dtype=float) + np.asarray(cov, dtype=float).T)
+        if not np.all(np.isfinite(cov)):
+            raise ValueError("damping_cov and mass_cov must be finite")
+        vec = np.asarray(vec, dtype=float)
+        # ΔX v for the unit symmetric matrix E_q of entry q = (a, b): e_a v_b + e_b v_a (a≠b)
+        jac = np.zeros((vec.shape[0], dim, len(iu[0])))
+        for q, (a, b) in enumerate(zip(*iu, strict=True)):
+            jac[:, a, q] += vec[:, b]
+            if a != b:
+                jac[:, b, q] += vec[:, a]
+        jac = np.einsum("ij,njq->niq", kinv, jac)  # K̂⁻¹ E_q v
+        out += np.einsum("niq,qr,nir->ni", jac, cov, jac)
+    return out
 
 
 def _unvech(v: np.ndarray, dim: int) -> np.ndarray:

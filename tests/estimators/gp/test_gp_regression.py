@@ -266,16 +266,18 @@ def test_dynamic_variance_is_the_first_order_error_of_uncertain_damping_and_mass
     de = 0.003 * w1 * np.cos(w1 * t) - 0.002 * w2 * np.sin(w2 * t)
     dde = -0.003 * w1**2 * np.sin(w1 * t) - 0.002 * w2**2 * np.cos(w2 * t)
     u = K * e + D * de + M * dde
+    mix = StiffnessMixture.scale(np.log1p(s**2), 1)
     hits_full, hits_k, errs, preds = [], [], [], []
     for _ in range(400):
         kh, dh, mh = (c * (1 + s * rng.standard_normal()) for c in (K, D, M))
         eh = (u - dh * de - mh * dde) / kh
         err = eh - e
-        mix = StiffnessMixture.scale(np.log1p(s**2), 1)
         var_k = mix.variance(np.full((t.size, 1, 1), 1e-12), eh[:, None])[:, 0]
-        var = var_k + dynamic_variance(
-            (dh * de / kh)[:, None], (mh * dde / kh)[:, None], s**2, s**2
+        dyn = dynamic_variance(
+            np.array([[kh]]), de[:, None], dde[:, None], np.array([[(s * dh) ** 2]]),
+            np.array([[(s * mh) ** 2]]),
         )[:, 0]  # fmt: skip
+        var = var_k + dyn
         hits_full.append(np.abs(err) <= 2 * np.sqrt(var))
         hits_k.append(np.abs(err) <= 2 * np.sqrt(var_k))
         errs.append(err**2)
@@ -283,5 +285,29 @@ def test_dynamic_variance_is_the_first_order_error_of_uncertain_damping_and_mass
     assert 0.9 <= np.mean(hits_full) <= 0.99
     assert np.mean(hits_k) < 0.8
     assert 0.8 < np.mean(errs) / np.mean(preds) < 1.2
-    with pytest.raises(ValueError, match="damping_rel_var"):
-        dynamic_variance(np.zeros((1, 1)), np.zeros((1, 1)), -1.0, 0.0)
+
+
+def test_dynamic_variance_matrix_form_matches_monte_carlo():
+    """2-D: ``vech ΔD``, ``vech ΔM`` drawn from full covariances; the sample variance of
+    ``K̂⁻¹ (ΔD ė + ΔM ë)`` per axis equals :func:`dynamic_variance` (closed form vs Monte
+    Carlo, 20k draws); a covariance that is not finite is refused."""
+    from impenv.estimators.gp.calibration import _unvech, dynamic_variance
+
+    rng = np.random.default_rng(7)
+    K = np.array([[400.0, 80.0], [80.0, 200.0]])
+    rate, accel = rng.normal(size=(3, 2)) * 0.05, rng.normal(size=(3, 2))
+    covs = []
+    for _ in range(2):
+        a = rng.normal(size=(3, 3))
+        covs.append(a @ a.T)
+    got = dynamic_variance(K, rate, accel, covs[0], covs[1])
+    n = 20000
+    dD = _unvech(rng.multivariate_normal(np.zeros(3), covs[0], n), 2)
+    dM = _unvech(rng.multivariate_normal(np.zeros(3), covs[1], n), 2)
+    kinv = np.linalg.inv(K)
+    shift = np.einsum("ij,mjk,nk->mni", kinv, dD, rate) + np.einsum(
+        "ij,mjk,nk->mni", kinv, dM, accel
+    )
+    np.testing.assert_allclose(got, shift.var(axis=0), rtol=0.05)
+    with pytest.raises(ValueError, match="finite"):
+        dynamic_variance(K, rate, accel, np.full((3, 3), np.nan), covs[1])
