@@ -546,17 +546,27 @@ class LocalSparseGP:
             np.subtract(qk, ck, out=v)  # v = Q k − C k
             vy[B:] = e
             dger(1.0 / s, v, vy, a=ca_t[l_], overwrite_a=True)  # [C, α] += v [v; e]ᵀ / s
-        self.n_updates[idx] += 1
+        self._keep(key, idx, w, wl, means, varis)
+
+    def _keep(
+        self, key: bytes, idx: np.ndarray, w: np.ndarray, wl: list[float], means: list,
+        varis: list[float],
+    ) -> None:  # fmt: skip
+        """Count an update of the models ``idx`` and keep the x_d posterior at its input
+        ``key`` from the models' means (nt lists of P, minus the prior mean) and variances,
+        combined with weights ``w`` (``wl`` as floats)."""
         if len(wl) == 1:
+            self.n_updates[int(idx[0])] += 1
             mbar, var = np.array(means[0]), varis[0]
         else:
+            self.n_updates[idx] += 1
             wsum = sum(wl)
             m = np.array(means)
             mbar = (w @ m) / wsum
             var = sum(a * b for a, b in zip(wl, varis, strict=True)) / wsum
-            if projected:  # the local models as a mixture
+            if self.projected:  # the local models as a mixture
                 var += float(w @ ((m - mbar) ** 2).mean(axis=1)) / wsum
-        self._cache = (key, mbar, max(var, 1e-12 * max(pv, 1e-300)))
+        self._cache = (key, mbar, max(var, 1e-12 * max(self._fast.var, 1e-300)))
 
     def update_batch(self, Z: np.ndarray, Y: np.ndarray, chunk: int = 256) -> None:
         """Observations ``Z`` (n, D), ``Y`` (n, P) in order; equal to :meth:`update` per row.
@@ -727,13 +737,36 @@ class FusedLocalGPs:
 
     Built with :meth:`of`, which returns None unless every GP has closed-form rows that can be
     stacked (``row_evaluator().stack``) on the same inducing inputs, centres, weight length
-    scales and threshold.
+    scales, threshold and number of outputs.
     """
 
     def __init__(self, gps: Sequence[LocalSparseGP], stacked: Any) -> None:
         self.gps = list(gps)
         self._stacked = stacked
         self._lead = self.gps[0]
+        self._scratch()
+
+    def _scratch(self) -> None:
+        """Work arrays of one update (per GP as in :meth:`LocalSparseGP._update_fast`) and
+        their views: [S k; S c] (G, 2, 2B+P), [v; e] (G, B+P)."""
+        G, B, P = len(self.gps), self._lead.inducing.shape[1], self._lead.n_outputs
+        self._work = np.zeros((G, 2, 2 * B + P))
+        self._vy = np.zeros((G, B + P))
+        w = self._work
+        self._views = (
+            w[:, :, : 2 * B].reshape(G, 2, 2, B), w[:, :, 2 * B :], w[:, 0, :B],
+            w[:, 0, B : 2 * B], self._vy[:, :B], list(self._vy), list(self._vy[:, :B]),
+        )  # fmt: skip
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        for key in ("_work", "_vy", "_views"):
+            del state[key]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._scratch()
 
     @classmethod
     def of(cls, gps: Sequence[LocalSparseGP]) -> FusedLocalGPs | None:
@@ -749,6 +782,7 @@ class FusedLocalGPs:
             and np.array_equal(a.weight_columns, g.weight_columns)
             and a.threshold == g.threshold
             and a.projected == g.projected
+            and a.n_outputs == g.n_outputs
             and type(g._fast) is type(a._fast)
             for g in gps[1:]
         )
@@ -763,15 +797,51 @@ class FusedLocalGPs:
         ``gps[g].update(z, ys[g])`` for each ``g``."""
         z = np.asarray(z, dtype=float).reshape(1, -1)
         z1 = z[0]
-        lead = self._lead
+        lead, gps = self._lead, self.gps
         idx, w = lead._touched(z1)
         U, pre = lead._inducing_rows(idx)
         kc, kzz = self._stacked.rows_by_evaluator(lead._fast.geometry(U, z1, pre), U, z1)
         key = z.tobytes()
-        for g, kz in enumerate(kzz):
-            gp = self.gps[g]
+        B = lead.inducing.shape[1]
+        work, vy = self._work, self._vy
+        work_qc, tail, qk, ck, v, vy_g, v_g = self._views
+        yl = [np.asarray(y, dtype=float).tolist() for y in ys]
+        wl = w.tolist()
+        record = [gp.record_innovations for gp in gps]
+        means: list[list] = [[] for _ in gps]
+        varis: list[list[float]] = [[] for _ in gps]
+        for gp in gps:
             gp._cache = None
-            gp._update_fast(key, np.asarray(ys[g], dtype=float), idx, w, kc[g], kz)
+            gp._prepare(idx)
+        lam = lead.forgetting
+        for j, l_ in enumerate(idx.tolist()):
+            kcj = kc[:, :, j * B : (j + 1) * B]  # (G, 2, B)
+            for g, gp in enumerate(gps):
+                S = gp._stacks[l_]
+                if lam < 1.0:
+                    S[B : 2 * B] *= lam
+                    S[2 * B :] *= math.sqrt(lam)
+                np.dot(S, kcj[g, 0], out=work[g, 0])
+                np.dot(S, kcj[g, 1], out=work[g, 1])
+            scalars = (work_qc @ kcj.transpose(0, 2, 1)[:, None]).tolist()
+            tails = tail.tolist()
+            np.subtract(qk, ck, out=v)  # v = Q k − C k per GP
+            for g, gp in enumerate(gps):
+                ((_, cqk), (kck, cck)), ((_, cqc), (_, ccc)) = scalars[g]
+                ak, ac = tails[g]
+                s = gp.noise_var + max(kzz[g] - kck, 0.0)
+                e = [a - b for a, b in zip(yl[g], ak, strict=True)]
+                if record[g] and wl[j] == 1.0:  # the nearest model's
+                    gp._record(np.array([e]) / math.sqrt(s))
+                    record[g] = False
+                f = (cqk - cck) / s
+                means[g].append([a + f * b for a, b in zip(ac, e, strict=True)])
+                top = cqc if gp.projected else gp._fast.var
+                varis[g].append(top - ccc - f * (cqk - cck))
+                vy[g, B:] = e
+                dger(1.0 / s, v_g[g], vy_g[g], a=gp._ca_t[l_], overwrite_a=True)
+        for g, gp in enumerate(gps):
+            gp._keep(key, idx, w, wl, means[g], varis[g])
 
     def predict_desired_one(
         self, z: np.ndarray, axes: Sequence[np.ndarray], mean: np.ndarray, var: np.ndarray
@@ -780,10 +850,15 @@ class FusedLocalGPs:
         (m, m²) at each GP's ``axes``: equal to ``gps[g].predict_desired(z)``; from the last
         update when ``z`` is its input (no kernel rows)."""
         key = z.tobytes()
+        row = z[0].tolist()
         for gp, ax in zip(self.gps, axes, strict=True):
-            if gp._cache is not None and gp._cache[0] == key:
-                m, v = gp._desired_at_update(z[0, gp._axes])
+            cache = gp._cache
+            if cache is not None and cache[0] == key:  # prior mean x at the model axes
+                _, dev, v = cache
+                for a, i, d in zip(ax.tolist(), gp._axes, dev.tolist(), strict=True):
+                    mean[0, a] = row[i] + d
+                    var[0, a] = v
             else:
                 m, v = gp.predict_desired(z)
-            mean[0, ax] = m
-            var[0, ax] = v
+                mean[0, ax] = m
+                var[0, ax] = v
