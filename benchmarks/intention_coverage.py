@@ -1,7 +1,7 @@
 """x_d bands in every documented mode (issue 9 item 4): RMSE / trivial and 2σ coverage.
 
-Run: ``python benchmarks/intention_coverage.py [--seeds 0 1] [--seconds 20] [--stride 25]
-[--max-points 1000] [--humans impedance/low ...] [--modes exact-time ...]``.
+Run: ``python benchmarks/intention_coverage.py [--seeds 0 1] [--seconds 30] [--stride 25]
+[--max-points 500] [--humans impedance/low ...] [--modes exact-time ...]``.
 
 Zero-assist AdmittanceHandle episodes on the paper path (``benchmarks/intention_identified.py``
 simulates them and builds the identifier's settings; the episode seed draws the human's
@@ -175,9 +175,9 @@ def human_rows(
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
-    parser.add_argument("--seconds", type=float, default=20.0, help="episode length (s)")
+    parser.add_argument("--seconds", type=float, default=30.0, help="episode length (s)")
     parser.add_argument("--stride", type=int, default=25, help="10 ms steps between x_d reads")
-    parser.add_argument("--max-points", type=int, default=1000, help="exact GP window (rows)")
+    parser.add_argument("--max-points", type=int, default=500, help="exact GP window (rows)")
     parser.add_argument(
         "--humans", nargs="+", default=[f"{h}/{p}" for h, p in HUMANS],
         choices=[f"{h}/{p}" for h, p in HUMANS],

@@ -311,3 +311,37 @@ def test_dynamic_variance_matrix_form_matches_monte_carlo():
     np.testing.assert_allclose(got, shift.var(axis=0), rtol=0.05)
     with pytest.raises(ValueError, match="finite"):
         dynamic_variance(K, rate, accel, np.full((3, 3), np.nan), covs[1])
+
+
+def test_whitened_window_is_the_prequential_one_step_ahead_innovations():
+    """The innovations ModelSet gives exact GPs, ``L⁻¹ (y − m)`` of the window's in-order
+    Cholesky, equal ``(y_i − E[y_i | y_<i]) / sd[y_i | y_<i]`` computed by Gaussian
+    conditioning on the earlier rows alone (no refit leaks later rows into them); a reversed
+    window (the broken variant) does not."""
+    from scipy.linalg import solve_triangular
+
+    rng = np.random.default_rng(8)
+    model = ImpedanceModel(
+        dim=1, theta="time", mu_m=0.0, mu_d=15.0, mu_k=300.0,
+        k_xd=SquaredExponential(1e-4, 0.1), noise_variance=1e-2, xd_prior=0.0,
+    )  # fmt: skip
+    n = 40
+    t = np.arange(n) * 0.02
+    A = GPInputs(
+        0.02 * np.sin(2 * t)[:, None], 0.04 * np.cos(2 * t)[:, None], np.zeros((n, 1)), t=t
+    )
+    y = rng.normal(0, 1.0, n)
+    gp = ExactGP(model).fit(A, y)
+    z = solve_triangular(gp.L_, y - model.mean(A), lower=True)
+    C = model.cov(A, noise=True) + gp.jitter_ * np.eye(n)
+    r = y - model.mean(A)
+    direct = np.empty(n)
+    for i in range(n):
+        if i == 0:
+            direct[i] = r[0] / np.sqrt(C[0, 0])
+            continue
+        w = np.linalg.solve(C[:i, :i], C[:i, i])
+        direct[i] = (r[i] - w @ r[:i]) / np.sqrt(C[i, i] - w @ C[:i, i])
+    np.testing.assert_allclose(z, direct, rtol=1e-6, atol=1e-9)
+    rev = solve_triangular(np.linalg.cholesky(C[::-1, ::-1]), r[::-1], lower=True)[::-1]
+    assert not np.allclose(rev, direct, rtol=1e-3)
