@@ -33,7 +33,10 @@ Stored per model, as in KRLS-T: ``α = Q a`` and ``C = Q − QΣQ`` (so a predic
 matrix-vector product): with ``q = Q k``, ``v = q − C k``, ``s = σ_n² + k(z, z) − kᵀ C k``,
 ``α ← α + v (y − m(z) − kᵀα)/s``, ``C ← C + v vᵀ/s``; forgetting ``C ← λC``, ``α ← √λ α``;
 mean ``m(z*) + k*ᵀα``, variance ``k** − k*ᵀ C k*``; x_d: ``μ_xd* + cᵀα``, ``k_xd** − cᵀ C c``.
-``a`` and ``Σ`` are available as properties.
+``a`` and ``Σ`` are available as properties. Per model they are stacked with Q as
+``S = [Q; C; αᵀ]``: the products ``S k``, ``S c`` give every term of an update and of the x_d
+posterior at its input, and one in-place rank-one update (BLAS ``dger``) on ``[C; αᵀ]`` moves
+C and α together.
 
 Local models: centres ``c_l`` on a grid over the workspace (positions), weight
 ``w_l(z) = exp(−½ |p(z) − c_l|² / λ_w²)`` on the position columns ``p(z)``; a sample updates every
@@ -546,26 +549,30 @@ class LocalSparseGP:
             np.subtract(qk, ck, out=v)  # v = Q k − C k
             vy[B:] = e
             dger(1.0 / s, v, vy, a=ca_t[l_], overwrite_a=True)  # [C, α] += v [v; e]ᵀ / s
-        self._keep(key, idx, w, wl, means, varis)
+        self._keep(key, idx, wl, means, varis)
 
     def _keep(
-        self, key: bytes, idx: np.ndarray, w: np.ndarray, wl: list[float], means: list,
-        varis: list[float],
-    ) -> None:  # fmt: skip
+        self, key: bytes, idx: np.ndarray, wl: list[float], means: list, varis: list[float]
+    ) -> None:
         """Count an update of the models ``idx`` and keep the x_d posterior at its input
         ``key`` from the models' means (nt lists of P, minus the prior mean) and variances,
-        combined with weights ``w`` (``wl`` as floats)."""
+        combined with the weights ``wl``."""
         if len(wl) == 1:
             self.n_updates[int(idx[0])] += 1
             mbar, var = np.array(means[0]), varis[0]
-        else:
+        else:  # a few models and outputs: as floats
             self.n_updates[idx] += 1
             wsum = sum(wl)
-            m = np.array(means)
-            mbar = (w @ m) / wsum
+            mb = [sum(a * m[p] for a, m in zip(wl, means, strict=True)) / wsum
+                  for p in range(self.n_outputs)]  # fmt: skip
             var = sum(a * b for a, b in zip(wl, varis, strict=True)) / wsum
             if self.projected:  # the local models as a mixture
-                var += float(w @ ((m - mbar) ** 2).mean(axis=1)) / wsum
+                spread = sum(
+                    a * sum((mi - bi) ** 2 for mi, bi in zip(m, mb, strict=True))
+                    for a, m in zip(wl, means, strict=True)
+                )  # fmt: skip
+                var += spread / (self.n_outputs * wsum)
+            mbar = np.array(mb)
         self._cache = (key, mbar, max(var, 1e-12 * max(self._fast.var, 1e-300)))
 
     def update_batch(self, Z: np.ndarray, Y: np.ndarray, chunk: int = 256) -> None:
@@ -841,7 +848,7 @@ class FusedLocalGPs:
                 vy[g, B:] = e
                 dger(1.0 / s, v_g[g], vy_g[g], a=gp._ca_t[l_], overwrite_a=True)
         for g, gp in enumerate(gps):
-            gp._keep(key, idx, w, wl, means[g], varis[g])
+            gp._keep(key, idx, wl, means[g], varis[g])
 
     def predict_desired_one(
         self, z: np.ndarray, axes: Sequence[np.ndarray], mean: np.ndarray, var: np.ndarray
