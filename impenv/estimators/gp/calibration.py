@@ -4,9 +4,11 @@ stiffness mixture.
 Model-error scale (:class:`LongRunVariance`). The GP's posterior variance assumes white force
 noise of variance σ_τ² and an exact impedance model. A simulated or real human breaks both: the
 neural noise is low-pass (coloured), the impedance varies with posture and activation, an
-identified impedance leaves excitation-band force in the slow stream. All of these show in the
-GP's own one-step-ahead (prequential) force innovations ``z_i = (u_i − E[u_i | past]) /
-sd[u_i | past]``: under the model they are i.i.d. N(0, 1), so the long-run variance of their
+identified impedance leaves excitation-band force in the slow stream. What makes the force
+unpredictable shows in the GP's own one-step-ahead (prequential) force innovations ``z_i = (u_i
+− E[u_i | past]) / sd[u_i | past]``; an impedance error the GP's x_d(θ) absorbs (a wrong but
+consistent K, D or M) does not, and only the declared spreads below cover it. Under the model
+the innovations are i.i.d. N(0, 1), so the long-run variance of their
 partial sums, ``lim Var(Σ_{i≤h} z_i) / h``, is 1. A posterior mean is a linear functional of the
 data; when the residuals have long-run variance ``ρ`` instead of 1 (stationary, short memory)
 its variance is ``ρ`` times the model's (the heteroscedasticity-and-autocorrelation-consistent,
