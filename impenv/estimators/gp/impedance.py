@@ -367,9 +367,17 @@ class StateImpedanceRows:
         coincident points): the same for every evaluator with the same weights ``w``. With
         r = u − z expanded, the exponent, α, α' and γ are one product of the :meth:`prepared`
         features with coefficients of ``z1``."""
-        D = self.dim
         if pre is None:
             pre = self.prepared(U)
+        mt, bw = self.coefficients(z1)
+        g = np.dot(mt, pre.T)  # (4, n), one row per quantity
+        e = np.exp(np.minimum(g[0], 0.0))
+        return e, g[1], g[2], pre[:, -1], -bw, g[3], bw
+
+    def coefficients(self, z1: np.ndarray) -> tuple[np.ndarray, float]:
+        """(4, F) coefficients of the :meth:`prepared` features that give the exponent, α,
+        α' and γ of one sample ``z1`` (rows), and γ at coincident points."""
+        D = self.dim
         z = z1[: 2 * D].tolist()
         w = self._wl
         x, b = z[:D], z[D:]
@@ -387,11 +395,8 @@ class StateImpedanceRows:
             + [2.0 * a for a in bwp] + zero_d + zero_d + [0.0],
             [0.0, 0.0, 0.0] + zero_2d + [2.0 * a for a in b] + [0.0],
         ]  # fmt: skip
-        g = np.dot(np.array(mt), pre.T)  # (4, n), one row per quantity
-        e = np.exp(np.minimum(g[0], 0.0))
-        bep = -2.0 * sum(a * c for a, c in zip(b, bwp, strict=True))
-        bw = -bep  # γ at coincident points; α = α' = 0 there
-        return e, g[1], g[2], pre[:, -1], bep, g[3], bw
+        bw = 2.0 * sum(a * c for a, c in zip(b, bwp, strict=True))  # α = α' = 0 there
+        return np.array(mt), bw
 
     def combine(
         self, geom: tuple[np.ndarray, ...], U: np.ndarray, z1: np.ndarray
@@ -459,6 +464,34 @@ class StackedImpedanceRows:
         self.massless = all(ev.mu[2] == 0.0 for ev in self.evaluators)
         cols = [0, 1, 3, 6] if self.massless else list(range(8))
         self._wt = W[cols].reshape(len(cols), 2 * G).T.copy()  # (2G, ncols)
+        # massless, no k_hat (:meth:`rows_of`): [k; c] from the basis [1, α, α', αα' + γ] · e
+        Wm = np.zeros((G, 2, 4))
+        for g, ev in enumerate(self.evaluators):
+            mk, md, _ = ev.mu
+            Wm[g, 0] = [mk * mk, mk * md, mk * md, md * md]
+            Wm[g, 1] = [mk, md, 0.0, 0.0]
+            Wm[g] *= ev.var
+        self._wm = Wm.reshape(2 * G, 4)
+        self._direct = self.massless and not self._khat
+
+    def rows_of(
+        self, evaluator: StateImpedanceRows, U: np.ndarray, z1: np.ndarray, pre: np.ndarray
+    ) -> tuple[np.ndarray, list[float]]:
+        """:meth:`rows_by_evaluator` of rows ``U`` with their :meth:`~StateImpedanceRows.
+        prepared` features ``pre`` (any evaluator with the same weights gives the geometry);
+        without mass terms and ``k_hat`` in place on the (4, n) geometry: ``e``, ``eα``,
+        ``eα'``, ``e(αα' + γ)`` and one product."""
+        if not self._direct:
+            return self.rows_by_evaluator(evaluator.geometry(U, z1, pre), U, z1)
+        mt, bw = evaluator.coefficients(z1)
+        g = np.dot(mt, pre.T)  # exponent, α, α', γ
+        e = g[0]
+        np.minimum(e, 0.0, out=e)
+        np.exp(e, out=e)
+        g[3] += g[1] * g[2]
+        g[1:] *= e
+        kc = (self._wm @ g).reshape(-1, 2, g.shape[1])
+        return kc, [a + bw * (d - 2.0 * c) + 3.0 * bw * bw * f for a, _, c, d, _, f in self._wk]
 
     def rows(
         self, geom: tuple[np.ndarray, ...], U: np.ndarray, z1: np.ndarray

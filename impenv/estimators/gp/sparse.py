@@ -283,6 +283,9 @@ class LocalSparseGP:
         self._fast = (
             cov_model.row_evaluator() if isinstance(self.to_inputs, columns_to_inputs) else None
         )
+        stack = getattr(self._fast, "stack", None)
+        #: the evaluator's rows as a stack of one (its in-place massless rows), or None
+        self._stacked = None if stack is None else stack([self._fast])
         self._has_xd = hasattr(cov_model, "cross_xd")
         # equilibrium-prior shortcuts of the fast path: E[u] = 0, E[x_d] = x_axis
         self._axes = [int(m.axis) for m in self.models] if self._fast is not None else None
@@ -428,6 +431,9 @@ class LocalSparseGP:
         (closed-form rows)."""
         idx, w = self._touched(z[0])
         U, pre = self._inducing_rows(idx)
+        if self._stacked is not None:
+            kc, kzz = self._stacked.rows_of(self._fast, U, z[0], pre)
+            return idx, w, kc[0], kzz[0]
         k, kzz, c = self._fast.rows(U, z[0], pre)
         return idx, w, np.stack((k, c)), kzz
 
@@ -807,7 +813,7 @@ class FusedLocalGPs:
         lead, gps = self._lead, self.gps
         idx, w = lead._touched(z1)
         U, pre = lead._inducing_rows(idx)
-        kc, kzz = self._stacked.rows_by_evaluator(lead._fast.geometry(U, z1, pre), U, z1)
+        kc, kzz = self._stacked.rows_of(lead._fast, U, z1, pre)
         key = z.tobytes()
         B = lead.inducing.shape[1]
         work, vy = self._work, self._vy

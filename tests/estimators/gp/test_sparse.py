@@ -502,6 +502,27 @@ def test_stacked_rows_equal_each_evaluators_rows(with_khat):
             np.testing.assert_allclose(kzz[j], kz, rtol=1e-12)
 
 
+@pytest.mark.parametrize("mass", [0.0, 1.7])
+def test_stacked_rows_from_prepared_features_equal_each_evaluators_rows(mass):
+    """rows_of (massless: in place on the geometry, one product; else through geometry)
+    against each evaluator's own closed form, with μ_m = 0 (the mass observer's models)."""
+    g = make_local_grid()
+    mus = [dict(mu, mu_m=mass) for mu in _MUS]
+    evs = [gp._fast for gp in _axis_gps(g, mus)]
+    stacked = type(evs[0]).stack(evs)
+    assert stacked.massless == (mass == 0.0)
+    rng = np.random.default_rng(22)
+    U = g.inducing[[3, 4, 8]].reshape(-1, 4)
+    pre = evs[0].prepared(U)
+    for z1 in random_states(rng, 5):
+        kc, kzz = stacked.rows_of(evs[0], U, z1, pre)
+        for j, ev in enumerate(evs):
+            k, kz, c = ev.rows(U, z1)
+            np.testing.assert_allclose(kc[j, 0], k, rtol=1e-12, atol=1e-12 * np.abs(k).max())
+            np.testing.assert_allclose(kc[j, 1], c, rtol=1e-12, atol=1e-12 * np.abs(c).max())
+            np.testing.assert_allclose(kzz[j], kz, rtol=1e-12)
+
+
 def test_fused_engine_equals_separate_gps():
     """FusedLocalGPs (one geometry, one row product per sample) against the same GPs updated
     one by one: α, C, innovations and x_d (kept and fresh) to rtol 1e-9; it declines GPs on
