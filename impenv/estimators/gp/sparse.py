@@ -547,7 +547,7 @@ class LocalSparseGP:
             s = noise + max(kzz - kck, 0.0)
             e = [a - b for a, b in zip(yl, ak, strict=True)]  # y − E[y | past] of this model
             if record and wl[j] == 1.0:  # the nearest model's
-                self._record(np.array([e]) / math.sqrt(s))
+                self._record(np.array([[a / math.sqrt(s) for a in e]]))
                 record = False
             f = (cqk - cck) / s  # cᵀv / s
             means.append([a + f * b for a, b in zip(ac, e, strict=True)])
@@ -769,6 +769,7 @@ class FusedLocalGPs:
         self._views = (
             w[:, :, : 2 * B].reshape(G, 2, 2, B), w[:, :, 2 * B :], w[:, 0, :B],
             w[:, 0, B : 2 * B], self._vy[:, :B], list(self._vy), list(self._vy[:, :B]),
+            [tuple(r) for r in w],
         )  # fmt: skip
 
     def __getstate__(self) -> dict[str, Any]:
@@ -816,26 +817,28 @@ class FusedLocalGPs:
         kc, kzz = self._stacked.rows_of(lead._fast, U, z1, pre)
         key = z.tobytes()
         B = lead.inducing.shape[1]
-        work, vy = self._work, self._vy
-        work_qc, tail, qk, ck, v, vy_g, v_g = self._views
+        vy = self._vy
+        work_qc, tail, qk, ck, v, vy_g, v_g, work_rows = self._views
         yl = [np.asarray(y, dtype=float).tolist() for y in ys]
         wl = w.tolist()
         record = [gp.record_innovations for gp in gps]
         means: list[list] = [[] for _ in gps]
         varis: list[list[float]] = [[] for _ in gps]
+        lam = lead.forgetting
         for gp in gps:
             gp._cache = None
-            gp._prepare(idx)
-        lam = lead.forgetting
         for j, l_ in enumerate(idx.tolist()):
-            kcj = kc[:, :, j * B : (j + 1) * B]  # (G, 2, B)
+            kcj = kc if len(wl) == 1 else kc[:, :, j * B : (j + 1) * B]  # (G, 2, B)
             for g, gp in enumerate(gps):
+                if not gp._ready[l_]:
+                    gp._prepare(idx)
                 S = gp._stacks[l_]
                 if lam < 1.0:
                     S[B : 2 * B] *= lam
                     S[2 * B :] *= math.sqrt(lam)
-                np.dot(S, kcj[g, 0], out=work[g, 0])
-                np.dot(S, kcj[g, 1], out=work[g, 1])
+                wk, wc = work_rows[g]
+                np.dot(S, kcj[g, 0], out=wk)
+                np.dot(S, kcj[g, 1], out=wc)
             scalars = (work_qc @ kcj.transpose(0, 2, 1)[:, None]).tolist()
             tails = tail.tolist()
             np.subtract(qk, ck, out=v)  # v = Q k − C k per GP
@@ -845,7 +848,7 @@ class FusedLocalGPs:
                 s = gp.noise_var + max(kzz[g] - kck, 0.0)
                 e = [a - b for a, b in zip(yl[g], ak, strict=True)]
                 if record[g] and wl[j] == 1.0:  # the nearest model's
-                    gp._record(np.array([e]) / math.sqrt(s))
+                    gp._record(np.array([[a / math.sqrt(s) for a in e]]))
                     record[g] = False
                 f = (cqk - cck) / s
                 means[g].append([a + f * b for a, b in zip(ac, e, strict=True)])
