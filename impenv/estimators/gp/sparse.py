@@ -311,10 +311,12 @@ class LocalSparseGP:
         self._qca = np.zeros((L, 2 * B + P, B))
         self._work = np.zeros((2, 2 * B + P))  # [S k; S c] of one model, S its stack
         self._vy = np.zeros(B + P)  # [v; e] of one rank-one update
-        # views of one update: [[Q k, C k], [Q c, C c]], [αᵀk; αᵀc], Q k, C k; per model S and
-        # the (Fortran-ordered) transpose of its [C; αᵀ] rows
+        # views of one update: [[Q k, C k], [Q c, C c]], [αᵀk; αᵀc], Q k, C k, S k, S c; per
+        # model S and the (Fortran-ordered) transpose of its [C; αᵀ] rows
         w = self._work
-        self._views = (w[:, : 2 * B].reshape(2, 2, B), w[:, 2 * B :], w[0, :B], w[0, B : 2 * B])
+        self._views = (
+            w[:, : 2 * B].reshape(2, 2, B), w[:, 2 * B :], w[0, :B], w[0, B : 2 * B], w[0], w[1]
+        )  # fmt: skip
         self._stacks = list(self._qca)
         self._ca_t = [S[B:].T for S in self._stacks]
         self._ready = np.zeros(L, dtype=bool)
@@ -527,8 +529,8 @@ class LocalSparseGP:
         pv, noise = self._fast.var, self.noise_var
         record = self.record_innovations
         projected = self.projected
-        stacks, ca_t, work, vy = self._stacks, self._ca_t, self._work, self._vy
-        work_qc, tail, qk, ck = self._views
+        stacks, ca_t, vy = self._stacks, self._ca_t, self._vy
+        work_qc, tail, qk, ck, w0, w1 = self._views
         v = vy[:B]
         yl = y.tolist()
         means, varis = [], []
@@ -538,9 +540,9 @@ class LocalSparseGP:
             if lam < 1.0:
                 S[B : 2 * B] *= lam
                 S[2 * B :] *= math.sqrt(lam)
-            kcj = kc[:, j * B : (j + 1) * B]
-            np.dot(S, kcj[0], out=work[0])
-            np.dot(S, kcj[1], out=work[1])
+            kcj = kc if len(wl) == 1 else kc[:, j * B : (j + 1) * B]
+            np.dot(S, kcj[0], out=w0)
+            np.dot(S, kcj[1], out=w1)
             # [x_s · (S_q x_r)] for x = (k, c), S_q = (Q, C)
             ((_, cqk), (kck, cck)), ((_, cqc), (_, ccc)) = (work_qc @ kcj.T).tolist()
             ak, ac = tail.tolist()  # αᵀk, αᵀc
