@@ -343,6 +343,13 @@ class StreamMixin:
             self._sample_limits = lim
         return lim
 
+    def _limits_list(self) -> list[float]:
+        """:meth:`_limits_row` as floats (a NaN entry compares False, as with arrays)."""
+        lim = self.__dict__.get("_sample_limits_list")
+        if lim is None:
+            lim = self._sample_limits_list = self._limits_row().tolist()
+        return lim
+
     def _one_within_limits(self, X, V, A, U, T) -> bool:
         """``rows_within_limits`` of one sample ((1, dim) each, T (1,)), in one comparison."""
         row = np.concatenate((X[0], V[0], A[0], U[0], T))
@@ -354,7 +361,7 @@ class StreamMixin:
         one comparison."""
         d = self.dim
         row = np.concatenate((X[0], V[0], A[0], U[0], T, E[0]))
-        good = (np.abs(row) <= self._limits_row()).tolist()
+        good = [abs(a) <= b for a, b in zip(row.tolist(), self._limits_list(), strict=True)]
         ok = all(good[: 4 * d + 1])
         if not self.split_excitation:
             if ok:
@@ -549,7 +556,8 @@ class StreamMixin:
             raise ValueError("theta='time' needs the sample times t (s)")
         d = self.dim
         row = np.concatenate((x, xdot))  # ẍ, u and t are zero: within their limits
-        ok = np.array([bool((np.abs(row) <= self._limits_row()[: 2 * d]).all())])
+        lim = self._limits_list()  # x, ẋ first
+        ok = np.array([all(abs(a) <= b for a, b in zip(row.tolist(), lim, strict=False))])
         if self.uses_acceleration:
             row = np.concatenate((row, np.zeros(d)))
         return self._rows_to_model(row[None]), ok, x[None]
