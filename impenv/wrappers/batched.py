@@ -254,15 +254,17 @@ class BatchedLocalSparseGP:
             if self.projected:
                 self._prepare(models)  # Q of models without data
                 top = np.einsum("mi,mi->m", c, self._times_q(models, c))  # cᵀ Q c
+                # the span's posterior, rescaled to the prior without data
+                x_v = (top - quad_c) * (self.var / np.maximum(top, 1e-300 * self.var))
                 second = np.mean(x_l * x_l, axis=1)
             else:
-                top, second = np.full(rows.size, self.var), np.zeros(rows.size)
+                x_v, second = self.var - quad_c, np.zeros(rows.size)
             contrib = np.concatenate(
                 [
                     wn[:, None] * np.einsum("mi,mip->mp", k, al),
                     (wn * (kzz - quad_k))[:, None],
                     wn[:, None] * x_l,
-                    (wn * (top - quad_c))[:, None],
+                    (wn * x_v)[:, None],
                     (wn * second)[:, None],
                 ],
                 axis=1,

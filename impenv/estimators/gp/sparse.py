@@ -20,12 +20,15 @@ given f_U, with ``c = Cov[f(U), x_d(θ*)]``:
 
 the conditional's residual (the prior variance of x_d that the inducing values do not carry,
 independent of the data) plus the posterior variance of the inducing-span part.
-``desired_variance="projected"`` reports the second term only, ``cᵀQΣQc = cᵀ(Q − C)c``: where
-the inducing inputs are as far apart as the length scale the residual is a floor of the
-sparse approximation (the data pin x_d along the path, but the conditional independence given
-f_U forgets them), and it can be most of the FITC band. It also combines the local models as a
-mixture, ``Σ_l w_l (v_l + (m_l − m̄)²) / Σ_l w_l`` (the spread of their means added; with
-several outputs the spread is averaged over them), where ``"fitc"`` averages their variances.
+``desired_variance="projected"`` drops the residual and rescales the span's posterior to the
+prior without data: ``v = cᵀQΣQc · k_xd** / cᵀQc`` (``cᵀQΣQc = cᵀ(Q − C)c``; with no data
+Σ = K_UU and ``v = k_xd**``). Where the inducing inputs are as far apart as the length scale
+the residual is a floor of the sparse approximation (the data pin x_d along the path, but the
+conditional independence given f_U forgets them), and it can be most of the FITC band; the
+rescaling keeps the band of a model without data at the prior instead of the span's share of
+it. It also combines the local models as a mixture, ``Σ_l w_l (v_l + (m_l − m̄)²) / Σ_l w_l``
+(the spread of their means added; with several outputs the spread is averaged over them),
+where ``"fitc"`` averages their variances.
 
 With inducing inputs equal to the training inputs (γ² = 0 there) all of this is the exact GP.
 
@@ -225,7 +228,8 @@ class LocalSparseGP:
         forgetting: λ in (0, 1]; 1 means no forgetting.
         jitter: relative jitter of the Cholesky of K_UU.
         desired_variance: ``"fitc"`` (the conditional's x_d variance, residual included) or
-            ``"projected"`` (the inducing-span part only; module docstring).
+            ``"projected"`` (the inducing-span posterior rescaled to the prior without data,
+            the local models as a mixture; module docstring).
     """
 
     def __init__(
@@ -520,7 +524,7 @@ class LocalSparseGP:
         Per used model, with S = [Q; C; αᵀ] its stack: two products ``S k``, ``S c`` and one
         (2, 2, B) × (B, 2) product with ``[k, c]`` give every scalar of the update and the x_d
         posterior at the input after it (``cᵀα + (cᵀv) e / s``, ``k_xd − cᵀCc − (cᵀv)² / s``
-        or, projected, ``cᵀQc − …``); one in-place BLAS ``dger`` on ``[C; αᵀ]`` does
+        or, projected, ``(cᵀQc − …) k_xd / cᵀQc``); one in-place BLAS ``dger`` on ``[C; αᵀ]`` does
         ``C ← C + v vᵀ / s`` and ``α ← α + v eᵀ / s``. The models' posteriors are combined
         and kept for ``predict_desired`` at the same input."""
         self._prepare(idx)
@@ -553,7 +557,8 @@ class LocalSparseGP:
                 record = False
             f = (cqk - cck) / s  # cᵀv / s
             means.append([a + f * b for a, b in zip(ac, e, strict=True)])
-            varis.append((cqc if projected else pv) - ccc - f * (cqk - cck))
+            vl = (cqc if projected else pv) - ccc - f * (cqk - cck)
+            varis.append(vl * pv / max(cqc, 1e-300 * pv) if projected else vl)
             np.subtract(qk, ck, out=v)  # v = Q k − C k
             vy[B:] = e
             dger(1.0 / s, v, vy, a=ca_t[l_], overwrite_a=True)  # [C, α] += v [v; e]ᵀ / s
@@ -684,7 +689,11 @@ class LocalSparseGP:
             kj = k[j]
             means[j] = kj @ self.alpha[l_]
             qc = self._qca[l_, : 2 * B] @ kj  # [Q k; C k]
-            varis[j] = (kj @ qc[:B] if projected else pv) - kj @ qc[B:]
+            if projected:  # the span's posterior, rescaled to the prior without data
+                top = kj @ qc[:B]
+                varis[j] = (top - kj @ qc[B:]) * (pv / max(top, 1e-300 * pv))
+            else:
+                varis[j] = pv - kj @ qc[B:]
         wsum = float(np.sum(w))
         mean = (w @ means) / wsum
         var = float(w @ varis) / wsum
@@ -716,8 +725,11 @@ class LocalSparseGP:
             rows = np.flatnonzero(W[:, l_])
             Ul, zl = self.to_inputs(self.inducing[l_]), self.to_inputs(z[rows])
             k = model.cross_xd(Ul, zl).T if cross else model.cov(zl, Ul)
-            top = np.einsum("ij,ij->i", k @ self._q[l_], k) if projected else prior_var[rows]
-            v_l = top - np.einsum("ij,ij->i", k @ self.C[l_], k)
+            v_l = prior_var[rows] - np.einsum("ij,ij->i", k @ self.C[l_], k)
+            if projected:  # the span's posterior, rescaled to the prior without data
+                top = np.einsum("ij,ij->i", k @ self._q[l_], k)
+                pr = prior_var[rows]
+                v_l = (v_l - (pr - top)) * (pr / np.maximum(top, 1e-300 * pr))
             m_l = k @ self.alpha[l_]
             mean[rows] += W[rows, l_, None] * m_l
             second[rows] += W[rows, l_] * np.mean(m_l * m_l, axis=1)
@@ -854,8 +866,9 @@ class FusedLocalGPs:
                     record[g] = False
                 f = (cqk - cck) / s
                 means[g].append([a + f * b for a, b in zip(ac, e, strict=True)])
-                top = cqc if gp.projected else gp._fast.var
-                varis[g].append(top - ccc - f * (cqk - cck))
+                pv = gp._fast.var
+                vl = (cqc if gp.projected else pv) - ccc - f * (cqk - cck)
+                varis[g].append(vl * pv / max(cqc, 1e-300 * pv) if gp.projected else vl)
                 vy[g, B:] = e
                 dger(1.0 / s, v_g[g], vy_g[g], a=gp._ca_t[l_], overwrite_a=True)
         for g, gp in enumerate(gps):

@@ -650,10 +650,11 @@ def _fitc_and_projected(seed=11, n=60):
     return gps, Z, rng
 
 
-def test_projected_xd_variance_is_fitc_minus_the_conditional_residual_plus_the_spread():
-    """projected = fitc − (k_xd** − cᵀ K_UU⁻¹ c) + Σ w_l (m_l − m̄)² / Σ w_l, the residual and the
-    local means computed from their definitions with the model's own cross covariance, on the
-    kept-posterior, single-row and batched paths; the means are the same."""
+def test_projected_xd_variance_is_the_rescaled_span_posterior_plus_the_spread():
+    """Per local model, from the definitions (the model's own cross covariance, K_UU⁻¹ and
+    the GP's C): fitc ``k_xd** − cᵀCc``; projected ``(cᵀQc − cᵀCc) k_xd** / cᵀQc`` (the span's
+    posterior cᵀQΣQc rescaled to the prior without data) averaged, plus the spread of the
+    local means; on the kept-posterior, single-row and batched paths; the means are equal."""
     gps, Z, rng = _fitc_and_projected()
     fitc, proj = gps["fitc"], gps["projected"]
     model = fitc.models[0]
@@ -663,9 +664,10 @@ def test_projected_xd_variance_is_fitc_minus_the_conditional_residual_plus_the_s
         mp, vp = proj.predict_desired(rows)
         np.testing.assert_allclose(mp, mf, rtol=1e-12, atol=1e-15)
         W = fitc.weights(rows)
-        resid, spread = np.zeros(rows.shape[0]), np.zeros(rows.shape[0])
+        want_f, want_p = np.zeros(rows.shape[0]), np.zeros(rows.shape[0])
         for i, zr in enumerate(rows):
             zi = fitc.to_inputs(zr[None])
+            pv = model.prior_var_xd(zi)[0]
             used = np.flatnonzero(W[i])
             w = W[i, used] / W[i, used].sum()
             local = []
@@ -674,22 +676,30 @@ def test_projected_xd_variance_is_fitc_minus_the_conditional_residual_plus_the_s
                 c = model.cross_xd(Ul, zi)[:, 0]
                 kuu = model.cov(Ul, Ul)
                 q = jittered_inverse(0.5 * (kuu + kuu.T), fitc.jitter)
-                resid[i] += wl * (model.prior_var_xd(zi)[0] - c @ q @ c)
+                cqc, ccc = c @ q @ c, c @ fitc.C[l_] @ c
+                assert 0 < cqc < pv  # the residual is there
+                want_f[i] += wl * (pv - ccc)
+                want_p[i] += wl * (cqc - ccc) * pv / cqc
                 local.append(c @ fitc.alpha[l_])  # (P,) local means of x_d − prior mean
             local = np.array(local)
-            spread[i] = np.mean(w @ (local - w @ local) ** 2)
-        assert np.all(resid > 0) and np.any(spread > 0)
-        np.testing.assert_allclose(vp[:, 0], vf[:, 0] - resid + spread, rtol=1e-7, atol=1e-18)
+            want_p[i] += np.mean(w @ (local - w @ local) ** 2)
+        np.testing.assert_allclose(vf[:, 0], want_f, rtol=1e-7, atol=1e-18)
+        np.testing.assert_allclose(vp[:, 0], want_p, rtol=1e-7, atol=1e-18)
+        assert np.all(vp < vf)
 
 
-def test_projected_xd_variance_without_data_is_the_inducing_span_prior():
+def test_projected_xd_variance_without_data_is_the_prior():
+    """No data (Σ = K_UU): the rescaled span posterior is the prior, on every path (a model
+    without data has no Q yet: the projected path must prepare it, not return 0)."""
     g = make_local_grid()
     m = [ImpedanceModel(theta="state", zero_higher=True, axis=i) for i in range(2)]
     gp = LocalSparseGP(m, g.centres, g.inducing, desired_variance="projected")
-    z = np.array([[0.01, -0.005, 0.02, 0.0]])
-    _, v = gp.predict_desired(z)
-    pv = m[0].prior_var_xd(gp.to_inputs(z))[0]
-    assert 0.5 * pv < v[0, 0] < pv  # not 0 (no Q), not the whole prior (the residual is gone)
+    z = np.array([[0.01, -0.005, 0.02, 0.0], [-0.04, 0.03, -0.05, 0.01]])
+    pv = m[0].prior_var_xd(gp.to_inputs(z))
+    _, v1 = gp.predict_desired(z[:1])
+    _, v2 = gp.predict_desired(z)
+    np.testing.assert_allclose(v1[:, 0], pv[:1], rtol=1e-9)
+    np.testing.assert_allclose(v2[:, 0], pv, rtol=1e-9)
 
 
 def test_desired_variance_is_validated():
