@@ -9,10 +9,11 @@ low/high presets, the env adds a 1 N rms multisine per axis (``config["excitatio
 lines per axis placed midway between the harmonics of the desired path's period
 (``excitation["period"]``), and the identifier differences over that period
 (``period=``), which cancels the human's periodic intention force. ``--design legacy``: the
-earlier setting (2–15 Hz, random lines, no differencing), for comparison. ``--model posture``
-(default): the identifier's posture model (``posture=True``: M, D, K affine in the handle
-position, returned as their average over the visited positions, which is what the
-time-averaged truth is); ``--model constant``: one constant M, D, K, which on the two-link arm
+earlier setting (2–15 Hz, random lines, no differencing), for comparison. ``--model quadratic``
+(default): the identifier's posture model with a curved stiffness (``posture="quadratic"``: M,
+D affine and K quadratic in the handle position, returned as their average over the visited
+positions, which is what the time-averaged truth is); ``--model posture``: M, D, K affine
+(``posture=True``); ``--model constant``: one constant M, D, K, which on the two-link arm
 weights the compliant postures and sits below the time average. ``--grasp known`` (default):
 the identifier is given the env's grasp spring-damper (``coupling=(grasp_stiffness,
 grasp_damping)``), which acts in series with the hand and otherwise adds apparent stiffness to
@@ -60,6 +61,8 @@ CHECKPOINTS = (5.0, 10.0, 20.0)  # s
 TARGETS = {"K": 0.10, "D": 0.15, "M": 0.20}  # relative Frobenius error at 20 s, 1 N rms
 MIN_COVERED = 3  # of the 4 cases per matrix, truth inside 2 SE
 NAMES = ("M", "D", "K")
+#: --model -> the identifier's ``posture`` argument
+MODELS: dict[str, bool | str] = {"quadratic": "quadratic", "posture": True, "constant": False}
 UNITS = {"M": "kg", "D": "Ns/m", "K": "N/m"}
 
 
@@ -92,7 +95,7 @@ def run_episode(
     seconds: float = 20.0,
     trace_every: float = 0.5,
     design: str = "periodic",
-    posture: bool = True,
+    posture: bool | str = "quadratic",
     grasp: bool = True,
 ) -> Run:
     """Passive episode with the excitation on; the identifier fed every sensor batch."""
@@ -158,7 +161,7 @@ def identification(args: argparse.Namespace) -> bool:
                     seed,
                     rms,
                     design=args.design,
-                    posture=args.model == "posture",
+                    posture=MODELS[args.model],
                     grasp=args.grasp == "known",
                 )
     wall = time.perf_counter() - t0
@@ -371,7 +374,7 @@ def timing(args: argparse.Namespace) -> bool:
     idf = HandImpedanceIdentifier(
         band=BAND,
         period=period,
-        posture=args.model == "posture",
+        posture=MODELS[args.model],
         coupling=(cfg["grasp_stiffness"], cfg["grasp_damping"]) if args.grasp == "known" else None,
     )
     rows = [tuple(c[i] for c in cols) for i in range(n // 4)]
@@ -454,9 +457,10 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("out/hand_identification.png"))
     parser.add_argument(
         "--model",
-        choices=("posture", "constant"),
-        default="posture",
-        help="identifier model: posture-dependent (default) or constant M, D, K",
+        choices=tuple(MODELS),
+        default="quadratic",
+        help="identifier model: K quadratic and M, D affine in the position (default), all "
+        "affine (posture) or constant M, D, K",
     )
     parser.add_argument(
         "--grasp",

@@ -40,8 +40,12 @@ affine function of the handle position, ``X(x) = X_0 + Σ_i X_i (x_i − c_i) / 
 (``c`` the first accepted position): the regressors and instruments are multiplied by the
 features ``h = [1, (x − c) / POSTURE_SCALE]``. The returned M, D, K are the model averaged over
 the positions of the accepted samples (with the forgetting's weights): the time average of the
-posture-varying impedance, with its covariance; ``HandImpedance.posture`` is the affine fit
-itself (:class:`PostureImpedance`, ``at(x)``). Where the features do not vary (a hand held at
+posture-varying impedance, with its covariance; ``HandImpedance.posture`` is the fit itself
+(:class:`PostureImpedance`, ``at(x)``). ``posture="quadratic"`` also makes K quadratic in the
+position (features ``r_i r_j``, ``r = (x − c) / POSTURE_SCALE``, multiplying the position
+regressor only, with the two position-shaped instrument stages): an arm's Cartesian stiffness
+``J⁻ᵀ K_q J⁻¹`` curves with the posture, and on a two-link arm the misfit of an affine K, not
+the motor noise, dominates the residual. Where the features do not vary (a hand held at
 one posture) the affine fit is not identified and the constant fit on the same sums is used.
 
 Coupling (``coupling=(k_c, d_c)``): a known spring-damper between the measured handle and the
@@ -86,6 +90,7 @@ from impenv.estimators.identification.parameters import (
     HandImpedance,
     ParameterLayout,
     PostureImpedance,
+    posture_features,
 )
 from impenv.estimators.identification.screening import SettlingGate
 from impenv.estimators.identification.solve import solve_moments
@@ -132,9 +137,10 @@ class HandImpedanceIdentifier:
         misfit_scale: multiply the covariance by ``max(1, R)``, ``R`` the over-identification
             misfit ratio (:mod:`.solve`): errors that grow when the moments disagree, i.e. when
             the constant M, D, K model does not explain the data.
-        posture: M, D, K affine in the handle position, returned as their average over the
-            visited positions and as the affine fit (``HandImpedance.posture``, see the module
-            doc); False: constant M, D, K.
+        posture: True: M, D, K affine in the handle position, returned as their average over
+            the visited positions and as the fit (``HandImpedance.posture``, see the module
+            doc); ``"quadratic"`` (dim <= 2): K quadratic, M and D affine; False: constant M,
+            D, K.
         coupling: ``(stiffness N/m, damping Ns/m)`` of a known spring-damper between the
             handle and the hand (see the module doc), stiffness finite > 0, damping finite
             >= 0; ``None``: the hand holds the handle rigidly.
@@ -158,7 +164,7 @@ class HandImpedanceIdentifier:
         limits: Sequence[float] = DEFAULT_LIMITS,
         period: float | None = None,
         misfit_scale: bool = True,
-        posture: bool = False,
+        posture: bool | str = False,
         coupling: tuple[float, float] | None = None,
     ) -> None:
         self.dim = check_int("dim", dim, 1, 6)
@@ -187,8 +193,12 @@ class HandImpedanceIdentifier:
         lim = check_limits("limits", limits, ("x", "ẋ", "ẍ", "u", "e"))
         self.limits = tuple(float(v) for v in lim)
         self.misfit_scale = bool(misfit_scale)
-        if not isinstance(posture, bool):
-            raise ValueError(f"posture must be True or False, got {posture!r}")
+        if not (isinstance(posture, bool) or posture == "quadratic"):
+            raise ValueError(f"posture must be False, True or 'quadratic', got {posture!r}")
+        if posture == "quadratic" and self.dim > 2:
+            raise ValueError(
+                f"posture='quadratic' needs dim <= 2 (the moment sums grow as dim^8), got {dim}"
+            )
         self.posture = posture
         if coupling is None:
             self.coupling = None
@@ -227,10 +237,11 @@ class HandImpedanceIdentifier:
             else math.exp(-block * self.dt / self.forgetting_time)
         )
         self._sample_decay = decay ** (1.0 / block)  # the same forgetting per sample
-        nh = 1 + d if posture else 1  # features: 1 (and the scaled position)
+        nh = 1 + d if posture else 1  # features of M, D, K: 1 (and the scaled position)
+        nk = d * (d + 1) // 2 if posture == "quadratic" else 0  # stiffness-only features
         nz = self._filters.n_instrument_columns
-        self._sums = MomentSums((3 * nh + 1) * d, nh * nz, block, lag, decay)
-        self._layout = ParameterLayout(d, nh)
+        self._sums = MomentSums((3 * nh + nk + 1) * d, nh * nz + nk * 2 * d, block, lag, decay)
+        self._layout = ParameterLayout(d, nh, nk)
         self._layout_constant = ParameterLayout(d)
         ny = self._layout.ny
         # the constant model's moments inside the posture model's sums (fallback)
@@ -248,7 +259,7 @@ class HandImpedanceIdentifier:
         self._pending_flags: list[tuple[bool, bool]] = []
         self._cache: tuple[tuple[int, int, int], HandImpedance] | None = None
         self._center: np.ndarray | None = None  # position of the posture features' origin (m)
-        self._feature_sum = np.zeros(1 + self.dim if self.posture else 1)  # Σ weighted h
+        self._feature_sum = np.zeros(self._layout.groups)  # Σ weighted h
         self._feature_weight = 0.0  # Σ weights
         # coupling state: last δ (m), δ̇ (m/s) and accepted u (N); None before the first sample
         self._coupling_state: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -353,7 +364,7 @@ class HandImpedanceIdentifier:
         positions' time average)."""
         if self._center is None:
             self._center = x[0].copy()
-        h = np.hstack([np.ones((len(x), 1)), (x - self._center) / POSTURE_SCALE])
+        h = posture_features(x, self._center, POSTURE_SCALE, self.posture == "quadratic")
         w = ok.astype(np.float64)
         if self._sample_decay < 1.0:
             lam = self._sample_decay
@@ -363,9 +374,18 @@ class HandImpedanceIdentifier:
         self._feature_sum += w @ h
         self._feature_weight += float(w.sum())
         d = self.dim
-        motion = y[:, : 3 * d]
-        y_h = np.hstack([motion * h[:, j : j + 1] for j in range(h.shape[1])] + [y[:, 3 * d :]])
-        z_h = np.hstack([z * h[:, j : j + 1] for j in range(h.shape[1])])
+        nh = 1 + d
+        motion, pos, z_pos = y[:, : 3 * d], y[:, 2 * d : 3 * d], z[:, -2 * d :]
+        quad = range(nh, h.shape[1])  # stiffness-only features: position regressor only
+        y_h = np.hstack(
+            [motion * h[:, j : j + 1] for j in range(nh)]
+            + [pos * h[:, j : j + 1] for j in quad]
+            + [y[:, 3 * d :]]
+        )
+        # instruments: all for M, D, K; the position-shaped last two stages for K only
+        z_h = np.hstack(
+            [z * h[:, j : j + 1] for j in range(nh)] + [z_pos * h[:, j : j + 1] for j in quad]
+        )
         return y_h, z_h
 
     # --- estimate -----------------------------------------------------------------------------
@@ -389,13 +409,15 @@ class HandImpedanceIdentifier:
         if not self.posture:
             return None if fit is None else (fit[0], fit[1], None)
         if fit is not None and self._feature_weight > 0.0:
+            lay = self._layout
             hbar = self._feature_sum / self._feature_weight
-            avg = np.kron(hbar, np.eye(self._layout.block))  # θ̄ = Σ_j hbar_j θ_j
+            avg = np.kron(hbar, np.eye(lay.block)) @ lay.expand  # θ̄ = Σ_j hbar_j θ_j
             affine = PostureImpedance(
                 self._center.copy(),
                 POSTURE_SCALE,
-                fit[0].reshape(self._layout.groups, self._layout.block),
-                fit[1],
+                (lay.expand @ fit[0]).reshape(lay.groups, lay.block),
+                lay.expand @ fit[1] @ lay.expand.T,
+                self.posture == "quadratic",
             )
             return avg @ fit[0], avg @ fit[1] @ avg.T, affine
         rows, cols, q_idx = self._sub  # features constant: the constant model's moments

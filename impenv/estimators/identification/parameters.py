@@ -6,7 +6,8 @@ maps θ to the column-major ``vec([M, D, K, I])`` of the hand equation's coeffic
 packs/unpacks the matrices; :class:`HandImpedance` is what the identifier returns. A
 posture-dependent model has ``groups`` such blocks, ``θ = [θ_0, θ_1, ...]`` with
 ``Γ = [M_0, D_0, K_0, M_1, D_1, K_1, ..., I]`` (block ``j`` multiplies the ``j``-th posture
-feature); :class:`PostureImpedance` is that affine fit.
+feature), optionally followed by stiffness-only blocks (K quadratic in the position);
+:class:`PostureImpedance` is that fit.
 """
 
 from __future__ import annotations
@@ -18,7 +19,13 @@ import numpy as np
 
 from impenv.estimators._validation import as_batch
 
-__all__ = ["HandImpedance", "ParameterLayout", "PostureImpedance", "vech_indices"]
+__all__ = [
+    "HandImpedance",
+    "ParameterLayout",
+    "PostureImpedance",
+    "posture_features",
+    "vech_indices",
+]
 
 
 def vech_indices(dim: int) -> list[tuple[int, int]]:
@@ -27,26 +34,43 @@ def vech_indices(dim: int) -> list[tuple[int, int]]:
     return [(i, j) for i in range(dim) for j in range(i, dim)]
 
 
+def posture_features(
+    x: np.ndarray, center: np.ndarray, scale: float, quadratic: bool
+) -> np.ndarray:
+    """Posture features (n, groups) of positions ``x`` (n, dim) m (see
+    :class:`PostureImpedance`)."""
+    r = (x - center) / scale
+    cols = [np.ones((len(x), 1)), r]
+    if quadratic:
+        i, j = np.array(vech_indices(x.shape[1])).T
+        cols.append(r[:, i] * r[:, j])
+    return np.hstack(cols)
+
+
 @dataclass(frozen=True)
 class PostureImpedance:
-    """M, D, K affine in the handle position (SI units): ``X(x) = Σ_j h_j(x) X_j`` with the
-    features ``h(x) = [1, (x − center) / scale]``.
+    """M, D, K as functions of the handle position (SI units): ``X(x) = Σ_j h_j(x) X_j`` with
+    the features ``h(x) = [1, r]``, ``r = (x − center) / scale``, and with ``quadratic`` also
+    ``r_i r_j`` (``i <= j``, :func:`vech_indices` order; their M and D blocks are zero: only K
+    is quadratic).
 
     ``center`` (dim,) m, ``scale`` m; ``theta`` (groups, block): row ``j`` the block
-    ``[vech M_j, vech D_j, vech K_j]`` of feature ``j`` (:func:`vech_indices`), ``groups = 1 +
-    dim``, ``block = 3 q``, ``q = dim (dim + 1) / 2``; ``covariance`` (groups·block,
-    groups·block) the joint covariance of ``theta.ravel()``.
+    ``[vech M_j, vech D_j, vech K_j]`` of feature ``j`` (:func:`vech_indices`), ``groups`` the
+    number of features (``1 + dim``, plus ``q`` if quadratic), ``block = 3 q``, ``q = dim (dim +
+    1) / 2``; ``covariance`` (groups·block, groups·block) the joint covariance of
+    ``theta.ravel()``.
     """
 
     center: np.ndarray  # (dim,) m
     scale: float  # m
     theta: np.ndarray  # (groups, block)
     covariance: np.ndarray  # (groups * block, groups * block)
+    quadratic: bool = False
 
     def features(self, x: np.ndarray) -> np.ndarray:
         """``h(x)`` (n, groups) for positions ``x`` (n, dim) m."""
         pos = as_batch("x", x, self.center.shape[0])
-        return np.hstack([np.ones((len(pos), 1)), (pos - self.center) / self.scale])
+        return posture_features(pos, self.center, self.scale, self.quadratic)
 
     def vector_at(self, x: np.ndarray) -> np.ndarray:
         """``[vech M, vech D, vech K]`` (n, block) at positions ``x`` (n, dim) m."""
@@ -119,27 +143,34 @@ class HandImpedance:
 
 
 class ParameterLayout:
-    """θ of ``groups`` blocks of (dim, dim) symmetric M, D, K: ``vec(Γ) = P θ + c`` (column-major
-    vec of the dim × ``ny`` coefficient matrix ``Γ = [M_0, D_0, K_0, ..., I]``, ``ny = (3 groups
-    + 1) dim``), ``gq[q]`` the Γ of the unit vector θ = e_q, and the (un)packing of one block
-    of θ (``size`` entries in all, ``block`` per group)."""
+    """θ of ``groups`` blocks of (dim, dim) symmetric M, D, K and ``stiffness_groups`` further
+    blocks of K only: ``vec(Γ) = P θ + c`` (column-major vec of the dim × ``ny`` coefficient
+    matrix ``Γ = [M_0, D_0, K_0, ..., K_g, ..., I]``, ``ny = (3 groups + stiffness_groups + 1)
+    dim``), ``gq[q]`` the Γ of the unit vector θ = e_q, ``expand`` (features · block, size) the
+    map of θ to the per-feature blocks ``[vech M_j, vech D_j, vech K_j]`` (zeros for M, D of a
+    stiffness-only group), and the (un)packing of one block of θ (``block`` entries)."""
 
-    def __init__(self, dim: int, groups: int = 1) -> None:
+    def __init__(self, dim: int, groups: int = 1, stiffness_groups: int = 0) -> None:
         d = self.dim = dim
-        self.groups = groups
-        ny = self.ny = (3 * groups + 1) * d
+        self.groups = groups + stiffness_groups  # features
+        kinds = [0, 1, 2] * groups + [2] * stiffness_groups  # M, D, K of each Γ block
+        ny = self.ny = (len(kinds) + 1) * d
         idx = vech_indices(d)
-        self.block = 3 * len(idx)
-        self.size = groups * self.block
+        nq = len(idx)
+        self.block = 3 * nq
+        self.size = len(kinds) * nq
         P = np.zeros((ny * d, self.size))
-        for m in range(3 * groups):
+        expand = np.zeros((self.groups * self.block, self.size))
+        for m, kind in enumerate(kinds):
+            feature = m // 3 if m < 3 * groups else groups + m - 3 * groups
             for q, (i, j) in enumerate(idx):
-                P[(m * d + j) * d + i, m * len(idx) + q] = 1.0
-                P[(m * d + i) * d + j, m * len(idx) + q] = 1.0
+                P[(m * d + j) * d + i, m * nq + q] = 1.0
+                P[(m * d + i) * d + j, m * nq + q] = 1.0
+                expand[feature * self.block + kind * nq + q, m * nq + q] = 1.0
         c = np.zeros(ny * d)
         for i in range(d):
-            c[(3 * groups * d + i) * d + i] = 1.0
-        self.P, self.c = P, c
+            c[(len(kinds) * d + i) * d + i] = 1.0
+        self.P, self.c, self.expand = P, c, expand
         self.gq = np.stack([P[:, q].reshape(ny, d).T for q in range(self.size)])  # (p, d, ny)
 
     def unpack(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

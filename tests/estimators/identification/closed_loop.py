@@ -6,9 +6,9 @@ allowed), a slow Lissajous x_d (< 0.5 Hz) or a periodic x_d with harmonics insid
 excitation band (``path_period``), ``n`` first-order low-pass Gaussian motor noise and white
 force-sensor noise on the measured u. Optionally the hand's damping and stiffness vary with the
 handle position (``damping_slope``, ``stiffness_slope``: ``X(x) = X + Σ_i slope[i] x_i``, a
-posture-dependent hand). The recorded ``ẍ`` is the acceleration the
-semi-implicit Euler step applies, so the hand equation holds exactly at every sample. Many
-seeds are simulated at once (leading axis).
+posture-dependent hand; ``stiffness_curvature`` adds ``Σ_il curvature[i, l] x_i x_l`` to K).
+The recorded ``ẍ`` is the acceleration the semi-implicit Euler step applies, so the hand
+equation holds exactly at every sample. Many seeds are simulated at once (leading axis).
 """
 
 from __future__ import annotations
@@ -87,13 +87,15 @@ def simulate(
     path_period: float | None = None,
     damping_slope: np.ndarray | None = None,
     stiffness_slope: np.ndarray | None = None,
+    stiffness_curvature: np.ndarray | None = None,
 ) -> Record:
     """Simulate ``seeds`` independent closed-loop runs of ``seconds`` s at ``dt`` (``slow_force``:
     amplitude (N) of a slow 0.13 Hz robot assist force). ``path_period`` (s): x_d is then
     periodic, harmonics k = 1..60 of amplitude ``path_amplitude / k²`` (a path with corners:
     in-band intention force), and the excitation lines lie midway between the harmonics.
     ``damping_slope``, ``stiffness_slope``: (dim, dim, dim) symmetric slices (Ns/m per m, N/m
-    per m) of a posture-dependent hand (module doc)."""
+    per m) of a posture-dependent hand (module doc); ``stiffness_curvature``: (dim, dim, dim,
+    dim), ``[i, l]`` a symmetric (dim, dim) slice (N/m per m²)."""
     rng = np.random.default_rng(seed)
     m, dmp, k = (np.asarray(a, dtype=float) for a in (mass, damping, stiffness))
     dim = m.shape[0]
@@ -133,12 +135,22 @@ def simulate(
         np.zeros((dim, dim, dim)) if g is None else np.asarray(g, dtype=float)
         for g in (damping_slope, stiffness_slope)
     ]
+    curvature = (
+        np.zeros((dim, dim, dim, dim))
+        if stiffness_curvature is None
+        else np.asarray(stiffness_curvature, dtype=float)
+    )
     varying = damping_slope is not None or stiffness_slope is not None
+    varying = varying or stiffness_curvature is not None
     sums = [np.zeros((seeds, dim, dim)), np.zeros((seeds, dim, dim))]
     for i in range(n):
         if varying:
             d_now = dmp + np.einsum("si,ijk->sjk", x, slopes[0])
-            k_now = k + np.einsum("si,ijk->sjk", x, slopes[1])
+            k_now = (
+                k
+                + np.einsum("si,ijk->sjk", x, slopes[1])
+                + np.einsum("si,sl,iljk->sjk", x, x, curvature)
+            )
             sums[0] += d_now
             sums[1] += k_now
             hand_free = (

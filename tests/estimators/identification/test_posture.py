@@ -70,8 +70,12 @@ def test_posture_model_at_a_fixed_posture_agrees_with_the_constant_fit():
 
 
 def test_posture_flag_is_checked():
-    with pytest.raises(ValueError, match="posture"):
-        HandImpedanceIdentifier(posture=1)
+    for bad in (1, "cubic", None):
+        with pytest.raises(ValueError, match="posture"):
+            HandImpedanceIdentifier(posture=bad)
+    with pytest.raises(ValueError, match="posture='quadratic' needs dim <= 2"):
+        HandImpedanceIdentifier(dim=3, posture="quadratic")
+    HandImpedanceIdentifier(dim=1, posture="quadratic")
 
 
 def test_coupling_is_checked():
@@ -80,8 +84,9 @@ def test_coupling_is_checked():
             HandImpedanceIdentifier(coupling=bad)
 
 
-def test_single_updates_equal_one_batch_with_posture_and_coupling(varying):
-    kw = {"band": BAND, "posture": True, "coupling": (1e5, 300.0)}
+@pytest.mark.parametrize("posture", [True, "quadratic"])
+def test_single_updates_equal_one_batch_with_posture_and_coupling(varying, posture):
+    kw = {"band": BAND, "posture": posture, "coupling": (1e5, 300.0)}
     one, batch = HandImpedanceIdentifier(**kw), HandImpedanceIdentifier(**kw)
     rows = [r[:6000] for r in varying.seed(0)]
     for i in range(6000):
@@ -105,10 +110,13 @@ def _quartile_points(x: np.ndarray) -> np.ndarray:
     return np.array([lo, hi, [lo[0], hi[1]], [hi[0], lo[1]], x.mean(axis=0)])
 
 
-def test_affine_fit_averaged_over_the_visited_positions_is_the_reported_average(varying):
+@pytest.mark.parametrize(("posture", "groups"), [(True, 3), ("quadratic", 6)])
+def test_posture_fit_averaged_over_the_visited_positions_is_the_reported_average(
+    varying, posture, groups
+):
     cols = [c.copy() for c in varying.seed(0)]
     cols[3][[4000, 9000]] = np.nan  # rejected: their positions are not visited ones
-    idf = HandImpedanceIdentifier(band=BAND, posture=True)
+    idf = HandImpedanceIdentifier(band=BAND, posture=posture)
     idf.update_batch(*cols)
     est = idf.estimate()
     assert est.valid and est.posture is not None and est.n_rejected == 2
@@ -118,7 +126,14 @@ def test_affine_fit_averaged_over_the_visited_positions_is_the_reported_average(
         np.testing.assert_array_equal(local, np.swapaxes(local, 1, 2))
         np.testing.assert_allclose(local.mean(axis=0), avg, rtol=1e-9, atol=1e-9)
     np.testing.assert_array_equal(est.posture.center, cols[0][0])
-    assert est.posture.theta.shape == (3, 9) and est.posture.covariance.shape == (27, 27)
+    post = est.posture
+    assert post.theta.shape == (groups, 9) and post.covariance.shape == (9 * groups,) * 2
+    if posture == "quadratic":  # the quadratic features carry K only: M, D rows exactly 0
+        md = (np.arange(3, 6)[:, None] * 9 + np.arange(6)).ravel()
+        assert not post.theta[3:, :6].any() and not post.covariance[md].any()
+        assert np.all(
+            np.diag(post.covariance)[(np.arange(3, 6)[:, None] * 9 + np.arange(6, 9))] > 0
+        )
 
 
 def test_affine_fit_recovers_the_position_dependent_matrices(varying):
@@ -138,7 +153,8 @@ def test_affine_fit_recovers_the_position_dependent_matrices(varying):
             assert _rel(k_at[j], k_true[j]) < 0.5 * _rel(est.stiffness, k_true[j])
 
 
-def test_stiffness_covariance_at_a_position_covers_at_the_nominal_rate():
+@pytest.mark.parametrize("posture", [True, "quadratic"])
+def test_stiffness_covariance_at_a_position_covers_at_the_nominal_rate(posture):
     n = 60
     rec = simulate(
         seeds=n,
@@ -152,7 +168,7 @@ def test_stiffness_covariance_at_a_position_covers_at_the_nominal_rate():
     rows, cols = np.array(vech_indices(2)).T
     z = []
     for i in range(n):
-        idf = HandImpedanceIdentifier(band=BAND, posture=True, max_relative_se=100.0)
+        idf = HandImpedanceIdentifier(band=BAND, posture=posture, max_relative_se=100.0)
         idf.update_batch(*rec.seed(i))
         post = idf.estimate().posture
         pts = _quartile_points(rec.x[i])
@@ -193,3 +209,31 @@ def test_posture_fit_pickles_and_checks_its_positions(varying):
     for bad in (np.zeros(2), np.zeros((4, 3)), [["a", "b"]]):
         with pytest.raises(ValueError, match="x"):
             a.posture.at(bad)
+
+
+def test_quadratic_stiffness_recovers_a_curved_stiffness_that_the_affine_fit_misses():
+    curvature = np.zeros((2, 2, 2, 2))
+    curvature[0, 0] = curvature[1, 1] = 60.0 * HAND_K  # K(x) += 60 |x|² K (per m²)
+    rec = simulate(
+        seeds=4,
+        seconds=20.0,
+        seed=3,
+        noise_std=0.1,
+        band=BAND,
+        stiffness_slope=np.stack([SLOPE * HAND_K] * 2),
+        stiffness_curvature=curvature,
+    )
+    errors = {True: [], "quadratic": []}
+    for i in range(4):
+        mean = rec.x[i].mean(axis=0, keepdims=True)
+        k_true = HAND_K * (1.0 + SLOPE * mean.sum() + 60.0 * (mean**2).sum())
+        for posture, errs in errors.items():
+            idf = HandImpedanceIdentifier(band=BAND, posture=posture)
+            idf.update_batch(*rec.seed(i))
+            est = idf.estimate()
+            assert est.valid
+            errs.append(_rel(est.posture.at(mean)[2][0], k_true))
+            if posture == "quadratic":
+                assert _rel(est.stiffness, rec.stiffness_mean[i]) < 0.07
+    assert max(errors["quadratic"]) < 0.1, errors
+    assert np.mean(errors["quadratic"]) < 0.7 * np.mean(errors[True]), errors
