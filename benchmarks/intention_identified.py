@@ -66,6 +66,8 @@ LINES = 12
 FACTORS = (1.2, 0.8, 1.2)  # (mass, damping, stiffness): priors within ±20 % of the truth
 MODES = ("identified", "given ±20 %", "true")
 MIN_WINDOW = 5.0  # s, shortest scored window after the first valid identification
+#: impedance_rel_std of the given rows (``--given-std``)
+GIVEN = {"rel_std": 0.2}
 
 
 @dataclass
@@ -76,6 +78,7 @@ class Episode:
     xd: list[np.ndarray]  # true x_d at the step's last sample
     truth: tuple[np.ndarray, np.ndarray, np.ndarray]  # episode-mean M, D, K (2, 2)
     config: dict[str, Any]  # the env's config (robot admittance, excitation)
+    stiffness: np.ndarray  # (n, 2, 2) the hand's stiffness at every step (N/m)
 
 
 @dataclass
@@ -129,7 +132,7 @@ def simulate(
     config = dict(env.config)
     env.close()
     m, d, k = (np.mean([x[i] for x in mats], axis=0) for i in range(3))
-    return Episode(batches, xd, (m, d, k), config)
+    return Episode(batches, xd, (m, d, k), config, np.array([x[2] for x in mats]))
 
 
 def identifier_kwargs(exc: dict | None, config: dict) -> dict[str, Any]:
@@ -144,9 +147,14 @@ def identifier_kwargs(exc: dict | None, config: dict) -> dict[str, Any]:
     return out
 
 
+#: estimator options of every row (``--desired-variance``, ``--no-local-stiffness``)
+OPTIONS: dict[str, Any] = {}
+
+
 def estimator(mode: str, ep: Episode, ident: dict[str, Any]) -> IntentionEstimator:
     cfg = ep.config
     common = {
+        **OPTIONS,
         "gp_every": 10,
         "dt": cfg["physics_dt"],
         "robot_mass": cfg["robot_mass"],
@@ -156,7 +164,7 @@ def estimator(mode: str, ep: Episode, ident: dict[str, Any]) -> IntentionEstimat
         return IntentionEstimator(impedance="identify", identifier_kwargs=ident, **common)
     f = FACTORS if mode == "given ±20 %" else (1.0, 1.0, 1.0)
     mu = {n: c * t for n, c, t in zip(("mu_m", "mu_d", "mu_k"), f, ep.truth, strict=True)}
-    rel = 0.2 if mode == "given ±20 %" else 0.0
+    rel = GIVEN["rel_std"] if mode == "given ±20 %" else 0.0
     return IntentionEstimator(split_excitation=True, impedance_rel_std=rel, **mu, **common)
 
 
@@ -206,6 +214,15 @@ def table(title: str, header: list[str], rows: list[list[str]]) -> None:
         print("".join(c.rjust(w) for c, w in zip(r, widths, strict=True)))
 
 
+def _local_offset(ep: Episode, lo: float) -> str:
+    """How far the hand's local stiffness is from the given one (FACTORS × the episode mean)
+    over the scored steps: median and 90th percentile of ‖K(t) − K_given‖_F / ‖K(t)‖_F."""
+    k_given = FACTORS[2] * ep.truth[2]
+    ks = ep.stiffness[round(lo / ep.config["agent_dt"]) :]
+    rel = np.linalg.norm(ks - k_given, axis=(1, 2)) / np.linalg.norm(ks, axis=(1, 2))
+    return f"local K off given: med {np.median(rel):.2f}, p90 {np.quantile(rel, 0.9):.2f}"
+
+
 def _k_errors(est: IntentionEstimator, k_true: np.ndarray) -> str:
     k_hat = est.impedance_matrices[2]
     rel = np.linalg.norm(k_hat - k_true) / np.linalg.norm(k_true)
@@ -248,6 +265,8 @@ def human_rows(
                 extra = f"{_k_errors(est, ep.truth[2])}; before {b_ratio:.2f}/{b_cover:.2f}"
             elif mode == "identified":
                 extra = "valid" if tr.t_valid is not None else "never valid"
+            elif mode == "given ±20 %":
+                extra = _local_offset(ep, lo)
             rows.append(
                 [
                     f"{human}/{preset}",
@@ -279,7 +298,26 @@ def main() -> None:
     )
     parser.add_argument("--seconds", type=float, default=30.0, help="episode length (s)")
     parser.add_argument("--quick", action="store_true", help="20 s episodes")
+    parser.add_argument(
+        "--desired-variance", choices=("projected", "fitc"), default="projected",
+        help="sparse x_d variance (IntentionEstimator desired_variance)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-local-stiffness", action="store_true",
+        help="identified rows: do not map x_d through the posture-local stiffness",
+    )  # fmt: skip
+    parser.add_argument(
+        "--humans", nargs="+", default=[f"{h}/{p}" for h, p in HUMANS],
+        choices=[f"{h}/{p}" for h, p in HUMANS],
+    )  # fmt: skip
+    parser.add_argument(
+        "--given-std", type=float, default=GIVEN["rel_std"],
+        help="impedance_rel_std of the given rows (priors off by FACTORS either way)",
+    )  # fmt: skip
     args = parser.parse_args()
+    GIVEN["rel_std"] = args.given_std
+    OPTIONS["desired_variance"] = args.desired_variance
+    OPTIONS["local_stiffness"] = not args.no_local_stiffness
     seconds = 20.0 if args.quick else args.seconds
     t_all = time.perf_counter()
     header = [
@@ -297,7 +335,7 @@ def main() -> None:
     for path in args.paths:
         rows: list[list[str]] = []
         for seed in args.seeds:
-            for human, preset in HUMANS:
+            for human, preset in (h.split("/") for h in args.humans):
                 rows += human_rows(human, preset, path, seconds, args.designs, seed)
         table(
             f"Intention ({path} path, period {path_period(path):.2f} s, {seconds:g} s episodes, "

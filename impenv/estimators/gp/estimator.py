@@ -43,17 +43,23 @@ out of the slow force before the GP sees it (``MassTermObserver`` in
 the hand's dynamics give for the measured force) and the models run with ``μ_m = 0``: the
 state-θ model cannot carry ``M ë`` (it zeroes ``ẍ`` and the jerk in θ̇, θ̈), and near the
 hand's natural frequency that term is as large as ``K e``.
-Honest x_d bands (:mod:`~impenv.estimators.gp.calibration`): uncertain impedance widens the
-x_d posterior by a stiffness mixture (a scale mixture for ``impedance_rel_std``, the
+Honest x_d bands (:mod:`~impenv.estimators.gp.calibration`, :mod:`~impenv.estimators.gp.posture`).
+The local sparse model's x_d variance is the inducing-span posterior rescaled to the prior
+without data, its local models combined as a mixture (``desired_variance="projected"``, the
+default; ``"fitc"`` keeps the local conditional's data-independent residual, a floor of the
+sparse approximation that made the band too wide wherever the impedance model is right,
+:mod:`~impenv.estimators.gp.sparse`). With ``calibrate`` (default) the GP's variance is
+multiplied by the model-error scale ρ, the long-run variance of its own standardised force
+innovations, which covers coloured noise and misfit that leaves force unexplained. Uncertain
+impedance then widens it by a stiffness mixture (a scale mixture for ``impedance_rel_std``, the
 identifier's full covariance of vech K, i.e. every direction of the matrix, with
-``"identify"``); with ``calibrate`` (default) the GP's variance is first multiplied by the
-model-error scale ρ, the long-run variance of its own standardised force innovations, which
-covers coloured noise and an impedance that varies over time or is identified with a bias that
-leaves force unexplained. Calibration is checked (``benchmarks/intention_identified.py``) for
-the local sparse model with θ = state, the configuration the wrapper runs; the sparse
-posterior there is conservative where the impedance model is right. The exact GP (θ = state,
-x or t) gives bands narrower than nominal on the simulated humans: do not read its 2σ as 95 %.
-
+``"identify"``); with ``"identify"`` and the identifier's posture model (``posture=True``, as
+the wrapper runs it) by the second moment of the identified posture-local stiffness about the
+K in use (``local_stiffness``), which covers the x_d error of a GP run with the average
+stiffness on an arm whose stiffness changes along the path: no force innovation shows that
+error (the GP's x_d(θ) absorbs it), so a given impedance must declare that spread in
+``impedance_rel_std``. Calibration is checked (``benchmarks/intention_identified.py``) for the
+local sparse model with θ = state, the configuration the wrapper runs.
 Each axis has its own single-output model; axes with identical covariance share one local
 sparse GP. ``sparse=True``: :class:`~impenv.estimators.gp.sparse.LocalSparseGP` on a grid of
 local models (O(B²) per sample); ``sparse=False``: exact GPs on the ``max_points`` most recent
@@ -93,6 +99,7 @@ from impenv.estimators.gp.learning import (
     DEFAULT_HYPERPRIOR_STD,
 )
 from impenv.estimators.gp.modelset import AxisParameters
+from impenv.estimators.gp.posture import PostureBand
 from impenv.estimators.gp.sparse import columns_to_inputs, make_local_grid
 from impenv.estimators.gp.stream import MAX_RESPLIT_SAMPLES, RESPLIT_MARGIN, StreamMixin
 from impenv.estimators.gp.validation import hyperprior, impedance_matrix, principal_axes
@@ -140,6 +147,9 @@ class IntentionEstimator(StreamMixin):
             term from the slow force and run the models with ``μ_m = 0`` (module docstring);
             the models' ``mu_m`` then reads 0, :attr:`impedance_matrices` keeps the M in use.
         identifier_kwargs: extra arguments of ``HandImpedanceIdentifier`` (e.g. ``band``).
+        local_stiffness: ``"identify"`` with the identifier's ``posture=True``: widen the x_d
+            band by how far the identified posture-local stiffness K(x) at the query position
+            may be from the K in use (:mod:`~impenv.estimators.gp.posture`).
         rebuild_tolerance: ``"identify"``: relative change of the identified M, D or K after
             which the model is rebuilt on the kept samples (at most once per ``check_time``).
         check_time: ``"identify"``: seconds of samples between reads of the identifier.
@@ -204,6 +214,7 @@ class IntentionEstimator(StreamMixin):
         gp_every: int = 1,
         mass_observer: bool | None = None,
         identifier_kwargs: dict[str, Any] | None = None,
+        local_stiffness: bool = True,
         rebuild_tolerance: float = 0.1,
         check_time: float = 0.5,
         calibrate: bool = True,
@@ -224,7 +235,7 @@ class IntentionEstimator(StreamMixin):
         weight_lengthscale: float | None = None,
         threshold: float = 0.5,
         forgetting: float = 1.0,
-        desired_variance: str = "fitc",
+        desired_variance: str = "projected",
         max_points: int = 2000,
         optimize_points: int = 200,
         n_restarts: int = 0,
@@ -334,6 +345,10 @@ class IntentionEstimator(StreamMixin):
                 f"desired_variance must be 'fitc' or 'projected', got {desired_variance!r}"
             )
         self.desired_variance = desired_variance
+        if not isinstance(local_stiffness, bool):
+            raise ValueError(f"local_stiffness must be True or False, got {local_stiffness!r}")
+        self.local_stiffness = local_stiffness
+        self._posture: tuple[Any, np.ndarray, PostureBand] | None = None
         self.max_points = check_int("max_points", max_points, 1)
         self.optimize_points = check_int("optimize_points", optimize_points, 2)
         self.n_restarts = check_int("n_restarts", n_restarts, 0)
@@ -520,6 +535,17 @@ class IntentionEstimator(StreamMixin):
         m, v = self._set.predict(Zk, True, self.n_samples)
         if self._cal is not None:
             v = v * self.model_error_scale
+        band = self._posture_band()
+        if band is not None:
+            R = self.rotation
+            dev = (m - Zk[:, : self.dim]) @ R
+            var_c = band.variance(Zk[:, : self.dim] @ R, dev, (R.T[None] * v[:, None, :]) @ R)
+            if every:
+                return m @ R, var_c
+            mean = np.full((Z.shape[0], self.dim), np.nan)
+            var = mean.copy()
+            mean[ok], var[ok] = m @ R, var_c
+            return mean, var
         if every:
             mean = m
         else:
@@ -539,6 +565,20 @@ class IntentionEstimator(StreamMixin):
         var_c = np.full_like(mean, np.nan)
         var_c[ok] = self._mixture.variance(cov, dev)
         return mean @ R, var_c
+
+    def _posture_band(self) -> PostureBand | None:
+        """The local-stiffness band of the current valid identification with a posture fit
+        (``local_stiffness``), else None; rebuilt when the estimate or the K in use changes."""
+        if not self.local_stiffness or not self._source.valid:
+            return None
+        est = self._source.estimate
+        if est is None or not est.valid or est.posture is None:
+            return None
+        k = self._matrices[2]
+        kept = self._posture
+        if kept is None or kept[0] is not est or kept[1] is not k:
+            kept = self._posture = (est, k, PostureBand(k, est.posture))
+        return kept[2]
 
     def _slow_force(self, U: np.ndarray, F: np.ndarray) -> np.ndarray:
         """The GP's force for slow rows (consecutive GP rows, in stream order): u_s, and with

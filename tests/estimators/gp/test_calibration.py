@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from simulated_human import simulate_human
 
 from impenv.estimators.gp import IntentionEstimator
@@ -91,13 +90,16 @@ def test_matrix_mixture_widens_along_rotations_an_isotropic_scale_misses():
 HUMAN = {"m": np.array([1.5, 1.5]), "d": np.array([10.0, 12.0]), "k": np.array([120.0, 150.0])}
 
 
-def coverage(calibrate: bool, modulation: float) -> tuple[float, np.ndarray]:
+def coverage(calibrate: bool, modulation: float, rel_std: float = 0.0) -> tuple[float, np.ndarray]:
     periods = 8
     _t, X, V, A, U, xd = simulate_human(
         HUMAN["m"], HUMAN["d"], HUMAN["k"], periods=periods, motor_noise=0.1, seed=2,
         stiffness_modulation=modulation,
     )  # fmt: skip
-    est = IntentionEstimator(mu_m=HUMAN["m"], mu_d=HUMAN["d"], mu_k=HUMAN["k"], calibrate=calibrate)
+    est = IntentionEstimator(
+        mu_m=HUMAN["m"], mu_d=HUMAN["d"], mu_k=HUMAN["k"], calibrate=calibrate,
+        impedance_rel_std=rel_std,
+    )  # fmt: skip
     hits = []
     n = X.shape[0]
     for k in range(0, n, 10):  # 100 Hz, as the wrapper feeds it
@@ -108,18 +110,25 @@ def coverage(calibrate: bool, modulation: float) -> tuple[float, np.ndarray]:
     return float(np.mean(hits)), est.model_error_scale
 
 
-@pytest.mark.parametrize("modulation", [0.0, 0.4])
-def test_model_error_scale_covers_a_human_whose_impedance_varies(modulation):
-    """The time-averaged impedance is given exactly, but the hand's K and D vary ±40 % with
-    the movement (the two-link arm's do ~25 %): the plain GP is overconfident, the innovation
-    scale restores the nominal band; with a constant impedance it stays nominal."""
-    cal, rho = coverage(True, modulation)
-    assert cal >= 0.85  # constant impedance: the plain band already over-covers (~0.999)
-    if modulation:
-        assert cal <= 0.99
-        naive, _ = coverage(False, modulation)
-        assert naive < 0.85 and cal > naive + 0.05
-        assert np.all(rho > 1.2)  # the innovations show the misfit
+def test_model_error_scale_is_nominal_for_a_constant_impedance():
+    cal, rho = coverage(True, 0.0)
+    assert 0.85 <= cal <= 0.995
+    assert np.all(rho < 1.6)
+
+
+def test_model_error_scale_widens_for_a_varying_impedance_but_only_its_spread_covers_it():
+    """The time-averaged impedance is given as exact, but the hand's K and D vary ±40 % with
+    the movement. The innovations show part of the misfit (ρ > 1.2) and ρ widens the band; the
+    rest of the x_d error is proportional to the deviation, ``−K̄⁻¹ ΔK δ``, which no force
+    innovation shows (the GP's x_d(θ) absorbs it), so ρ alone stays below the nominal rate.
+    Declaring the spread (``impedance_rel_std`` 0.28, the rms of ±40 %) covers it."""
+    naive, _ = coverage(False, 0.4)
+    cal, rho = coverage(True, 0.4)
+    assert np.all(rho > 1.2)
+    assert cal > naive + 0.05
+    assert cal < 0.85  # the pitfall: the innovations cannot see an impedance error
+    declared, _ = coverage(True, 0.4, rel_std=0.28)
+    assert 0.85 <= declared <= 0.99
 
 
 def test_calibrate_false_is_the_plain_posterior_and_rho_is_one():
