@@ -12,6 +12,9 @@ slowly forgetting average of a time-varying impedance; ``decay = 1`` keeps the w
 
 Periodic task: differencing over the period correlates blocks one period (``lag`` blocks)
 apart; their cross products ``Σ vec(Y_b) vec(Y_{b−lag})ᵀ`` are kept for the covariance.
+
+The outer products of closed blocks are buffered and added ``_BUFFER_BLOCKS`` at a time as one
+matrix product (the same sums, in fewer passes over the large ``Q``).
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ import math
 import numpy as np
 
 __all__ = ["MomentSums", "divisor_near"]
+
+_BUFFER_BLOCKS = 16  # closed blocks whose outer products are added to Q together
 
 
 def divisor_near(n: int, target: int, least: int) -> int:
@@ -53,6 +58,7 @@ class MomentSums:
         self._q = np.zeros((ny * nz, ny * nz))
         self._q_lag = np.zeros((ny * nz, ny * nz))  # Σ vec(Y_b) vec(Y_{b−lag})ᵀ
         self._recent = np.zeros((self.lag, ny * nz))  # ring of the last `lag` block vecs
+        self._buffer: list[tuple[np.ndarray, np.ndarray | None]] = []  # (vec, lagged vec)
         self._n_closed = 0
         self._w1 = 0.0  # Σ decayed block weights (used fraction of a block)
         self._w2 = 0.0  # Σ squared
@@ -80,11 +86,14 @@ class MomentSums:
         frac = self._cur_n / self.block
         self._tot_y = lam * self._tot_y + self._cur_y
         self._tot_z = lam * self._tot_z + self._cur_z
-        self._q = (lam * lam) * self._q + np.outer(vec, vec)
+        partner = None
         if self.lag:
             slot = self._n_closed % self.lag
-            self._q_lag = (lam * lam) * self._q_lag + np.outer(vec, self._recent[slot])
+            partner = self._recent[slot].copy()
             self._recent[slot] = vec
+        self._buffer.append((vec.copy(), partner))
+        if len(self._buffer) >= _BUFFER_BLOCKS:
+            self._flush_buffer()
         self._n_closed += 1
         self._w1 = lam * self._w1 + frac
         self._w2 = lam * lam * self._w2 + frac * frac
@@ -92,9 +101,31 @@ class MomentSums:
         self._cur_z = np.zeros_like(self._cur_z)
         self._cur_n = 0
 
+    def _flush_buffer(self) -> None:
+        """Add the buffered blocks' outer products to ``Q`` (and the lagged ones), with the
+        forgetting each would have had: ``Q ← λ^{2k} Q + Σ_i λ^{2(k−1−i)} v_i v_iᵀ``."""
+        k = len(self._buffer)
+        if k == 0:
+            return
+        V = np.array([v for v, _ in self._buffer])
+        lam = self.decay
+        if lam < 1.0:
+            scale = lam ** np.arange(k - 1, -1, -1, dtype=np.float64)
+            V *= scale[:, None]
+            self._q *= lam ** (2 * k)
+            self._q_lag *= lam ** (2 * k)
+        self._q += V.T @ V
+        if self.lag:
+            R = np.array([r for _, r in self._buffer])
+            if lam < 1.0:
+                R *= scale[:, None]
+            self._q_lag += V.T @ R
+        self._buffer = []
+
     def totals(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """``(Y, Z, Q, n_blocks)`` including the open block; ``Q`` with the lagged cross
         products (both orders) when periodic; ``n_blocks`` the effective number of blocks."""
+        self._flush_buffer()
         Y = self._tot_y + self._cur_y
         Z = self._tot_z + self._cur_z
         vec = self._cur_y.ravel(order="F")

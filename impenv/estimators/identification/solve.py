@@ -91,10 +91,9 @@ def _misfit(resid: np.ndarray, basis: np.ndarray, S: np.ndarray, Linv: np.ndarra
     """Scale factor ``max(1, R)`` of the covariance, ``R`` the over-identification misfit:
     the whitened moment residual's squared norm over its expectation under the model,
     ``tr(M Sw)``, with ``M`` the projector off the fitted directions (``basis``)."""
-    nz = Linv.shape[0]
-    sw = np.einsum("jl,lamb,km->jakb", Linv, S.reshape(nz, d, nz, d), Linv)
-    sw = sw.reshape(nz * d, nz * d)
-    expected = float(np.trace(sw) - np.einsum("ip,ij,jp->", basis, sw, basis))
+    lw = np.kron(Linv, np.eye(d))  # the whitening on the (nz d) moment index j d + a
+    sw = lw @ S @ lw.T
+    expected = float(np.trace(sw) - np.sum(basis * (sw @ basis)))
     if not expected > 0.0:
         return 1.0
     return max(1.0, float(resid @ resid) / expected)
