@@ -550,7 +550,7 @@ def speed(ep: Episode, ep_coupled: Episode) -> None:
             n_used = np.mean(
                 [
                     np.count_nonzero(
-                        est._set.groups[0].sparse.weights(
+                        est.sparse_groups[0][1].weights(
                             np.hstack([ep.x[k : k + 1], ep.v[k : k + 1]])
                         )
                     )

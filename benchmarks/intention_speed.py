@@ -147,7 +147,7 @@ def measure(human: str, repeats: int, block: int) -> list[list[str]]:
     for name, c in cs.items():
         med, best = float(np.median(per[name])), float(np.min(per[name]))
         budget = not name.startswith("reference")
-        groups = len(c.est._set.groups)
+        groups = len(c.est.sparse_groups)
         ok = ("yes" if med <= BUDGET else "NO") if budget else "-"
         rows.append(
             [

@@ -110,8 +110,7 @@ class BatchedLocalSparseGP:
         todo = np.unique(models)
         todo = todo[~self._ready[todo]]
         if todo.size:
-            self._template._prepare(todo)
-            self.Q[todo] = self._template._q[todo]
+            self.Q[todo] = self._template.kuu_inverse(todo)
             self._ready[todo] = True
 
     def _touched(self, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -378,23 +377,19 @@ def _fast_groups(est: IntentionEstimator) -> list | None:
         return None
     if getattr(est, "calibrate", False) and _calibration(est) is None:
         return None
-    modelset = getattr(est, "_set", None)
-    groups = getattr(modelset, "groups", None) or getattr(est, "_groups", None)
+    groups = est.sparse_groups
     if not groups:
         return None
-    for g in groups:
-        sp = g.sparse
-        if sp is None:
-            return None
+    for _, sp in groups:
         ev = _row_evaluator(sp)
         if ev is None or ev.k_hat is not None:
             return None
-    return list(groups)
+    return groups
 
 
 def _calibration(est: IntentionEstimator) -> tuple[tuple[int, ...], float] | None:
     """Block lengths and prior blocks of the estimator's model-error scale, None if unknown."""
-    cal = getattr(est, "_cal", None)
+    cal = est.model_error_estimator
     if not isinstance(cal, LongRunVariance):
         return None
     return tuple(cal.horizons), float(cal.prior_blocks)
@@ -402,10 +397,7 @@ def _calibration(est: IntentionEstimator) -> tuple[tuple[int, ...], float] | Non
 
 def _row_evaluator(sp: Any) -> Any:
     """The closed-form row evaluator of a LocalSparseGP's covariance model, or None."""
-    model = sp.models[0]
-    if hasattr(model, "row_evaluator"):
-        return model.row_evaluator()
-    return getattr(sp, "_fast", None)  # the sparse GP's own evaluator (earlier API)
+    return sp.models[0].row_evaluator()
 
 
 class BatchedHumanIntention(VectorWrapper):
@@ -490,7 +482,7 @@ class BatchedHumanIntention(VectorWrapper):
             self._est = est
             self._rotation = est.rotation if est.rotated else None
             self._gps = [
-                (g.axes, BatchedLocalSparseGP(g.sparse, N, est.weight_lengthscale)) for g in groups
+                (axes, BatchedLocalSparseGP(sp, N, est.weight_lengthscale)) for axes, sp in groups
             ]
             self._scale = None
             if calibrate:
@@ -499,8 +491,8 @@ class BatchedHumanIntention(VectorWrapper):
                     N, self.dim, horizons, prior_blocks, RHO_REFRESH
                 )
             if estimator is not None:
-                for (_, bgp), g in zip(self._gps, groups, strict=True):
-                    bgp.load(g.sparse)
+                for (_, bgp), (_, sp) in zip(self._gps, groups, strict=True):
+                    bgp.load(sp)
                 if self._scale is not None:
                     self._scale.load(est.model_error_scale)
         else:

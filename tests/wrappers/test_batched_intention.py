@@ -154,8 +154,7 @@ def test_same_step_final_obs_carry_the_final_features():
 def test_batched_rows_equal_the_models_kernel():
     """The batched closed form against the model's own covariance (generic kernel code)."""
     est = IntentionEstimator()
-    group = _fast_groups(est)[0]
-    sp = group.sparse
+    _, sp = _fast_groups(est)[0]
     bgp = BatchedLocalSparseGP(sp, 4, est.weight_lengthscale)
     rng = np.random.default_rng(3)
     Z = np.concatenate([rng.uniform(-0.1, 0.1, (6, 2)), rng.uniform(-0.2, 0.2, (6, 2))], 1)
@@ -178,10 +177,11 @@ def test_batched_gp_update_equals_one_gp_per_copy(desired_variance):
     variance."""
     kw = {"desired_variance": desired_variance}
     est = IntentionEstimator(**kw)
-    sp = _fast_groups(est)[0].sparse
+    _, sp = _fast_groups(est)[0]
     n = 3
     bgp = BatchedLocalSparseGP(sp, n, est.weight_lengthscale)
-    scale = BatchedModelErrorScale(n, 2, est._cal.horizons, est._cal.prior_blocks, RHO_REFRESH)
+    cal = est.model_error_estimator
+    scale = BatchedModelErrorScale(n, 2, cal.horizons, cal.prior_blocks, RHO_REFRESH)
     singles = [IntentionEstimator(**kw) for _ in range(n)]
     raw = [IntentionEstimator(calibrate=False, **kw) for _ in range(n)]
     rng = np.random.default_rng(5)

@@ -100,7 +100,7 @@ from impenv.estimators.gp.learning import (
 )
 from impenv.estimators.gp.modelset import AxisParameters
 from impenv.estimators.gp.posture import PostureBand
-from impenv.estimators.gp.sparse import columns_to_inputs, make_local_grid
+from impenv.estimators.gp.sparse import LocalSparseGP, columns_to_inputs, make_local_grid
 from impenv.estimators.gp.stream import MAX_RESPLIT_SAMPLES, RESPLIT_MARGIN, StreamMixin
 from impenv.estimators.gp.validation import hyperprior, impedance_matrix, principal_axes
 
@@ -565,6 +565,18 @@ class IntentionEstimator(StreamMixin):
         var_c = np.full_like(mean, np.nan)
         var_c[ok] = self._mixture.variance(cov, dev)
         return mean @ R, var_c
+
+    @property
+    def sparse_groups(self) -> list[tuple[np.ndarray, LocalSparseGP]]:
+        """(model axes, local sparse GP) of every group of model axes that share one sparse
+        GP (their covariance is the same); empty for exact GPs."""
+        return [(g.axes.copy(), g.sparse) for g in self._set.groups if g.sparse is not None]
+
+    @property
+    def model_error_estimator(self) -> LongRunVariance | None:
+        """The batch-means estimator behind :attr:`model_error_scale` (``calibrate``), else
+        None: its ``horizons`` and ``prior_blocks``."""
+        return self._cal
 
     def _posture_band(self) -> PostureBand | None:
         """The local-stiffness band of the current valid identification with a posture fit

@@ -409,6 +409,12 @@ class LocalSparseGP:
         self._prepare(np.arange(self.n_models))
         return self._kuu - self._kuu @ self.C @ self._kuu
 
+    def kuu_inverse(self, idx: np.ndarray) -> np.ndarray:
+        """Q = K_UU⁻¹ (len(idx), B, B) of the local models ``idx`` (factorised on first use)."""
+        idx = np.asarray(idx, dtype=np.intp)
+        self._prepare(idx)
+        return self._q[idx].copy()
+
     @property
     def n_models(self) -> int:
         """Number of local models L."""

@@ -707,3 +707,16 @@ def test_desired_variance_is_validated():
     m = [ImpedanceModel(theta="state", zero_higher=True, axis=0)]
     with pytest.raises(ValueError, match="desired_variance"):
         LocalSparseGP(m, g.centres, g.inducing, desired_variance="exact")
+
+
+def test_kuu_inverse_is_the_inverse_of_the_inducing_covariance():
+    g = make_local_grid()
+    m = [ImpedanceModel(theta="state", zero_higher=True, axis=i) for i in range(2)]
+    gp = LocalSparseGP(m, g.centres, g.inducing)
+    q = gp.kuu_inverse(np.array([3, 7]))
+    for j, l_ in enumerate((3, 7)):
+        U = gp.to_inputs(gp.inducing[l_])
+        kuu = m[0].cov(U, U)
+        np.testing.assert_allclose(q[j] @ kuu, np.eye(kuu.shape[0]), atol=1e-6)
+    q[0][...] = 0.0  # a copy: the GP's own Q is untouched
+    assert np.any(gp.kuu_inverse(np.array([3])) != 0.0)
