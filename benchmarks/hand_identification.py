@@ -27,11 +27,11 @@ coverage rate (honesty of the errors); extra ``--rms`` values show how the error
 scales with the excitation amplitude. A figure shows the estimates converging with their 2-SE
 bands (``--out``).
 
-Section ``timing``: the identifier's cost per sample through ``update_batch`` (a 20 s stream;
-budget 20 µs), through 10-sample batches (one env step), through ``update`` and per
-``estimate`` call, interleaved with a reference measured in the same run (numpy ``lstsq`` of
-the plain regression on the same window, per sample); medians over repeats and the ratio's
-spread.
+Section ``timing`` (CPU time): the identifier's cost per sample through ``update_batch`` (a 20 s
+stream; budget 20 µs), through 10-sample batches (one env step), through ``update`` (budget
+20 µs) and per ``estimate`` call, interleaved with a reference measured in the same run
+(numpy ``lstsq`` of the plain regression on the same window, per sample); medians over repeats
+and the ratio's spread.
 
 New sections register in ``SECTIONS`` (name → function of the parsed arguments returning a
 verdict or None).
@@ -381,39 +381,39 @@ def timing(args: argparse.Namespace) -> bool:
     steps = [tuple(c[i : i + 10] for c in cols) for i in range(0, n, 10)]
 
     def reference() -> float:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         np.linalg.lstsq(phi, cols[3], rcond=None)
-        return (time.perf_counter() - t0) / n
+        return (time.process_time() - t0) / n
 
     def batch() -> float:
         idf.reset()
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         idf.update_batch(*cols)
-        return (time.perf_counter() - t0) / n
+        return (time.process_time() - t0) / n
 
     def step_batches() -> float:
         idf.reset()
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for s in steps:
             idf.update_batch(*s)
-        return (time.perf_counter() - t0) / n
+        return (time.process_time() - t0) / n
 
     def single() -> float:
         idf.reset()
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for r in rows:
             idf.update(*r)
-        idf.estimate()  # flushes the buffered samples
-        return (time.perf_counter() - t0) / len(rows)
+        idf._flush()  # the buffered samples (not an estimate: that is timed below)
+        return (time.process_time() - t0) / len(rows)
 
     def estimate() -> float:
         idf.reset()
         idf.update_batch(*cols)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(20):
             idf._cache = None  # time the computation, not the cache
             idf.estimate()
-        return (time.perf_counter() - t0) / 20
+        return (time.process_time() - t0) / 20
 
     print(
         f"\nSpeed ({args.repeats} interleaved repeats, medians; reference = numpy lstsq of the "
@@ -427,7 +427,7 @@ def timing(args: argparse.Namespace) -> bool:
     for label, fn, budget in (
         ("update_batch, 20 s stream, per sample", batch, 20e-6),
         ("update_batch, 10-sample steps, /sample", step_batches, None),
-        ("update, per sample (+ final flush)", single, None),
+        ("update, per sample (+ final flush)", single, 20e-6),
         ("estimate, per call", estimate, None),
     ):
         med, ref, ratio, spread = _interleaved(fn, reference, args.repeats)
