@@ -1,6 +1,6 @@
 """Per-sample cost of ``update`` + ``predict_desired`` with identification (issue 9 timing).
 
-Run: ``python benchmarks/intention_speed.py [--repeats 7] [--block 250] [--profile]``.
+Run: ``python benchmarks/intention_speed.py [--repeats 7] [--block 1000] [--profile]``.
 
 One zero-assist AdmittanceHandle episode per human (impedance and two_link, low preset, the
 paper path, seed 0) with the periodic excitation of ``benchmarks/intention_identified.py``
@@ -13,11 +13,15 @@ paper path, seed 0) with the periodic excitation of ``benchmarks/intention_ident
 - strict, identified: the same estimator after 20 s of the episode (valid identification,
   a non-isotropic impedance: one sparse GP per model axis, updated and queried together by
   ``FusedLocalGPs``);
-- deployed: GP every 10th sample, x_d once per 10 samples (as ``HumanIntention`` runs it);
+- deployed, prior / identified: GP every 10th sample, x_d once per 10 samples (as
+  ``HumanIntention`` runs it), timed from 1 s and from 20 s;
 - reference: the given-impedance strict path (``IntentionEstimator(mu_*=truth)``, no split),
   the reference of ``intention_identified.py``'s timing section.
 
-Blocks of ``--block`` samples are interleaved over the cases and repeated; the table gives
+The identifier settings are the ones ``HumanIntention`` passes from such an env (band, period,
+the quadratic posture model, the grasp coupling). Blocks of ``--block`` samples (default two
+identifier reads, ``check_time`` 0.5 s, per block: the amortised cost of ``estimate()`` is in
+every block) are interleaved over the cases and repeated; the table gives
 the median and the fastest block, the ratio to the reference's median and the budget
 (0.25 ms per sample, strict and deployed rows). ``--profile`` prints the cProfile top
 functions (by own time) of the strict identified path.
@@ -85,7 +89,12 @@ def simulate(human: str) -> Stream:
         cat(lambda b: b.force),
         cat(lambda b: b.excitation_or_zeros()),
         truth,
-        {"band": (2.0, 8.0), "period": float(period)},
+        {
+            "band": (2.0, 8.0),
+            "period": float(period),
+            "posture": "quadratic",
+            "coupling": (float(env.config["grasp_stiffness"]), float(env.config["grasp_damping"])),
+        },
     )
 
 
@@ -124,10 +133,16 @@ def cases(s: Stream) -> dict[str, Case]:
         "strict, identified": Case(
             IntentionEstimator(impedance="identify", identifier_kwargs=ident), s, WARM_VALID, 1
         ),
-        "deployed": Case(
+        "deployed, prior": Case(
             IntentionEstimator(impedance="identify", identifier_kwargs=ident, gp_every=10),
             s,
             WARM_PRIOR,
+            10,
+        ),
+        "deployed, identified": Case(
+            IntentionEstimator(impedance="identify", identifier_kwargs=ident, gp_every=10),
+            s,
+            WARM_VALID,
             10,
         ),
         "reference (given, strict)": Case(IntentionEstimator(**mu), s, WARM_PRIOR, 1),
@@ -180,7 +195,7 @@ def profile(human: str, n: int) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--block", type=int, default=250)
+    parser.add_argument("--block", type=int, default=1000)
     parser.add_argument("--profile", action="store_true")
     args = parser.parse_args()
     if args.repeats < 1 or args.block < 1:

@@ -7,20 +7,18 @@ quasi-statically the deviation the hand keeps is ``x_d − x ≈ K(x)⁻¹ u``, 
 ``−K̄⁻¹ ΔK δ``, an error proportional to the deviation that no force innovation shows (the GP's
 x_d(θ) absorbs it).
 
-The identifier's posture-affine fit
-(:class:`~impenv.estimators.identification.PostureImpedance`) says how far the local
-stiffness may be from K̄ at the query position: its estimate ``ΔK̂(x)`` and the covariance
-``Σ_K(x)`` of vech K(x) (N²/m²). The band adds ``J (Δ̂ Δ̂ᵀ + Σ_K(x)) Jᵀ`` to the GP's variance,
-``J_q = −K̄⁻¹ E_q δ`` (``E_q`` the symmetric unit matrix of vech entry ``q``, ``Δ̂`` = vech ΔK̂),
-the second moment of the local stiffness about K̄; it replaces the stiffness mixture of the
-average K̄ (whose uncertainty ``Σ_K`` includes). The mean is kept: moving it through
-``K̂(x)⁻¹ K̄`` made the x_d error larger where the fit is young or the arm's stiffness is not
-affine in the position (``benchmarks/intention_identified.py``, ``--no-local-stiffness``).
+The identifier's posture fit (:class:`~impenv.estimators.identification.PostureImpedance`,
+``K(x) = Σ_j h_j(x) K_j``) says how far the local stiffness may be from K̄ at the query
+position: its estimate ``ΔK̂(x)`` and the covariance ``Σ_K(x)`` of vech K(x) (N²/m²). The band
+adds ``J (Δ̂ Δ̂ᵀ + Σ_K(x)) Jᵀ`` to the GP's variance, ``J_q = −K̄⁻¹ E_q δ`` (``E_q`` the
+symmetric unit matrix of vech entry ``q``, ``Δ̂`` = vech ΔK̂), the second moment of the local
+stiffness about K̄; it replaces the stiffness mixture of the average K̄ (whose uncertainty
+``Σ_K`` includes). The mean is kept: moving it through ``K̂(x)⁻¹ K̄`` made the x_d error larger
+where the fit is young or the arm's stiffness is not captured by the fit
+(``benchmarks/intention_identified.py``, ``--no-local-stiffness``).
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -29,32 +27,41 @@ from impenv.estimators.identification import PostureImpedance, vech_indices
 __all__ = ["PostureBand"]
 
 
-@dataclass(frozen=True)
 class PostureBand:
     """The x_d variance under the identified posture-local stiffness (module doc).
 
     ``stiffness``: K̄ (dim, dim) N/m, the stiffness the GP models use; ``posture``: the
-    identifier's posture-affine fit.
+    identifier's posture fit. The stiffness blocks of the fit and their covariance are taken
+    out once, so a query costs a few small products.
     """
 
-    stiffness: np.ndarray
-    posture: PostureImpedance
+    def __init__(self, stiffness: np.ndarray, posture: PostureImpedance) -> None:
+        self.stiffness = np.asarray(stiffness, dtype=float)
+        self.posture = posture
+        d = self.stiffness.shape[0]
+        idx = vech_indices(d)
+        q = len(idx)
+        groups = posture.theta.shape[0]
+        k_cols = slice(2 * q, 3 * q)  # [vech M, vech D, vech K] per feature
+        kv = np.array([self.stiffness[a, b] for a, b in idx])
+        self._theta_k = posture.theta[:, k_cols].copy()  # (groups, q)
+        self._theta_k[0] -= kv  # ΔK̂ = h(x) · θ_K − vech K̄ (h_0 = 1)
+        cov = posture.covariance.reshape(groups, 3 * q, groups, 3 * q)
+        self._cov_k = np.ascontiguousarray(cov[:, k_cols][:, :, :, k_cols])  # (G, q, G, q)
+        # E_q δ = sel[q] @ δ: E_q = e_a e_bᵀ + e_b e_aᵀ (a ≠ b), e_a e_aᵀ (a = b)
+        sel = np.zeros((q, d, d))
+        for k, (a, b) in enumerate(idx):
+            sel[k, a, b] = sel[k, b, a] = 1.0
+        # J = −K̄⁻¹ [E_q δ]_q: (d, d·q) applied to δ through the selectors
+        self._neg_inv_sel = -np.einsum("ia,kab->ibk", np.linalg.inv(self.stiffness), sel)
 
     def variance(self, x: np.ndarray, dev: np.ndarray, cov: np.ndarray) -> np.ndarray:
         """Variance (n, dim) m² at positions ``x`` (n, dim) m, for the GP's deviations
         ``dev = x̂_d − x`` (n, dim) m and Cartesian covariances ``cov`` (n, dim, dim) m²."""
-        n, d = dev.shape
-        idx = vech_indices(d)
-        delta = self.posture.at(x)[2] - self.stiffness
-        dv = np.stack([0.5 * (delta[:, a, b] + delta[:, b, a]) for a, b in idx], axis=1)
-        second = self.posture.stiffness_covariance_at(x) + dv[:, :, None] * dv[:, None, :]
-        inv = np.linalg.inv(self.stiffness)
-        J = np.empty((n, d, len(idx)))
-        for q, (a, b) in enumerate(idx):  # −K̄⁻¹ E_q δ, E_q = e_a e_bᵀ + e_b e_aᵀ (a ≠ b)
-            Ed = np.zeros((n, d))
-            Ed[:, a] += dev[:, b]
-            if a != b:
-                Ed[:, b] += dev[:, a]
-            J[:, :, q] = -Ed @ inv.T
-        diag = np.einsum("nii->ni", cov)
-        return diag + np.einsum("niq,nqr,nir->ni", J, second, J)
+        h = self.posture.features(x)  # (n, G)
+        delta = h @ self._theta_k  # (n, q) vech of K̂(x) − K̄
+        sigma = np.einsum("nj,jalb,nl->nab", h, self._cov_k, h)
+        second = sigma + delta[:, :, None] * delta[:, None, :]
+        J = np.einsum("ibk,nb->nik", self._neg_inv_sel, dev)  # (n, d, q)
+        extra = np.einsum("nik,nkl,nil->ni", J, second, J)
+        return np.einsum("nii->ni", cov) + extra
