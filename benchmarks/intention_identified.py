@@ -140,7 +140,7 @@ def identifier_kwargs(exc: dict | None, config: dict) -> dict[str, Any]:
     period, the posture model and the grasp coupling."""
     if not exc:
         return {}
-    out: dict[str, Any] = {"band": tuple(exc["band"]), "posture": "quadratic"}
+    out: dict[str, Any] = {"band": tuple(exc["band"]), "posture": True}
     if exc.get("period") is not None:
         out["period"] = exc["period"]
     out["coupling"] = (float(config["grasp_stiffness"]), float(config["grasp_damping"]))

@@ -19,7 +19,7 @@ paper path, seed 0) with the periodic excitation of ``benchmarks/intention_ident
   the reference of ``intention_identified.py``'s timing section.
 
 The identifier settings are the ones ``HumanIntention`` passes from such an env (band, period,
-the quadratic posture model, the grasp coupling). Blocks of ``--block`` samples (default two
+the posture model, the grasp coupling). Blocks of ``--block`` samples (default two
 identifier reads, ``check_time`` 0.5 s, per block: the amortised cost of ``estimate()`` is in
 every block) are interleaved over the cases and repeated; the table gives
 the median and the fastest block, the ratio to the reference's median and the budget
@@ -92,7 +92,7 @@ def simulate(human: str) -> Stream:
         {
             "band": (2.0, 8.0),
             "period": float(period),
-            "posture": "quadratic",
+            "posture": True,
             "coupling": (float(env.config["grasp_stiffness"]), float(env.config["grasp_damping"])),
         },
     )

@@ -60,10 +60,12 @@ class HumanIntention(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     ``config["excitation"]`` as it stands at construction: its band (Hz), and its ``period``
     (s) when set (excitation lines midway between the task's harmonics; the identifier then
     differences over that period, which cancels the periodic intention force). The identifier
-    also gets ``posture="quadratic"`` (M and D affine, K quadratic in the handle position: an
-    arm's impedance changes along the path) and ``coupling=(grasp_stiffness, grasp_damping)``
-    (the env's grasp spring-damper in series with the hand). Keys given in ``identifier_kwargs`` win
-    (``{"period": None}``: no differencing).
+    also gets ``posture=True`` (M, D, K affine in the handle position: an arm's impedance
+    changes along the path; ``"quadratic"`` fits a curved K better over a long excited run,
+    but over a short probing phase it can report a valid estimate far off) and
+    ``coupling=(grasp_stiffness, grasp_damping)`` (the env's grasp spring-damper in series with
+    the hand). Keys given in ``identifier_kwargs`` win (``{"period": None}``: no
+    differencing).
 
     **Copies**: ``pickle`` / ``copy.deepcopy`` copy the estimator's state (compactly: derived
     sparse-GP matrices are rebuilt on load), so a copy of a wrapped env that copies faithfully
@@ -283,7 +285,7 @@ def _probing_defaults(env: gym.Env, stride: int, kwargs: dict[str, Any]) -> dict
             ident.setdefault("band", tuple(float(f) for f in spec["band"]))
             if spec["period"] is not None:
                 ident.setdefault("period", float(spec["period"]))
-            ident.setdefault("posture", "quadratic")
+            ident.setdefault("posture", True)
             if "grasp_stiffness" in cfg and "grasp_damping" in cfg:
                 coupling = (float(cfg["grasp_stiffness"]), float(cfg["grasp_damping"]))
                 ident.setdefault("coupling", coupling)

@@ -303,8 +303,8 @@ def test_clone_after_reset_gives_the_features_of_the_original(kwargs):
     env = HumanIntention(AdmittanceHandleEnv(config=cfg), **kwargs)
     _run(env, 300, seed=1)
     blob = pickle.dumps(env)
-    # the identifier's quadratic posture model keeps its long-run moment covariances
-    assert len(blob) < (24_000_000 if kwargs else 2_000_000)
+    # the identifier's posture model keeps two (480, 480) long-run moment covariances
+    assert len(blob) < (8_000_000 if kwargs else 2_000_000)
     clone = pickle.loads(blob)
     a, b = _run(env, 100, seed=0), _run(clone, 100, seed=0)
     for (oa, _), (ob, _) in zip(a, b, strict=True):
@@ -324,7 +324,7 @@ def test_identifier_takes_band_and_period_from_the_env_excitation_config():
     assert idf.band == (2.0, 8.0)
     assert idf.period == pytest.approx(period, abs=0.5e-3)  # rounded to whole samples
     # the posture model, and the env's grasp spring-damper as the known coupling
-    assert idf.posture == "quadratic"
+    assert idf.posture is True
     grasp = AdmittanceHandleEnv(config=cfg).config
     assert idf.coupling == (grasp["grasp_stiffness"], grasp["grasp_damping"])
     # identifier_kwargs win over the env config
