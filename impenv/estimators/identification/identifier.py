@@ -160,7 +160,7 @@ class HandImpedanceIdentifier:
         settle_time: float | None = None,
         bridge_time: float = 0.005,
         prior: tuple[Any, Any, Any] = (1.5, 30.0, 400.0),
-        prior_relative_se: float = 1.0,
+        prior_relative_se: float = 1.5,
         limits: Sequence[float] = DEFAULT_LIMITS,
         period: float | None = None,
         misfit_scale: bool = True,
