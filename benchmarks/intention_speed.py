@@ -1,6 +1,6 @@
 """Per-sample cost of ``update`` + ``predict_desired`` with identification (issue 9 timing).
 
-Run: ``python benchmarks/intention_speed.py [--repeats 7] [--block 1000] [--profile]``.
+Run: ``python benchmarks/intention_speed.py [--repeats 7] [--block 500] [--profile]``.
 
 One zero-assist AdmittanceHandle episode per human (impedance and two_link, low preset, the
 paper path, seed 0) with the periodic excitation of ``benchmarks/intention_identified.py``
@@ -19,9 +19,10 @@ paper path, seed 0) with the periodic excitation of ``benchmarks/intention_ident
   the reference of ``intention_identified.py``'s timing section.
 
 The identifier settings are the ones ``HumanIntention`` passes from such an env (band, period,
-the posture model, the grasp coupling). Blocks of ``--block`` samples (default two
-identifier reads, ``check_time`` 0.5 s, per block: the amortised cost of ``estimate()`` is in
-every block) are interleaved over the cases and repeated; the table gives
+the posture model, the grasp coupling). Blocks of ``--block`` samples (default one
+identifier read, ``check_time`` 0.5 s, per block: the amortised cost of ``estimate()`` is in
+every block; repeats × block must fit in the 5 s after the warm-up, or the stream wraps and
+the identifier sees a jump) are interleaved over the cases and repeated; the table gives
 the median and the fastest block, the ratio to the reference's median and the budget
 (0.25 ms per sample, strict and deployed rows). ``--profile`` prints the cProfile top
 functions (by own time) of the strict identified path.
@@ -195,7 +196,7 @@ def profile(human: str, n: int) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--block", type=int, default=1000)
+    parser.add_argument("--block", type=int, default=500)
     parser.add_argument("--profile", action="store_true")
     args = parser.parse_args()
     if args.repeats < 1 or args.block < 1:
