@@ -44,9 +44,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from intention_identified import (  # benchmarks/ on sys.path
-    FACTORS,
     HUMANS,
     Episode,
+    estimator,
     excitation,
     identifier_kwargs,
     path_period,
@@ -75,23 +75,9 @@ def build(
     """The estimator of one row (the settings of ``intention_identified.estimator`` plus the
     mode's θ, sparse/exact and window)."""
     theta, sparse, extra = MODES[mode]
-    cfg = ep.config
-    common = {
-        "gp_every": 10,
-        "dt": cfg["physics_dt"],
-        "robot_mass": cfg["robot_mass"],
-        "robot_damping": cfg["robot_damping"],
-        "theta": theta,
-        "sparse": sparse,
-        "max_points": max_points,
-        **extra,
-    }
-    if knowledge == "identified":
-        return IntentionEstimator(impedance="identify", identifier_kwargs=ident, **common)
-    f = FACTORS if knowledge == "given ±20 %" else (1.0, 1.0, 1.0)
-    mu = {n: c * t for n, c, t in zip(("mu_m", "mu_d", "mu_k"), f, ep.truth, strict=True)}
-    rel = 0.2 if knowledge == "given ±20 %" else 0.0
-    return IntentionEstimator(split_excitation=True, impedance_rel_std=rel, **mu, **common)
+    return estimator(
+        knowledge, ep, ident, theta=theta, sparse=sparse, max_points=max_points, **extra
+    )
 
 
 def run(ep: Episode, est: IntentionEstimator, stride: int) -> dict[str, np.ndarray | float]:

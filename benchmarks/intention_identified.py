@@ -151,10 +151,13 @@ def identifier_kwargs(exc: dict | None, config: dict) -> dict[str, Any]:
 OPTIONS: dict[str, Any] = {}
 
 
-def estimator(mode: str, ep: Episode, ident: dict[str, Any]) -> IntentionEstimator:
+def estimator(mode: str, ep: Episode, ident: dict[str, Any], **options: Any) -> IntentionEstimator:
+    """The estimator of one row: ``mode`` in :data:`MODES`; ``options`` (and :data:`OPTIONS`)
+    further ``IntentionEstimator`` arguments."""
     cfg = ep.config
     common = {
         **OPTIONS,
+        **options,
         "gp_every": 10,
         "dt": cfg["physics_dt"],
         "robot_mass": cfg["robot_mass"],

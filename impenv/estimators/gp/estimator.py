@@ -59,7 +59,9 @@ K in use (``local_stiffness``), which covers the x_d error of a GP run with the 
 stiffness on an arm whose stiffness changes along the path: no force innovation shows that
 error (the GP's x_d(θ) absorbs it), so a given impedance must declare that spread in
 ``impedance_rel_std``. Calibration is checked (``benchmarks/intention_identified.py``) for the
-local sparse model with θ = state, the configuration the wrapper runs.
+local sparse model with θ = state, the configuration the wrapper runs. The exact GPs (θ = state,
+x or t) are not calibrated (``benchmarks/intention_coverage.py``): ρ below 1 narrows their band
+and the damping and mass uncertainty is not in it, so do not read their 2σ as 95 %.
 Each axis has its own single-output model; axes with identical covariance share one local
 sparse GP. ``sparse=True``: :class:`~impenv.estimators.gp.sparse.LocalSparseGP` on a grid of
 local models (O(B²) per sample); ``sparse=False``: exact GPs on the ``max_points`` most recent
