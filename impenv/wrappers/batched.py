@@ -37,6 +37,7 @@ from scipy.linalg.blas import dger
 from impenv.contracts import RecordBatch, observation_layout
 from impenv.estimators.gp.calibration import LongRunVariance
 from impenv.estimators.gp.estimator import IntentionEstimator
+from impenv.estimators.gp.sparse import projected_variance
 from impenv.estimators.gp.stream import RHO_REFRESH
 from impenv.wrappers.human_intention import HumanIntention
 
@@ -253,8 +254,7 @@ class BatchedLocalSparseGP:
             if self.projected:
                 self._prepare(models)  # Q of models without data
                 top = np.einsum("mi,mi->m", c, self._times_q(models, c))  # cᵀ Q c
-                # the span's posterior, rescaled to the prior without data
-                x_v = (top - quad_c) * (self.var / np.maximum(top, 1e-300 * self.var))
+                x_v = projected_variance(top, quad_c, self.var)
                 second = np.mean(x_l * x_l, axis=1)
             else:
                 x_v, second = self.var - quad_c, np.zeros(rows.size)

@@ -88,7 +88,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from impenv.estimators._validation import check_int, check_positive
+from impenv.estimators._validation import check_choice, check_int, check_positive
 from impenv.estimators.gp.calibration import LongRunVariance, doubling_horizons
 from impenv.estimators.gp.excited import (
     IMPEDANCE_MODES,
@@ -102,7 +102,12 @@ from impenv.estimators.gp.learning import (
 )
 from impenv.estimators.gp.modelset import AxisParameters
 from impenv.estimators.gp.posture import PostureBand
-from impenv.estimators.gp.sparse import LocalSparseGP, columns_to_inputs, make_local_grid
+from impenv.estimators.gp.sparse import (
+    DESIRED_VARIANCES,
+    LocalSparseGP,
+    columns_to_inputs,
+    make_local_grid,
+)
 from impenv.estimators.gp.stream import MAX_RESPLIT_SAMPLES, RESPLIT_MARGIN, StreamMixin
 from impenv.estimators.gp.validation import hyperprior, impedance_matrix, principal_axes
 
@@ -342,11 +347,9 @@ class IntentionEstimator(StreamMixin):
         if not 0 < forgetting <= 1:
             raise ValueError(f"forgetting must be in (0, 1], got {forgetting!r}")
         self.threshold, self.forgetting = float(threshold), float(forgetting)
-        if desired_variance not in ("fitc", "projected"):
-            raise ValueError(
-                f"desired_variance must be 'fitc' or 'projected', got {desired_variance!r}"
-            )
-        self.desired_variance = desired_variance
+        self.desired_variance = check_choice(
+            "desired_variance", desired_variance, DESIRED_VARIANCES
+        )
         if not isinstance(local_stiffness, bool):
             raise ValueError(f"local_stiffness must be True or False, got {local_stiffness!r}")
         self.local_stiffness = local_stiffness
@@ -538,35 +541,23 @@ class IntentionEstimator(StreamMixin):
         if self._cal is not None:
             v = v * self.model_error_scale
         band = self._posture_band()
-        if band is not None:
-            R = self.rotation
+        if band is None and self._mixture.moments is None:
+            mean_c, var_c = self._to_cartesian(m, v)
+        else:  # the impedance uncertainty acts on the Cartesian covariance and deviation
+            R = self.rotation  # model frame -> Cartesian (rows of R are the model axes)
+            cov = (R.T[None] * v[:, None, :]) @ R
             dev = (m - Zk[:, : self.dim]) @ R
-            var_c = band.variance(Zk[:, : self.dim] @ R, dev, (R.T[None] * v[:, None, :]) @ R)
-            if every:
-                return m @ R, var_c
-            mean = np.full((Z.shape[0], self.dim), np.nan)
-            var = mean.copy()
-            mean[ok], var[ok] = m @ R, var_c
-            return mean, var
+            mean_c = m @ R
+            if band is not None:
+                var_c = band.variance(Zk[:, : self.dim] @ R, dev, cov)
+            else:
+                var_c = self._mixture.variance(cov, dev)
         if every:
-            mean = m
-        else:
-            mean = np.full((Z.shape[0], self.dim), np.nan)
-            mean[ok] = m
-        if self._mixture.moments is None:
-            if every:
-                return self._to_cartesian(mean, v)
-            var = np.full_like(mean, np.nan)
-            var[ok] = v
-            return self._to_cartesian(mean, var)
-        R = self.rotation  # model frame -> Cartesian (rows of R are the model axes)
-        cov = (R.T[None] * v[:, None, :]) @ R
-        dev = (m - Zk[:, : self.dim]) @ R
-        if every:
-            return mean @ R, self._mixture.variance(cov, dev)
-        var_c = np.full_like(mean, np.nan)
-        var_c[ok] = self._mixture.variance(cov, dev)
-        return mean @ R, var_c
+            return mean_c, var_c
+        mean = np.full((Z.shape[0], self.dim), np.nan)
+        var = mean.copy()
+        mean[ok], var[ok] = mean_c, var_c
+        return mean, var
 
     @property
     def sparse_groups(self) -> list[tuple[np.ndarray, LocalSparseGP]]:

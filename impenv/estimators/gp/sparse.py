@@ -73,9 +73,14 @@ from scipy.linalg import cho_solve, solve_triangular
 from scipy.linalg.blas import dger
 
 from impenv.estimators._linalg import cholesky_jitter, jittered_inverse
+from impenv.estimators._validation import check_choice
 from impenv.estimators.gp.inputs import GPInputs
 
+#: the x_d variance rules of ``desired_variance`` (module docstring)
+DESIRED_VARIANCES = ("fitc", "projected")
+
 __all__ = [
+    "DESIRED_VARIANCES",
     "CovarianceModel",
     "FusedLocalGPs",
     "LocalGrid",
@@ -83,6 +88,7 @@ __all__ = [
     "RowEvaluator",
     "columns_to_inputs",
     "make_local_grid",
+    "projected_variance",
 ]
 
 
@@ -138,6 +144,13 @@ class RowEvaluator(Protocol):
     ) -> tuple[np.ndarray, float, np.ndarray]:
         """``(cov(U, z), cov(z, z), cross_xd(U, z))`` for rows ``U`` and one sample ``z1``."""
         ...
+
+
+def projected_variance(span: Any, quad: Any, prior: Any) -> Any:
+    """The projected x_d variance ``(cᵀQc − cᵀCc) k_xd** / cᵀQc`` of ``span`` = cᵀQc,
+    ``quad`` = cᵀCc and ``prior`` = k_xd** (m²; floats or arrays): the inducing-span posterior
+    rescaled to the prior without data (module docstring)."""
+    return (span - quad) * (prior / np.maximum(span, 1e-300 * prior))
 
 
 class columns_to_inputs:
@@ -246,10 +259,7 @@ class LocalSparseGP:
         jitter: float = 1e-8,
         desired_variance: str = "fitc",
     ) -> None:
-        if desired_variance not in ("fitc", "projected"):
-            raise ValueError(
-                f"desired_variance must be 'fitc' or 'projected', got {desired_variance!r}"
-            )
+        check_choice("desired_variance", desired_variance, DESIRED_VARIANCES)
         if len(models) == 0:
             raise ValueError("models must contain at least one model")
         noise_var = float(models[0].noise_variance) if noise_var is None else float(noise_var)
@@ -536,9 +546,7 @@ class LocalSparseGP:
         self._prepare(idx)
         lam = self.forgetting
         B = self.inducing.shape[1]
-        pv, noise = self._fast.var, self.noise_var
         record = self.record_innovations
-        projected = self.projected
         stacks, ca_t, vy = self._stacks, self._ca_t, self._vy
         work_qc, tail, qk, ck, w0, w1 = self._views
         v = vy[:B]
@@ -554,21 +562,41 @@ class LocalSparseGP:
             np.dot(S, kcj[0], out=w0)
             np.dot(S, kcj[1], out=w1)
             # [x_s · (S_q x_r)] for x = (k, c), S_q = (Q, C)
-            ((_, cqk), (kck, cck)), ((_, cqc), (_, ccc)) = (work_qc @ kcj.T).tolist()
-            ak, ac = tail.tolist()  # αᵀk, αᵀc
-            s = noise + max(kzz - kck, 0.0)
-            e = [a - b for a, b in zip(yl, ak, strict=True)]  # y − E[y | past] of this model
-            if record and wl[j] == 1.0:  # the nearest model's
-                self._record(np.array([[a / math.sqrt(s) for a in e]]))
-                record = False
-            f = (cqk - cck) / s  # cᵀv / s
-            means.append([a + f * b for a, b in zip(ac, e, strict=True)])
-            vl = (cqc if projected else pv) - ccc - f * (cqk - cck)
-            varis.append(vl * pv / max(cqc, 1e-300 * pv) if projected else vl)
+            nearest = record and wl[j] == 1.0  # the nearest model's innovation is recorded
+            s, e = self._scalar_step(
+                (work_qc @ kcj.T).tolist(), tail.tolist(), kzz, yl, nearest, means, varis
+            )
+            record = record and not nearest
             np.subtract(qk, ck, out=v)  # v = Q k − C k
             vy[B:] = e
             dger(1.0 / s, v, vy, a=ca_t[l_], overwrite_a=True)  # [C, α] += v [v; e]ᵀ / s
         self._keep(key, idx, wl, means, varis)
+
+    def _scalar_step(
+        self, scalars: list, tail: list, kzz: float, yl: list, nearest: bool, means: list,
+        varis: list,
+    ) -> tuple[float, list[float]]:  # fmt: skip
+        """The scalars of one model's rank-one update from ``scalars`` (``(S [k, c])ᵀ [k, c]``
+        as nested lists: [[kᵀQk, kᵀQc], [kᵀCk, kᵀCc]], [[cᵀQk, cᵀQc], [cᵀCk, cᵀCc]]), ``tail``
+        [αᵀk, αᵀc] (P each), ``kzz`` and the observation ``yl`` (P): the innovation variance
+        ``s`` and the innovations ``e``, recorded standardised if ``nearest``; the model's x_d
+        mean (minus the prior mean) and variance at the input after the update are appended to
+        ``means`` and ``varis``."""
+        ((_, cqk), (kck, cck)), ((_, cqc), (_, ccc)) = scalars
+        ak, ac = tail
+        s = self.noise_var + max(kzz - kck, 0.0)
+        e = [a - b for a, b in zip(yl, ak, strict=True)]  # y − E[y | past] of this model
+        if nearest:
+            self._record(np.array([[a / math.sqrt(s) for a in e]]))
+        f = (cqk - cck) / s  # cᵀv / s
+        means.append([a + f * b for a, b in zip(ac, e, strict=True)])
+        quad = ccc + f * (cqk - cck)  # cᵀCc after the update
+        pv = self._fast.var
+        if self.projected:  # projected_variance, as floats
+            varis.append((cqc - quad) * pv / max(cqc, 1e-300 * pv))
+        else:
+            varis.append(pv - quad)
+        return s, e
 
     def _keep(
         self, key: bytes, idx: np.ndarray, wl: list[float], means: list, varis: list[float]
@@ -695,11 +723,8 @@ class LocalSparseGP:
             kj = k[j]
             means[j] = kj @ self.alpha[l_]
             qc = self._qca[l_, : 2 * B] @ kj  # [Q k; C k]
-            if projected:  # the span's posterior, rescaled to the prior without data
-                top = kj @ qc[:B]
-                varis[j] = (top - kj @ qc[B:]) * (pv / max(top, 1e-300 * pv))
-            else:
-                varis[j] = pv - kj @ qc[B:]
+            quad = kj @ qc[B:]
+            varis[j] = projected_variance(kj @ qc[:B], quad, pv) if projected else pv - quad
         wsum = float(np.sum(w))
         mean = (w @ means) / wsum
         var = float(w @ varis) / wsum
@@ -731,11 +756,12 @@ class LocalSparseGP:
             rows = np.flatnonzero(W[:, l_])
             Ul, zl = self.to_inputs(self.inducing[l_]), self.to_inputs(z[rows])
             k = model.cross_xd(Ul, zl).T if cross else model.cov(zl, Ul)
-            v_l = prior_var[rows] - np.einsum("ij,ij->i", k @ self.C[l_], k)
-            if projected:  # the span's posterior, rescaled to the prior without data
-                top = np.einsum("ij,ij->i", k @ self._q[l_], k)
-                pr = prior_var[rows]
-                v_l = (v_l - (pr - top)) * (pr / np.maximum(top, 1e-300 * pr))
+            quad = np.einsum("ij,ij->i", k @ self.C[l_], k)
+            if projected:
+                span = np.einsum("ij,ij->i", k @ self._q[l_], k)
+                v_l = projected_variance(span, quad, prior_var[rows])
+            else:
+                v_l = prior_var[rows] - quad
             m_l = k @ self.alpha[l_]
             mean[rows] += W[rows, l_, None] * m_l
             second[rows] += W[rows, l_] * np.mean(m_l * m_l, axis=1)
@@ -863,18 +889,11 @@ class FusedLocalGPs:
             tails = tail.tolist()
             np.subtract(qk, ck, out=v)  # v = Q k − C k per GP
             for g, gp in enumerate(gps):
-                ((_, cqk), (kck, cck)), ((_, cqc), (_, ccc)) = scalars[g]
-                ak, ac = tails[g]
-                s = gp.noise_var + max(kzz[g] - kck, 0.0)
-                e = [a - b for a, b in zip(yl[g], ak, strict=True)]
-                if record[g] and wl[j] == 1.0:  # the nearest model's
-                    gp._record(np.array([[a / math.sqrt(s) for a in e]]))
-                    record[g] = False
-                f = (cqk - cck) / s
-                means[g].append([a + f * b for a, b in zip(ac, e, strict=True)])
-                pv = gp._fast.var
-                vl = (cqc if gp.projected else pv) - ccc - f * (cqk - cck)
-                varis[g].append(vl * pv / max(cqc, 1e-300 * pv) if gp.projected else vl)
+                nearest = record[g] and wl[j] == 1.0
+                s, e = gp._scalar_step(
+                    scalars[g], tails[g], float(kzz[g]), yl[g], nearest, means[g], varis[g]
+                )
+                record[g] = record[g] and not nearest
                 vy[g, B:] = e
                 dger(1.0 / s, v_g[g], vy_g[g], a=gp._ca_t[l_], overwrite_a=True)
         for g, gp in enumerate(gps):
