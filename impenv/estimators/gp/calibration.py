@@ -50,6 +50,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from impenv.estimators.identification import unvech
+
 __all__ = ["LongRunVariance", "StiffnessMixture", "doubling_horizons", "dynamic_variance"]
 
 #: samples of S in the stiffness mixture (antithetic pairs)
@@ -176,15 +178,6 @@ def dynamic_variance(
     return out
 
 
-def _unvech(v: np.ndarray, dim: int) -> np.ndarray:
-    """(n, q) upper-triangle vectors (row by row) -> (n, dim, dim) symmetric matrices."""
-    iu = np.triu_indices(dim)
-    out = np.zeros((v.shape[0], dim, dim))
-    out[:, iu[0], iu[1]] = v
-    out[:, iu[1], iu[0]] = v
-    return out
-
-
 def _sym_fn(mats: np.ndarray, fn) -> np.ndarray:
     """``fn`` applied to the eigenvalues of symmetric matrices (..., d, d)."""
     w, v = np.linalg.eigh(mats)
@@ -225,7 +218,7 @@ class StiffnessMixture:
         half = v * np.sqrt(np.maximum(w, 0.0))
         xi = np.random.default_rng(seed).standard_normal((MIXTURE_SAMPLES // 2, q))
         xi = np.concatenate([xi, -xi])  # antithetic: E[δK] = 0 exactly
-        dk = _unvech(xi @ half.T, dim)
+        dk = unvech(xi @ half.T, dim)
         kh = 0.5 * (stiffness + stiffness.T)
         r = _sym_fn(kh, lambda e: 1.0 / np.sqrt(e))  # K̂^{-1/2}
         rh = _sym_fn(kh, np.sqrt)  # K̂^{1/2}

@@ -17,6 +17,7 @@ from impenv.estimators.identification.identifier import (
 from impenv.estimators.identification.parameters import (
     HandImpedance,
     PostureImpedance,
+    unvech,
     vech_indices,
 )
 
@@ -26,5 +27,6 @@ __all__ = [
     "HandImpedance",
     "HandImpedanceIdentifier",
     "PostureImpedance",
+    "unvech",
     "vech_indices",
 ]

@@ -24,8 +24,19 @@ __all__ = [
     "ParameterLayout",
     "PostureImpedance",
     "posture_features",
+    "unvech",
     "vech_indices",
 ]
+
+
+def unvech(v: np.ndarray, dim: int) -> np.ndarray:
+    """(n, q) upper-triangle vectors (row by row, :func:`vech_indices` order) -> (n, dim, dim)
+    symmetric matrices."""
+    iu = np.triu_indices(dim)
+    out = np.zeros((v.shape[0], dim, dim))
+    out[:, iu[0], iu[1]] = v
+    out[:, iu[1], iu[0]] = v
+    return out
 
 
 def vech_indices(dim: int) -> list[tuple[int, int]]:
@@ -81,16 +92,9 @@ class PostureImpedance:
         (n, dim) m."""
         theta = self.vector_at(x)
         dim = self.center.shape[0]
-        idx = vech_indices(dim)
-        rows, cols = np.array(idx).T
-        out = []
-        for m in range(3):
-            mat = np.zeros((len(theta), dim, dim))
-            vals = theta[:, m * len(idx) : (m + 1) * len(idx)]
-            mat[:, rows, cols] = vals
-            mat[:, cols, rows] = vals
-            out.append(mat)
-        return out[0], out[1], out[2]
+        q = theta.shape[1] // 3
+        m, d, k = (unvech(theta[:, j * q : (j + 1) * q], dim) for j in range(3))
+        return m, d, k
 
     def covariance_at(self, x: np.ndarray) -> np.ndarray:
         """Covariance (n, block, block) of ``[vech M, vech D, vech K]`` at positions ``x``
@@ -175,14 +179,9 @@ class ParameterLayout:
 
     def unpack(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One block θ (``block``,) -> the symmetric (M, D, K)."""
-        idx = vech_indices(self.dim)
-        mats = []
-        for m in range(3):
-            mat = np.zeros((self.dim, self.dim))
-            for q, (i, j) in enumerate(idx):
-                mat[i, j] = mat[j, i] = theta[m * len(idx) + q]
-            mats.append(mat)
-        return mats[0], mats[1], mats[2]
+        q = len(vech_indices(self.dim))
+        m, d, k = (unvech(theta[None, j * q : (j + 1) * q], self.dim)[0] for j in range(3))
+        return m, d, k
 
     def pack(self, mats: Sequence[np.ndarray]) -> np.ndarray:
         """(M, D, K) -> one block θ (``block``,) (their upper triangles)."""

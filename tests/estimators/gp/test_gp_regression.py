@@ -291,7 +291,8 @@ def test_dynamic_variance_matrix_form_matches_monte_carlo():
     """2-D: ``vech ΔD``, ``vech ΔM`` drawn from full covariances; the sample variance of
     ``K̂⁻¹ (ΔD ė + ΔM ë)`` per axis equals :func:`dynamic_variance` (closed form vs Monte
     Carlo, 20k draws); a covariance that is not finite is refused."""
-    from impenv.estimators.gp.calibration import _unvech, dynamic_variance
+    from impenv.estimators.gp.calibration import dynamic_variance
+    from impenv.estimators.identification import unvech as _unvech
 
     rng = np.random.default_rng(7)
     K = np.array([[400.0, 80.0], [80.0, 200.0]])
