@@ -30,7 +30,15 @@ or valid less than ``MIN_WINDOW`` s before the end, the last two thirds are scor
 
 - identified: ``impedance="identify"`` (default priors 3 kg / 15 Ns/m / 300 N/m as the
   identifier's vague prior);
-- given ±20 %: the episode-mean truth matrices × (1.2, 0.8, 1.2), ``impedance_rel_std=0.2``;
+- given ±20 %: the episode-mean truth matrices × (1.2, 0.8, 1.2), ``impedance_rel_std=0.2``
+  (one constant matrix: on the two-link arm its local stiffness is far from it, printed);
+- given posture ±20 %: ``PostureImpedance.fit`` (K quadratic, M and D affine in the position)
+  of the env's per-step truth matrices × (1.2, 0.8, 1.2) at the episode's handle positions,
+  declared ``rel_std`` 0.2 per matrix, passed as ``posture_impedance``; the models run with
+  its average over those positions. What a user who knows the arm's K(x) up to a scale has.
+  Like the constant given rows' episode mean, fitting to the episode's own truth is
+  knowledge of the human (the truth along the scored path), not something the estimator
+  learns;
 - true: the episode-mean truth matrices (``info["human_*_matrix"]``), ``impedance_rel_std=0``.
 
 Targets (yes/no): identified and given with excitation: x_d RMSE ≤ 0.35 × trivial (impedance
@@ -58,13 +66,15 @@ import numpy as np
 from impenv.contracts import HandleTruth, SensorBatch
 from impenv.envs.admittance_handle import AdmittanceHandleEnv
 from impenv.estimators.gp import IntentionEstimator
+from impenv.estimators.identification import PostureImpedance
 
 HUMANS = (("impedance", "low"), ("impedance", "high"), ("two_link", "low"), ("two_link", "high"))
 #: excitation band (Hz) and whether the lines avoid the path's harmonics (+ differencing)
 DESIGNS = {"periodic": ((2.0, 8.0), True), "legacy": ((2.0, 15.0), False)}
 LINES = 12
 FACTORS = (1.2, 0.8, 1.2)  # (mass, damping, stiffness): priors within ±20 % of the truth
-MODES = ("identified", "given ±20 %", "true")
+MODES = ("identified", "given ±20 %", "given posture ±20 %", "true")
+GIVEN_MODES = ("given ±20 %", "given posture ±20 %")
 MIN_WINDOW = 5.0  # s, shortest scored window after the first valid identification
 #: impedance_rel_std of the given rows (``--given-std``)
 GIVEN = {"rel_std": 0.2}
@@ -79,6 +89,8 @@ class Episode:
     truth: tuple[np.ndarray, np.ndarray, np.ndarray]  # episode-mean M, D, K (2, 2)
     config: dict[str, Any]  # the env's config (robot admittance, excitation)
     stiffness: np.ndarray  # (n, 2, 2) the hand's stiffness at every step (N/m)
+    matrices: np.ndarray  # (3, n, 2, 2) the hand's M, D, K at every step (kg, Ns/m, N/m)
+    positions: np.ndarray  # (n, 2) the handle position at every step (m)
 
 
 @dataclass
@@ -123,16 +135,25 @@ def simulate(
     env = AdmittanceHandleEnv(human=human, preset=preset, path=path, config=cfg)
     _, info = env.reset(seed=seed)
     batches, xd, mats = [SensorBatch.of(info)], [HandleTruth.of(info).x_d[-1]], []
+    pos = []
     zero = np.zeros(2, dtype=np.float32)
     for _ in range(round(seconds / env.config["agent_dt"])):
         _, _, _, _, info = env.step(zero)
         batches.append(SensorBatch.of(info))
         xd.append(HandleTruth.of(info).x_d[-1])
         mats.append([info[f"human_{n}_matrix"] for n in ("mass", "damping", "stiffness")])
+        pos.append(batches[-1].position[-1])
     config = dict(env.config)
     env.close()
-    m, d, k = (np.mean([x[i] for x in mats], axis=0) for i in range(3))
-    return Episode(batches, xd, (m, d, k), config, np.array([x[2] for x in mats]))
+    per_step = np.moveaxis(np.array(mats, dtype=float), 1, 0)  # (3, n, 2, 2)
+    m, d, k = per_step.mean(axis=1)
+    return Episode(batches, xd, (m, d, k), config, per_step[2], per_step, np.array(pos))
+
+
+def given_posture(ep: Episode) -> PostureImpedance:
+    """The given posture model: the per-step truth × FACTORS at the handle positions."""
+    scaled = [c * mats for c, mats in zip(FACTORS, ep.matrices, strict=True)]
+    return PostureImpedance.fit(ep.positions, *scaled, rel_std=GIVEN["rel_std"], quadratic=True)
 
 
 def identifier_kwargs(exc: dict | None, config: dict) -> dict[str, Any]:
@@ -165,9 +186,16 @@ def estimator(mode: str, ep: Episode, ident: dict[str, Any], **options: Any) -> 
     }
     if mode == "identified":
         return IntentionEstimator(impedance="identify", identifier_kwargs=ident, **common)
+    names = ("mu_m", "mu_d", "mu_k")
+    rel = GIVEN["rel_std"] if mode in GIVEN_MODES else 0.0
+    if mode == "given posture ±20 %":
+        post = given_posture(ep)
+        mu = dict(zip(names, (a.mean(axis=0) for a in post.at(ep.positions)), strict=True))
+        return IntentionEstimator(
+            split_excitation=True, impedance_rel_std=rel, posture_impedance=post, **mu, **common
+        )
     f = FACTORS if mode == "given ±20 %" else (1.0, 1.0, 1.0)
-    mu = {n: c * t for n, c, t in zip(("mu_m", "mu_d", "mu_k"), f, ep.truth, strict=True)}
-    rel = GIVEN["rel_std"] if mode == "given ±20 %" else 0.0
+    mu = {n: c * t for n, c, t in zip(names, f, ep.truth, strict=True)}
     return IntentionEstimator(split_excitation=True, impedance_rel_std=rel, **mu, **common)
 
 
@@ -226,6 +254,23 @@ def _local_offset(ep: Episode, lo: float) -> str:
     return f"local K off given: med {np.median(rel):.2f}, p90 {np.quantile(rel, 0.9):.2f}"
 
 
+def _posture_offset(ep: Episode, lo: float) -> str:
+    """How far the given posture model's K(x) is from the hand's local stiffness over the
+    scored steps (median and 90th percentile of ‖K_fit(x(t)) − K(t)‖_F / ‖K(t)‖_F; FACTORS
+    alone make it 0.2) and its fit misfit to FACTORS × K(t)."""
+    start = round(lo / ep.config["agent_dt"])
+    ks = ep.stiffness[start:]
+    k_fit = given_posture(ep).at(ep.positions[start:])[2]
+    rel = np.linalg.norm(ks - k_fit, axis=(1, 2)) / np.linalg.norm(ks, axis=(1, 2))
+    mis = np.linalg.norm(FACTORS[2] * ks - k_fit, axis=(1, 2)) / np.linalg.norm(
+        FACTORS[2] * ks, axis=(1, 2)
+    )
+    return (
+        f"K(x) off local K: med {np.median(rel):.2f}, p90 {np.quantile(rel, 0.9):.2f}; "
+        f"fit misfit p90 {np.quantile(mis, 0.9):.3f}"
+    )
+
+
 def _k_errors(est: IntentionEstimator, k_true: np.ndarray) -> str:
     k_hat = est.impedance_matrices[2]
     rel = np.linalg.norm(k_hat - k_true) / np.linalg.norm(k_true)
@@ -270,6 +315,8 @@ def human_rows(
                 extra = "valid" if tr.t_valid is not None else "never valid"
             elif mode == "given ±20 %":
                 extra = _local_offset(ep, lo)
+            elif mode == "given posture ±20 %":
+                extra = _posture_offset(ep, lo)
             rows.append(
                 [
                     f"{human}/{preset}",

@@ -57,11 +57,15 @@ identifier's full covariance of vech K, i.e. every direction of the matrix, with
 the wrapper runs it) by the second moment of the identified posture-local stiffness about the
 K in use (``local_stiffness``), which covers the x_d error of a GP run with the average
 stiffness on an arm whose stiffness changes along the path: no force innovation shows that
-error (the GP's x_d(θ) absorbs it), so a given impedance must declare that spread in
-``impedance_rel_std``. Calibration is checked (``benchmarks/intention_identified.py``) for the
-local sparse model with θ = state, the configuration the wrapper runs. The exact GPs (θ = state,
-x or t) are not calibrated (``benchmarks/intention_coverage.py``): ρ below 1 narrows their band
-and the damping and mass uncertainty is not in it, so do not read their 2σ as 95 %.
+error (the GP's x_d(θ) absorbs it). A given impedance declares that spread either as a given
+posture model (``posture_impedance``, e.g. :meth:`PostureImpedance.fit
+<impenv.estimators.identification.PostureImpedance.fit>` of an arm's known K(x) with its
+declared relative uncertainty), which the same local-stiffness band then uses, or, for one
+constant matrix, in ``impedance_rel_std``. Calibration is checked
+(``benchmarks/intention_identified.py``) for the local sparse model with θ = state, the
+configuration the wrapper runs. The exact GPs (θ = state, x or t) are not calibrated
+(``benchmarks/intention_coverage.py``): ρ below 1 narrows their band and the damping and mass
+uncertainty is not in it, so do not read their 2σ as 95 %.
 Each axis has its own single-output model; axes with identical covariance share one local
 sparse GP. ``sparse=True``: :class:`~impenv.estimators.gp.sparse.LocalSparseGP` on a grid of
 local models (O(B²) per sample); ``sparse=False``: exact GPs on the ``max_points`` most recent
@@ -110,6 +114,7 @@ from impenv.estimators.gp.sparse import (
 )
 from impenv.estimators.gp.stream import MAX_RESPLIT_SAMPLES, RESPLIT_MARGIN, StreamMixin
 from impenv.estimators.gp.validation import hyperprior, impedance_matrix, principal_axes
+from impenv.estimators.identification import PostureImpedance
 
 __all__ = ["MODELS", "THETAS", "AxisParameters", "IntentionEstimator", "principal_axes"]
 
@@ -154,9 +159,15 @@ class IntentionEstimator(StreamMixin):
             term from the slow force and run the models with ``μ_m = 0`` (module docstring);
             the models' ``mu_m`` then reads 0, :attr:`impedance_matrices` keeps the M in use.
         identifier_kwargs: extra arguments of ``HandImpedanceIdentifier`` (e.g. ``band``).
-        local_stiffness: ``"identify"`` with the identifier's ``posture=True``: widen the x_d
-            band by how far the identified posture-local stiffness K(x) at the query position
-            may be from the K in use (:mod:`~impenv.estimators.gp.posture`).
+        posture_impedance: ``"given"``: a given posture model of M, D, K with its declared
+            uncertainty (:class:`~impenv.estimators.identification.PostureImpedance`, e.g.
+            ``PostureImpedance.fit``); with ``local_stiffness`` its band replaces the scale
+            mixture of ``impedance_rel_std``. ``mu_*`` stay the matrices the models run with
+            (e.g. the model's average over the path).
+        local_stiffness: widen the x_d band by how far the posture-local stiffness K(x) at the
+            query position may be from the K in use (:mod:`~impenv.estimators.gp.posture`):
+            the identified one (``"identify"`` with the identifier's ``posture=True``) or
+            ``posture_impedance``.
         rebuild_tolerance: ``"identify"``: relative change of the identified M, D or K after
             which the model is rebuilt on the kept samples (at most once per ``check_time``).
         check_time: ``"identify"``: seconds of samples between reads of the identifier.
@@ -221,6 +232,7 @@ class IntentionEstimator(StreamMixin):
         gp_every: int = 1,
         mass_observer: bool | None = None,
         identifier_kwargs: dict[str, Any] | None = None,
+        posture_impedance: PostureImpedance | None = None,
         local_stiffness: bool = True,
         rebuild_tolerance: float = 0.1,
         check_time: float = 0.5,
@@ -353,6 +365,7 @@ class IntentionEstimator(StreamMixin):
         if not isinstance(local_stiffness, bool):
             raise ValueError(f"local_stiffness must be True or False, got {local_stiffness!r}")
         self.local_stiffness = local_stiffness
+        self.posture_impedance = _check_posture(posture_impedance, d, impedance)
         self._posture: tuple[Any, np.ndarray, PostureBand] | None = None
         self.max_points = check_int("max_points", max_points, 1)
         self.optimize_points = check_int("optimize_points", optimize_points, 2)
@@ -573,16 +586,20 @@ class IntentionEstimator(StreamMixin):
 
     def _posture_band(self) -> PostureBand | None:
         """The local-stiffness band of the current valid identification with a posture fit
-        (``local_stiffness``), else None; rebuilt when the estimate or the K in use changes."""
-        if not self.local_stiffness or not self._source.valid:
+        (``local_stiffness``) or of the given ``posture_impedance``, else None; rebuilt when
+        the posture model or the K in use changes."""
+        if not self.local_stiffness:
             return None
-        est = self._source.estimate
-        if est is None or not est.valid or est.posture is None:
-            return None
+        model = self.posture_impedance
+        if model is None:
+            est = self._source.estimate if self._source.valid else None
+            if est is None or not est.valid or est.posture is None:
+                return None
+            model = est.posture
         k = self._matrices[2]
         kept = self._posture
-        if kept is None or kept[0] is not est or kept[1] is not k:
-            kept = self._posture = (est, k, PostureBand(k, est.posture))
+        if kept is None or kept[0] is not model or kept[1] is not k:
+            kept = self._posture = (model, k, PostureBand(k, model))
         return kept[2]
 
     def _slow_force(self, U: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -593,3 +610,29 @@ class IntentionEstimator(StreamMixin):
             return np.empty((0, self.dim))
         us = super()._slow_force(U, F)
         return us if self._observer is None else self._observer.run(us)
+
+
+def _check_posture(
+    model: PostureImpedance | None, dim: int, impedance: str
+) -> PostureImpedance | None:
+    """``posture_impedance`` checked: None, or with ``impedance="given"`` a
+    :class:`PostureImpedance` of ``dim`` axes with finite parameters and covariance."""
+    if model is None:
+        return None
+    if impedance != "given":
+        raise ValueError("posture_impedance is for impedance='given' (identify fits its own)")
+    if not isinstance(model, PostureImpedance):
+        raise ValueError(f"posture_impedance must be a PostureImpedance, got {type(model)!r}")
+    q = dim * (dim + 1) // 2
+    groups = 1 + dim + (q if model.quadratic else 0)
+    size = groups * 3 * q
+    shapes = (model.center.shape, model.theta.shape, model.covariance.shape)
+    if shapes != ((dim,), (groups, 3 * q), (size, size)):
+        raise ValueError(
+            f"posture_impedance must have center ({dim},), theta ({groups}, {3 * q}) and "
+            f"covariance ({size}, {size}) for dim={dim}, got {shapes}"
+        )
+    arrays = (model.center, model.theta, model.covariance, np.array([model.scale]))
+    if not all(np.all(np.isfinite(a)) for a in arrays) or not model.scale > 0:
+        raise ValueError("posture_impedance must have finite parameters and a scale > 0 m")
+    return model

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from impenv.estimators._validation import as_batch
+from impenv.estimators._validation import as_batch, as_real_array, check_positive
 
 __all__ = [
     "HandImpedance",
@@ -77,6 +77,73 @@ class PostureImpedance:
     theta: np.ndarray  # (groups, block)
     covariance: np.ndarray  # (groups * block, groups * block)
     quadratic: bool = False
+
+    @classmethod
+    def fit(
+        cls,
+        x: np.ndarray,
+        mass: np.ndarray,
+        damping: np.ndarray,
+        stiffness: np.ndarray,
+        rel_std: float | Sequence[float] = 0.2,
+        quadratic: bool = True,
+        scale: float = 0.1,
+    ) -> PostureImpedance:
+        """A given posture model: least squares of the features ``h(x)`` on vech M, D, K of
+        known matrices (e.g. an arm's ``J⁻ᵀ X_q J⁻¹`` from its joint impedance and geometry)
+        at positions ``x`` (n, dim) m; ``mass``, ``damping``, ``stiffness`` (n, dim, dim)
+        symmetric (kg, Ns/m, N/m); the features' ``center`` is the mean position, ``scale``
+        m; ``quadratic``: K on the quadratic features too (M and D affine).
+
+        Declared uncertainty ``rel_std`` (>= 0; one value, or three for M, D, K): one relative
+        scale error per matrix, ``X(x) → (1 + ε_X) X(x)`` with ``ε_X ~ N(0, s_X²)``
+        independent for M, D, K, so each matrix's covariance is ``s_X² vec θ_X vec θ_Xᵀ``
+        (rank one over features and entries): the posture dependence and the shape of each
+        matrix are taken as known and only their overall size is uncertain, as for a model
+        from the literature scaled to one person. Per-entry independent errors would instead
+        claim the directions and the posture slope are uncertain independently of the size.
+        """
+        pos = as_real_array("x", x, "shape (n, dim)").astype(float)
+        if pos.ndim != 2 or not np.all(np.isfinite(pos)):
+            raise ValueError(f"x must be finite positions of shape (n, dim), got {pos.shape}")
+        n, dim = pos.shape
+        mats = []
+        for name, value in (("mass", mass), ("damping", damping), ("stiffness", stiffness)):
+            arr = as_real_array(name, value, f"shape ({n}, {dim}, {dim})").astype(float)
+            if arr.shape != (n, dim, dim) or not np.all(np.isfinite(arr)):
+                raise ValueError(
+                    f"{name} must be finite of shape ({n}, {dim}, {dim}), got {arr.shape}"
+                )
+            if not np.allclose(arr, np.swapaxes(arr, 1, 2)):
+                raise ValueError(f"{name} must hold symmetric matrices")
+            mats.append(arr)
+        rel = np.atleast_1d(as_real_array("rel_std", rel_std, "one or three values >= 0"))
+        if rel.shape not in ((1,), (3,)) or not np.all(np.isfinite(rel) & (rel >= 0)):
+            raise ValueError(f"rel_std must be one or three finite values >= 0, got {rel_std!r}")
+        rel = np.broadcast_to(rel.astype(float), (3,))
+        center = pos.mean(axis=0)
+        h = posture_features(pos, center, check_positive("scale", scale), bool(quadratic))
+        affine = 1 + dim  # M and D use the affine features only (the class docstring)
+        if np.linalg.matrix_rank(h) < h.shape[1]:
+            raise ValueError(
+                f"x must span the {h.shape[1]} posture features (positions spread over the "
+                "plane, not on one line or conic)"
+            )
+        idx = np.array(vech_indices(dim)).T
+        q = idx.shape[1]
+        groups = h.shape[1]
+        theta = np.zeros((groups, 3 * q))
+        cov = np.zeros((groups, 3 * q, groups, 3 * q))
+        for j, arr in enumerate(mats):
+            cols = slice(j * q, (j + 1) * q)
+            feats = h if j == 2 else h[:, :affine]
+            sol = np.linalg.lstsq(feats, arr[:, idx[0], idx[1]], rcond=None)[0]
+            theta[: feats.shape[1], cols] = sol
+            cov[:, cols, :, cols] = rel[j] ** 2 * np.einsum(
+                "ja,lb->jalb", theta[:, cols], theta[:, cols]
+            )
+        size = groups * 3 * q
+        return cls(center, float(scale), theta, cov.reshape(size, size), bool(quadratic))
 
     def features(self, x: np.ndarray) -> np.ndarray:
         """``h(x)`` (n, groups) for positions ``x`` (n, dim) m."""

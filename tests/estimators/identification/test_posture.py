@@ -14,7 +14,11 @@ import numpy as np
 import pytest
 from closed_loop import HAND_D, HAND_K, HAND_M, simulate
 
-from impenv.estimators.identification import HandImpedanceIdentifier, vech_indices
+from impenv.estimators.identification import (
+    HandImpedanceIdentifier,
+    PostureImpedance,
+    vech_indices,
+)
 
 BAND = (2.0, 8.0)
 SLOPE = 5.0  # 1/m: K(x) = K (1 + SLOPE (x_0 + x_1)), D likewise
@@ -237,3 +241,73 @@ def test_quadratic_stiffness_recovers_a_curved_stiffness_that_the_affine_fit_mis
                 assert _rel(est.stiffness, rec.stiffness_mean[i]) < 0.07
     assert max(errors["quadratic"]) < 0.1, errors
     assert np.mean(errors["quadratic"]) < 0.7 * np.mean(errors[True]), errors
+
+
+# ---------------------------------------------------------------- PostureImpedance.fit
+def _known_model(x: np.ndarray) -> PostureImpedance:
+    """K quadratic, M and D affine around the mean of ``x`` (scale 0.1 m), no covariance."""
+    rng = np.random.default_rng(8)
+    theta = np.zeros((6, 9))
+    theta[0] = [1.6, -0.5, 1.3, 25.0, -11.0, 30.0, 300.0, -135.0, 360.0]
+    theta[1:3] = rng.normal(scale=0.1, size=(2, 9)) * np.abs(theta[0])
+    theta[3:, 6:] = rng.normal(scale=0.05, size=(3, 3)) * np.abs(theta[0, 6:])
+    return PostureImpedance(x.mean(axis=0), 0.1, theta, np.zeros((54, 54)), True)
+
+
+def test_fit_recovers_a_known_posture_model_and_declares_one_scale_per_matrix():
+    """Matrices sampled from a known model (K quadratic, M and D affine) at scattered positions:
+    the least squares returns its θ; the covariance is the declared relative scale of each
+    matrix, so vech X(x) has covariance s_X² vech X(x) vech X(x)ᵀ at every position, which a
+    Monte Carlo over X(x) (1 + ε_X) reproduces; M, D and K are independent."""
+    x = np.random.default_rng(2).uniform(-0.06, 0.06, size=(300, 2)) + np.array([0.02, -0.01])
+    truth = _known_model(x)
+    fit = PostureImpedance.fit(x, *truth.at(x), rel_std=(0.1, 0.3, 0.2))
+    np.testing.assert_allclose(fit.center, x.mean(axis=0))
+    np.testing.assert_allclose(fit.theta, truth.theta, atol=1e-9)
+    probe = np.array([[0.05, 0.03], [-0.04, 0.0]])
+    cov = fit.covariance_at(probe)
+    vec = truth.vector_at(probe)
+    eps = np.random.default_rng(4).normal(size=(100_000, 3)) * [0.1, 0.3, 0.2]
+    for n in range(2):
+        mc = np.cov((vec[n] * (1.0 + np.repeat(eps, 3, axis=1))).T)
+        scale = np.sqrt(np.outer(np.diag(mc), np.diag(mc)))
+        np.testing.assert_array_less(np.abs(cov[n] - mc), 0.02 * scale)
+    assert np.all(cov[:, :3, 3:] == 0) and np.all(cov[:, 3:6, 6:] == 0)
+    np.testing.assert_allclose(
+        fit.stiffness_covariance_at(probe), 0.04 * np.einsum("na,nb->nab", vec[:, 6:], vec[:, 6:])
+    )
+
+
+def test_fit_affine_model_leaves_the_quadratic_curvature_out():
+    """``quadratic=False``: the affine fit of a quadratic K is its least-squares plane (3
+    features), not the truth; the quadratic fit is exact on the same data."""
+    x = np.random.default_rng(5).uniform(-0.05, 0.05, size=(200, 2))
+    truth = _known_model(x)
+    mats = truth.at(x)
+    affine = PostureImpedance.fit(x, *mats, quadratic=False)
+    assert affine.theta.shape == (3, 9) and not affine.quadratic
+    err = np.abs(affine.at(x)[2] - mats[2]).max()
+    assert err > 1.0
+    assert np.abs(PostureImpedance.fit(x, *mats).at(x)[2] - mats[2]).max() < 1e-8
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"x": np.zeros((10, 2, 1))}, "x must"),
+        ({"x": np.full((50, 2), np.nan)}, "x must"),
+        ({"stiffness": np.ones((50, 2, 3))}, "stiffness must"),
+        ({"damping": np.tile([[1.0, 2.0], [0.0, 1.0]], (50, 1, 1))}, "damping must"),
+        ({"rel_std": -0.1}, "rel_std"),
+        ({"rel_std": (0.1, 0.2)}, "rel_std"),
+        ({"rel_std": "0.2"}, "rel_std"),
+        ({"scale": 0.0}, "scale"),
+        ({"x": np.linspace(0, 1, 100).reshape(50, 2)}, "span"),
+    ],
+)
+def test_fit_rejects_bad_input(change, match):
+    x = np.random.default_rng(1).uniform(-0.05, 0.05, size=(50, 2))
+    args = dict(zip(("mass", "damping", "stiffness"), _known_model(x).at(x), strict=True))
+    args = {"x": x, **args, **change}
+    with pytest.raises(ValueError, match=match):
+        PostureImpedance.fit(**args)
