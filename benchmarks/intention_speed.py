@@ -15,6 +15,10 @@ paper path, seed 0) with the periodic excitation of ``benchmarks/intention_ident
   ``FusedLocalGPs``);
 - deployed, prior / identified: GP every 10th sample, x_d once per 10 samples (as
   ``HumanIntention`` runs it), timed from 1 s and from 20 s;
+- deployed, x_d every sample, prior / identified: GP every 10th sample as deployed, but
+  ``update`` and ``predict_desired`` after every sample (the configuration
+  ``benchmarks/intention_identified.py`` scores): nine of ten x_d queries are at a state the
+  GP has not just absorbed, so they cannot reuse the update's rows;
 - reference: the given-impedance strict path (``IntentionEstimator(mu_*=truth)``, no split),
   the reference of ``intention_identified.py``'s timing section.
 
@@ -24,7 +28,7 @@ identifier read, ``check_time`` 0.5 s, per block: the amortised cost of ``estima
 every block; repeats × block must fit in the 5 s after the warm-up, or the stream wraps and
 the identifier sees a jump) are interleaved over the cases and repeated; the table gives
 the median and the fastest block, the ratio to the reference's median and the budget
-(0.25 ms per sample, strict and deployed rows). ``--profile`` prints the cProfile top
+(0.25 ms per sample, every row but the reference). ``--profile`` prints the cProfile top
 functions (by own time) of the strict identified path.
 """
 
@@ -145,6 +149,18 @@ def cases(s: Stream) -> dict[str, Case]:
             s,
             WARM_VALID,
             10,
+        ),
+        "deployed, x_d every sample, prior": Case(
+            IntentionEstimator(impedance="identify", identifier_kwargs=ident, gp_every=10),
+            s,
+            WARM_PRIOR,
+            1,
+        ),
+        "deployed, x_d every sample, identified": Case(
+            IntentionEstimator(impedance="identify", identifier_kwargs=ident, gp_every=10),
+            s,
+            WARM_VALID,
+            1,
         ),
         "reference (given, strict)": Case(IntentionEstimator(**mu), s, WARM_PRIOR, 1),
     }

@@ -324,6 +324,9 @@ class StateImpedanceRows:
         self.w = w
         self.k_hat = model.k_hat
         self._wl = w.tolist()  # the weights as floats (the coefficients of :meth:`geometry`)
+        # :meth:`cross_coefficients`' rows: the constant entries here, the sample's per call
+        self._mt2 = np.zeros((2, 4 + 3 * self.dim))
+        self._mt2[0, 1], self._mt2[1, 2] = -1.0, -2.0
 
     def beta(self, U: np.ndarray) -> np.ndarray:
         """β = −2 Σ ẋ_U w ẋ_U of input rows ``U`` (depends on U only; precomputable)."""
@@ -397,6 +400,18 @@ class StateImpedanceRows:
         ]  # fmt: skip
         bw = 2.0 * sum(a * c for a, c in zip(b, bwp, strict=True))  # α = α' = 0 there
         return np.array(mt), bw
+
+    def cross_coefficients(self, z1: np.ndarray) -> np.ndarray:
+        """The exponent and α rows (2, F) of :meth:`coefficients` of one sample ``z1``: all
+        that the x_d cross row ``c = σ² e (μ_k + μ_d α)`` of a massless model needs (one work
+        array, overwritten by the next call)."""
+        D, mt = self.dim, self._mt2
+        z = z1[: 2 * D]
+        wz = self.w * z
+        mt[0, 0] = -float(wz @ z)
+        np.multiply(wz, 2.0, out=mt[0, 3 : 3 + 2 * D])
+        np.multiply(z[:D], 2.0, out=mt[1, 3 + 2 * D : 3 + 3 * D])
+        return mt
 
     def combine(
         self, geom: tuple[np.ndarray, ...], U: np.ndarray, z1: np.ndarray
@@ -472,6 +487,7 @@ class StackedImpedanceRows:
             Wm[g, 1] = [mk, md, 0.0, 0.0]
             Wm[g] *= ev.var
         self._wm = Wm.reshape(2 * G, 4)
+        self._wc = Wm[:, 1, :2].copy()  # massless c: [e, eα] coefficients (G, 2)
         self._direct = self.massless and not self._khat
 
     def rows_of(
@@ -492,6 +508,20 @@ class StackedImpedanceRows:
         g[1:] *= e
         kc = (self._wm @ g).reshape(-1, 2, g.shape[1])
         return kc, [a + bw * (d - 2.0 * c) + 3.0 * bw * bw * f for a, _, c, d, _, f in self._wk]
+
+    def cross_of(
+        self, evaluator: StateImpedanceRows, U: np.ndarray, z1: np.ndarray, pre: np.ndarray
+    ) -> np.ndarray:
+        """The x_d cross rows ``c`` (G, n) of every evaluator (the ``c`` of :meth:`rows_of`);
+        massless: from the exponent and α of one (2, F) × (F, n) product."""
+        if not self.massless:
+            return self.rows_by_evaluator(evaluator.geometry(U, z1, pre), U, z1)[0][:, 1]
+        g = np.dot(evaluator.cross_coefficients(z1), pre.T)  # exponent, α
+        e = g[0]
+        np.minimum(e, 0.0, out=e)
+        np.exp(e, out=e)
+        g[1] *= e
+        return self._wc @ g
 
     def rows(
         self, geom: tuple[np.ndarray, ...], U: np.ndarray, z1: np.ndarray

@@ -602,25 +602,37 @@ class LocalSparseGP:
         self, key: bytes, idx: np.ndarray, wl: list[float], means: list, varis: list[float]
     ) -> None:
         """Count an update of the models ``idx`` and keep the x_d posterior at its input
-        ``key`` from the models' means (nt lists of P, minus the prior mean) and variances,
-        combined with the weights ``wl``."""
+        ``key`` (:meth:`_mix` of the models' means and variances)."""
         if len(wl) == 1:
             self.n_updates[int(idx[0])] += 1
-            mbar, var = np.array(means[0]), varis[0]
-        else:  # a few models and outputs: as floats
+        else:
             self.n_updates[idx] += 1
-            wsum = sum(wl)
-            mb = [sum(a * m[p] for a, m in zip(wl, means, strict=True)) / wsum
-                  for p in range(self.n_outputs)]  # fmt: skip
-            var = sum(a * b for a, b in zip(wl, varis, strict=True)) / wsum
+        mbar, var = self._mix(wl, means, varis)
+        self._cache = (key, np.array(mbar), var)
+
+    def _mix(self, wl: list[float], means: list, varis: list[float]) -> tuple[list, float]:
+        """The x_d posterior at one input from its used models' means (nt lists of P, minus
+        the prior mean) and variances, combined with the weights ``wl`` as floats (a few
+        models and outputs): the mean (P floats) and the variance (floored at 1e-12 k_xd)."""
+        if len(wl) == 1:
+            mb, var = list(means[0]), varis[0]
+        else:
+            wsum = var = 0.0
+            mb = [0.0] * self.n_outputs
+            for a, m, v in zip(wl, means, varis, strict=True):
+                wsum += a
+                var += a * v
+                for p, mp in enumerate(m):
+                    mb[p] += a * mp
+            mb = [b / wsum for b in mb]
+            var /= wsum
             if self.projected:  # the local models as a mixture
-                spread = sum(
-                    a * sum((mi - bi) ** 2 for mi, bi in zip(m, mb, strict=True))
-                    for a, m in zip(wl, means, strict=True)
-                )  # fmt: skip
+                spread = 0.0
+                for a, m in zip(wl, means, strict=True):
+                    for mp, bp in zip(m, mb, strict=True):
+                        spread += a * (mp - bp) ** 2
                 var += spread / (self.n_outputs * wsum)
-            mbar = np.array(mb)
-        self._cache = (key, mbar, max(var, 1e-12 * max(self._fast.var, 1e-300)))
+        return mb, max(var, 1e-12 * max(self._fast.var, 1e-300))
 
     def update_batch(self, Z: np.ndarray, Y: np.ndarray, chunk: int = 256) -> None:
         """Observations ``Z`` (n, D), ``Y`` (n, P) in order; equal to :meth:`update` per row.
@@ -696,6 +708,9 @@ class LocalSparseGP:
             if self._cache is not None and self._cache[0] == z.tobytes():
                 mean, var = self._desired_at_update(prior_mean)
                 return mean.reshape(1, -1), np.full((1, self.n_outputs), var)
+            if self._stacked is not None:
+                dev, var = _desired_one([self], self._stacked, z[0])[0]
+                return (prior_mean + dev).reshape(1, -1), np.full((1, self.n_outputs), var)
             if self._fast is not None:
                 idx, w, kc, _ = self._touched_rows(z)
                 k = kc[1].reshape(idx.size, -1)
@@ -786,6 +801,45 @@ class LocalSparseGP:
             )
         z = np.asarray(z, dtype=float)
         return self._combine(z if z.ndim == 2 else np.atleast_2d(z), cross=True)
+
+
+def _desired_one(
+    gps: Sequence[LocalSparseGP], stacked: Any, z1: np.ndarray
+) -> list[tuple[list[float], float]]:
+    """x_d posterior of every GP in ``gps`` (closed-form rows on one grid, stacked as
+    ``stacked``) at one input row ``z1`` (D,): per GP the mean minus the prior mean (P floats,
+    m) and the variance (m²), equal to its ``predict_desired``. One weight evaluation and one
+    kernel geometry give every GP's cross rows ``c``; per GP and used model one product
+    ``S c = [Q c; C c; αᵀc]`` and two dot products give ``cᵀQc``, ``cᵀCc`` and the mean."""
+    lead = gps[0]
+    idx, w = lead._touched(z1)
+    U, pre = lead._inducing_rows(idx)
+    B = lead.inducing.shape[1]
+    il = idx.tolist()
+    nt = len(il)
+    rows = stacked.cross_of(lead._fast, U, z1, pre).reshape(len(gps) * nt, B)
+    out = np.empty((rows.shape[0], lead._qca.shape[1]))
+    r = 0
+    for gp in gps:
+        if gp.projected:
+            gp._prepare(idx)  # Q of models without data (their C is 0)
+        stacks = gp._stacks
+        for l_ in il:
+            np.dot(stacks[l_], rows[r], out=out[r])
+            r += 1
+    quads = np.einsum("rqb,rb->rq", out[:, : 2 * B].reshape(-1, 2, B), rows).tolist()
+    tails = out[:, 2 * B :].tolist()
+    wl = w.tolist()
+    res = []
+    for g, gp in enumerate(gps):
+        pv = gp._fast.var
+        sl = slice(g * nt, (g + 1) * nt)
+        if gp.projected:  # projected_variance, as floats
+            varis = [(span - quad) * pv / max(span, 1e-300 * pv) for span, quad in quads[sl]]
+        else:
+            varis = [pv - quad for _, quad in quads[sl]]
+        res.append(gp._mix(wl, tails[sl], varis))
+    return res
 
 
 class FusedLocalGPs:
@@ -904,17 +958,16 @@ class FusedLocalGPs:
     ) -> None:
         """x_d posterior of every GP at one row ``z`` (1, D) into ``mean``, ``var`` (1, dim)
         (m, m²) at each GP's ``axes``: equal to ``gps[g].predict_desired(z)``; from the last
-        update when ``z`` is its input (no kernel rows)."""
+        update when ``z`` is its input (no kernel rows), else from :func:`_desired_one` (one
+        geometry for all GPs)."""
         key = z.tobytes()
         row = z[0].tolist()
-        for gp, ax in zip(self.gps, axes, strict=True):
-            cache = gp._cache
-            if cache is not None and cache[0] == key:  # prior mean x at the model axes
-                _, dev, v = cache
-                for a, i, d in zip(ax.tolist(), gp._axes, dev.tolist(), strict=True):
-                    mean[0, a] = row[i] + d
-                    var[0, a] = v
-            else:
-                m, v = gp.predict_desired(z)
-                mean[0, ax] = m
-                var[0, ax] = v
+        gps = self.gps
+        if all(gp._cache is not None and gp._cache[0] == key for gp in gps):
+            post = [(gp._cache[1].tolist(), gp._cache[2]) for gp in gps]
+        else:
+            post = _desired_one(gps, self._stacked, z[0])
+        for gp, ax, (dev, v) in zip(gps, axes, post, strict=True):
+            for a, i, d in zip(ax.tolist(), gp._axes, dev, strict=True):  # prior mean: x
+                mean[0, a] = row[i] + d
+                var[0, a] = v
