@@ -54,10 +54,33 @@ class PostureBand:
             sel[k, a, b] = sel[k, b, a] = 1.0
         # J = −K̄⁻¹ [E_q δ]_q: (d, d·q) applied to δ through the selectors
         self._neg_inv_sel = -np.einsum("ia,kab->ibk", np.linalg.inv(self.stiffness), sel)
+        # one row (:meth:`variance_one`): J_i = N_i δ with N_i = _neg_inv_sel[i] (d, q), so
+        # the extra variance of axis i is uᵀ A_i u in u = h ⊗ δ, with
+        # A_i[(j, a), (l, b)] = N_i[a]ᵀ Σ_jl N_i[b] + m_i[j, a] m_i[l, b], m_i = N_i θ_Kᵀ
+        N = self._neg_inv_sel
+        T = np.einsum("iak,jklm,ibm->ijalb", N, self._cov_k, N)
+        m = np.einsum("iak,jk->ija", N, self._theta_k)
+        T += m[:, :, :, None, None] * m[:, None, None, :, :]
+        self._quad = T.reshape(d, groups * d, groups * d)
+        self._pairs = idx if posture.quadratic else []
+        self._center = np.asarray(posture.center, dtype=float).tolist()
+        self._scale = float(posture.scale)
+
+    def variance_one(self, x: np.ndarray, dev: np.ndarray, cov: np.ndarray) -> np.ndarray:
+        """:meth:`variance` of one row: position ``x`` (dim,) m, deviation ``dev`` (dim,) m,
+        covariance ``cov`` (dim, dim) m²; (dim,) m². The features as floats and one
+        precomputed quadratic form per axis."""
+        r = [(a - c) / self._scale for a, c in zip(x.tolist(), self._center, strict=True)]
+        h = [1.0, *r, *(r[a] * r[b] for a, b in self._pairs)]
+        u = np.multiply.outer(h, dev).ravel()
+        return np.diagonal(cov) + (self._quad @ u) @ u
 
     def variance(self, x: np.ndarray, dev: np.ndarray, cov: np.ndarray) -> np.ndarray:
         """Variance (n, dim) m² at positions ``x`` (n, dim) m, for the GP's deviations
-        ``dev = x̂_d − x`` (n, dim) m and Cartesian covariances ``cov`` (n, dim, dim) m²."""
+        ``dev = x̂_d − x`` (n, dim) m and Cartesian covariances ``cov`` (n, dim, dim) m²
+        (one row: :meth:`variance_one`)."""
+        if x.shape[0] == 1:
+            return self.variance_one(x[0], dev[0], cov[0])[None]
         h = self.posture.features(x)  # (n, G)
         delta = h @ self._theta_k  # (n, q) vech of K̂(x) − K̄
         sigma = np.einsum("nj,jalb,nl->nab", h, self._cov_k, h)
