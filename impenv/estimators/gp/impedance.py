@@ -323,10 +323,24 @@ class StateImpedanceRows:
         w = model.k_xd.weights(2 * self.dim)
         self.w = w
         self.k_hat = model.k_hat
-        self._wl = w.tolist()  # the weights as floats (the coefficients of :meth:`geometry`)
-        # :meth:`cross_coefficients`' rows: the constant entries here, the sample's per call
-        self._mt2 = np.zeros((2, 4 + 3 * self.dim))
-        self._mt2[0, 1], self._mt2[1, 2] = -1.0, -2.0
+        self._wl = w.tolist()
+        # the rows of Mᵀ in :meth:`coefficients` (one per quantity, coefficients of the
+        # prepared features [1, Σ w u², Σ ẋ w_p x, u, ẋ w_p, β]) are linear in
+        # φ = [1, x, ẋ, Σ w z², Σ ẋ w_p x]: the exponent −Σ w (u − z)² = −Σ w z² − Σ w u² +
+        # 2 Σ w z u; α = −2 Σ ẋ_U w_p (x_U − x); α' = 2 Σ ẋ w_p (x_U − x); γ = 2 Σ ẋ_U w_p ẋ
+        D = self.dim
+        F = 4 + 3 * D
+        M = np.zeros((4, F, 2 * D + 3))
+        M[0, 1, 0], M[0, 0, 2 * D + 1] = -1.0, -1.0
+        M[1, 2, 0] = -2.0
+        M[2, 0, 2 * D + 2] = -2.0
+        for i in range(2 * D):
+            M[0, 3 + i, 1 + i] = 2.0 * w[i]
+        for i in range(D):
+            M[1, 3 + 2 * D + i, 1 + i] = 2.0
+            M[2, 3 + i, 1 + D + i] = 2.0 * w[i]
+            M[3, 3 + 2 * D + i, 1 + D + i] = 2.0
+        self._map = M.reshape(4 * F, 2 * D + 3)
 
     def beta(self, U: np.ndarray) -> np.ndarray:
         """β = −2 Σ ẋ_U w ẋ_U of input rows ``U`` (depends on U only; precomputable)."""
@@ -380,38 +394,29 @@ class StateImpedanceRows:
     def coefficients(self, z1: np.ndarray) -> tuple[np.ndarray, float]:
         """(4, F) coefficients of the :meth:`prepared` features that give the exponent, α,
         α' and γ of one sample ``z1`` (rows), and γ at coincident points."""
-        D = self.dim
-        z = z1[: 2 * D].tolist()
-        w = self._wl
-        x, b = z[:D], z[D:]
-        wz = [wi * zi for wi, zi in zip(w, z, strict=True)]
-        bwp = [bi * wi for bi, wi in zip(b, w, strict=False)]  # ẋ w_p (w_p: w[:D])
-        # rows of Mᵀ (one per quantity, coefficients of the prepared features
-        # [1, Σ w u², Σ ẋ w_p x, u, ẋ w_p, β]): the exponent −Σ w (u − z)² = −Σ w z² − Σ w u²
-        # + 2 Σ w z u; α = −2 Σ ẋ_U w_p (x_U − x); α' = 2 Σ ẋ w_p (x_U − x); γ = 2 Σ ẋ_U w_p ẋ
-        zero_d, zero_2d = [0.0] * D, [0.0] * (2 * D)
-        mt = [
-            [-sum(a * c for a, c in zip(wz, z, strict=True)), -1.0, 0.0]
-            + [2.0 * a for a in wz] + zero_d + [0.0],
-            [0.0, 0.0, -2.0] + zero_2d + [2.0 * a for a in x] + [0.0],
-            [-2.0 * sum(a * c for a, c in zip(bwp, x, strict=True)), 0.0, 0.0]
-            + [2.0 * a for a in bwp] + zero_d + zero_d + [0.0],
-            [0.0, 0.0, 0.0] + zero_2d + [2.0 * a for a in b] + [0.0],
-        ]  # fmt: skip
-        bw = 2.0 * sum(a * c for a, c in zip(b, bwp, strict=True))  # α = α' = 0 there
-        return np.array(mt), bw
+        phi, bw = self._phi(z1)
+        return (self._map @ phi).reshape(4, -1), bw
 
     def cross_coefficients(self, z1: np.ndarray) -> np.ndarray:
         """The exponent and α rows (2, F) of :meth:`coefficients` of one sample ``z1``: all
-        that the x_d cross row ``c = σ² e (μ_k + μ_d α)`` of a massless model needs (one work
-        array, overwritten by the next call)."""
-        D, mt = self.dim, self._mt2
-        z = z1[: 2 * D]
-        wz = self.w * z
-        mt[0, 0] = -float(wz @ z)
-        np.multiply(wz, 2.0, out=mt[0, 3 : 3 + 2 * D])
-        np.multiply(z[:D], 2.0, out=mt[1, 3 + 2 * D : 3 + 3 * D])
-        return mt
+        that the x_d cross row ``c = σ² e (μ_k + μ_d α)`` of a massless model needs."""
+        phi, _ = self._phi(z1)
+        return (self._map[: self._map.shape[0] // 2] @ phi).reshape(2, -1)
+
+    def _phi(self, z1: np.ndarray) -> tuple[np.ndarray, float]:
+        """``φ = [1, x, ẋ, Σ w z², Σ ẋ w_p x]`` of one sample (:meth:`coefficients` are linear
+        in it, ``_map``) and γ at coincident points ``2 Σ ẋ w_p ẋ`` (floats: a few entries)."""
+        D = self.dim
+        phi = [1.0, *z1[: 2 * D].tolist(), 0.0, 0.0]
+        q0 = q1 = q2 = 0.0
+        for i, wi in enumerate(self._wl):
+            q0 += wi * phi[1 + i] ** 2
+        for i in range(D):
+            bwp = phi[1 + D + i] * self._wl[i]  # ẋ w_p
+            q1 += bwp * phi[1 + i]
+            q2 += bwp * phi[1 + D + i]
+        phi[-2:] = q0, q1
+        return np.array(phi), 2.0 * q2  # α = α' = 0 at coincident points
 
     def combine(
         self, geom: tuple[np.ndarray, ...], U: np.ndarray, z1: np.ndarray
