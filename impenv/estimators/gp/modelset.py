@@ -107,6 +107,7 @@ class ModelSet:
         #: exact GPs or rows that cannot be stacked)
         self._fused = FusedLocalGPs.of([g.sparse for g in self.groups if g.sparse is not None])
         self._axes = [g.axes for g in self.groups]
+        self._axes_lists = [g.axes.tolist() for g in self.groups]
         self.sparse = grid is not None
         self.record_innovations = bool(record_innovations)
         self.reset()
@@ -128,7 +129,8 @@ class ModelSet:
         if self.sparse:
             if Z.shape[0] == 1:
                 if self._fused is not None:
-                    self._fused.update(Z[0], [U[0, g.axes] for g in self.groups])
+                    u = U[0].tolist()
+                    self._fused.update(Z[0], [[u[a] for a in ax] for ax in self._axes_lists])
                     return
                 for g in self.groups:
                     g.sparse.update(Z[0], U[0, g.axes])

@@ -827,7 +827,7 @@ def _desired_one(
         for l_ in il:
             np.dot(stacks[l_], rows[r], out=out[r])
             r += 1
-    quads = np.einsum("rqb,rb->rq", out[:, : 2 * B].reshape(-1, 2, B), rows).tolist()
+    quads = np.matmul(out[:, : 2 * B].reshape(-1, 2, B), rows[:, :, None]).tolist()
     tails = out[:, 2 * B :].tolist()
     wl = w.tolist()
     res = []
@@ -835,9 +835,9 @@ def _desired_one(
         pv = gp._fast.var
         sl = slice(g * nt, (g + 1) * nt)
         if gp.projected:  # projected_variance, as floats
-            varis = [(span - quad) * pv / max(span, 1e-300 * pv) for span, quad in quads[sl]]
+            varis = [(span - quad) * pv / max(span, 1e-300 * pv) for (span,), (quad,) in quads[sl]]
         else:
-            varis = [pv - quad for _, quad in quads[sl]]
+            varis = [pv - quad for _, (quad,) in quads[sl]]
         res.append(gp._mix(wl, tails[sl], varis))
     return res
 
@@ -906,9 +906,9 @@ class FusedLocalGPs:
         stacked = stack([g._fast for g in gps])
         return None if stacked is None else cls(gps, stacked)
 
-    def update(self, z: np.ndarray, ys: Sequence[np.ndarray]) -> None:
-        """One observation ``z`` (D,) for every GP, ``ys[g]`` (P_g,) in N: equal to
-        ``gps[g].update(z, ys[g])`` for each ``g``."""
+    def update(self, z: np.ndarray, ys: Sequence[Sequence[float]]) -> None:
+        """One observation ``z`` (D,) for every GP, ``ys[g]`` (P_g,) in N (arrays or lists of
+        floats): equal to ``gps[g].update(z, ys[g])`` for each ``g``."""
         z = np.asarray(z, dtype=float).reshape(1, -1)
         z1 = z[0]
         lead, gps = self._lead, self.gps
@@ -919,7 +919,7 @@ class FusedLocalGPs:
         B = lead.inducing.shape[1]
         vy = self._vy
         work_qc, tail, qk, ck, v, vy_g, v_g, work_rows = self._views
-        yl = [np.asarray(y, dtype=float).tolist() for y in ys]
+        yl = [y.tolist() if isinstance(y, np.ndarray) else [float(a) for a in y] for y in ys]
         wl = w.tolist()
         record = [gp.record_innovations for gp in gps]
         means: list[list] = [[] for _ in gps]
