@@ -23,12 +23,22 @@ narrowing the band: a filtered or over-stated force noise makes them small, whil
 errors the GP's x_d(θ) absorbs (an impedance error, a structural misfit) never show in them.
 
 Damping and mass uncertainty (:func:`dynamic_variance`). Quasi-statically ``K̂ e + D̂ ė +
-M̂ ë = u``; errors ``ΔD``, ``ΔM`` of D̂ and M̂ move the deviation by ``−K̂⁻¹ (ΔD ė + ΔM ë)``
+M̂ ë = u``; errors ``ΔD``, ``ΔM`` of D̂ and M̂ move the deviation by ``−K⁻¹ (ΔD ė + ΔM ë)``
 to first order, on top of the stiffness term the mixture carries: the GP's x_d absorbs them
 as it absorbs a stiffness error, and near the hand's resonance ``D ė`` and ``M ë`` are as
-large as ``K e``. With independent zero-mean ``vech ΔD``, ``vech ΔM`` of covariances
-``Σ_D``, ``Σ_M`` this adds the variance of that linear map per axis; ``ė`` and ``ë`` of the
-deviation come e.g. from the mass observer's state at the latest row.
+large as ``K e``. The rates are not functions of the query: the state-θ model sets θ̈ = 0 (it
+carries no ``ë``) and a query row carries no force, so the band uses their stationary second
+moments over the stream (:class:`RateMoments`, from the mass-term observer's rows): a marginal
+band, the same for every query row (right for batch queries), not the conditional one of the
+latest state. ``ΔD``, ``ΔM`` have the declared covariances (a scale ``s`` of a given matrix:
+``s² vech D̂ vech D̂ᵀ``; identified: the identifier's blocks) and, with a posture model, the
+mean offset ``D̂(x) − D̄`` of the local matrices from the ones in use.
+
+Given posture model (:class:`PostureScaleBand`). A posture model declared up to a
+stiffness scale gives the local stiffness ``K̂(x)`` exactly, so the x_d error of a GP run with
+K̄ is ``(c K̂(x)⁻¹ K̄ − I) δ`` with no expansion in ``K̂(x) − K̄`` (the first-order band of
+:mod:`~impenv.estimators.gp.posture` understates it where the arm is more compliant than K̄,
+``(1 − r)⁻¹ − 1 > r``).
 
 Matrix-valued stiffness uncertainty (:class:`StiffnessMixture`). Quasi-statically the GP's
 deviation is ``x̂_d − x ≈ K̂⁻¹ u``; with the true stiffness K it is ``K⁻¹ u = T (x̂_d − x)``,
@@ -50,9 +60,16 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from impenv.estimators.identification import unvech
+from impenv.estimators.identification import PostureImpedance, unvech
 
-__all__ = ["LongRunVariance", "StiffnessMixture", "doubling_horizons", "dynamic_variance"]
+__all__ = [
+    "LongRunVariance",
+    "PostureScaleBand",
+    "RateMoments",
+    "StiffnessMixture",
+    "doubling_horizons",
+    "dynamic_variance",
+]
 
 #: samples of S in the stiffness mixture (antithetic pairs)
 MIXTURE_SAMPLES = 512
@@ -145,37 +162,137 @@ class LongRunVariance:
         return self._ratio.copy()
 
 
+def _sym_basis(dim: int) -> np.ndarray:
+    """(q, dim, dim) symmetric unit matrices ``E_q`` of the vech entries (``vech_indices``)."""
+    iu = np.triu_indices(dim)
+    out = np.zeros((len(iu[0]), dim, dim))
+    for q, (a, b) in enumerate(zip(*iu, strict=True)):
+        out[q, a, b] = out[q, b, a] = 1.0
+    return out
+
+
 def dynamic_variance(
-    stiffness: np.ndarray,
-    rate: np.ndarray,
-    accel: np.ndarray,
+    compliance: np.ndarray,
+    rate_moment: np.ndarray,
+    accel_moment: np.ndarray,
     damping_cov: np.ndarray,
     mass_cov: np.ndarray,
+    damping_offset: np.ndarray | None = None,
+    mass_offset: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Extra x_d variance (n, dim) m² from damping and mass uncertainty (module doc): the
-    variance of ``K̂⁻¹ (ΔD ė + ΔM ë)`` for deviation rates ``ė`` (n, dim) m/s and
-    accelerations ``ë`` (n, dim) m/s², stiffness K̂ (dim, dim) SPD N/m, and independent
-    zero-mean ``vech ΔD``, ``vech ΔM`` with covariances ``damping_cov`` (q, q) N²s²/m² and
-    ``mass_cov`` (q, q) kg² (upper triangle row by row, as :meth:`StiffnessMixture.matrix`).
-    A relative uncertainty ``s`` of a given D̂ is ``s² vech D̂ vech D̂ᵀ``."""
-    dim = stiffness.shape[0]
-    iu = np.triu_indices(dim)
-    kinv = np.linalg.inv(0.5 * (stiffness + stiffness.T))
-    out = np.zeros(np.shape(rate))
-    for vec, cov in ((rate, damping_cov), (accel, mass_cov)):
-        cov = 0.5 * (np.asarray(cov, dtype=float) + np.asarray(cov, dtype=float).T)
+    """Extra x_d variance (n, dim) m² from damping and mass errors (module doc): the second
+    moment per axis of ``P (ΔD ė + ΔM ë)`` with ``P`` the ``compliance`` K⁻¹ (dim, dim) or
+    (n, dim, dim) m/N, ``ė``, ``ë`` of second moments ``rate_moment`` E[ė ėᵀ] (m²/s²) and
+    ``accel_moment`` E[ë ëᵀ] (m²/s⁴), (dim, dim) or (n, dim, dim) (one row's rate v: ``v vᵀ``),
+    and ``vech ΔD``, ``vech ΔM`` independent of them and of each other, of means
+    ``damping_offset``, ``mass_offset`` ((dim, dim) or (n, dim, dim) symmetric; None: zero)
+    and covariances ``damping_cov`` (N²s²/m²), ``mass_cov`` (kg²), (q, q) or (n, q, q) (upper
+    triangle row by row). The D and M parts add (``E[ė ëᵀ]`` is taken as zero, as for a
+    stationary deviation). A relative scale ``s`` of a given D̂ is ``s² vech D̂ vech D̂ᵀ``."""
+    P = np.asarray(compliance, dtype=float)
+    dim = P.shape[-1]
+    basis = _sym_basis(dim)
+    total = 0.0
+    parts = ((rate_moment, damping_cov, damping_offset), (accel_moment, mass_cov, mass_offset))
+    for moment, cov, offset in parts:
+        cov = np.asarray(cov, dtype=float)
         if not np.all(np.isfinite(cov)):
             raise ValueError("damping_cov and mass_cov must be finite")
-        vec = np.asarray(vec, dtype=float)
-        # ΔX v for the unit symmetric matrix E_q of entry q = (a, b): e_a v_b + e_b v_a (a≠b)
-        jac = np.zeros((vec.shape[0], dim, len(iu[0])))
-        for q, (a, b) in enumerate(zip(*iu, strict=True)):
-            jac[:, a, q] += vec[:, b]
-            if a != b:
-                jac[:, b, q] += vec[:, a]
-        jac = np.einsum("ij,njq->niq", kinv, jac)  # K̂⁻¹ E_q v
-        out += np.einsum("niq,qr,nir->ni", jac, cov, jac)
-    return out
+        S = np.asarray(moment, dtype=float)
+        # L = Σ_qr Σ_qr E_q S E_r + Δ S Δ: the second moment of ΔX v
+        inner = np.einsum("qab,...bc,rcd->...qrad", basis, S, basis)
+        L = np.einsum("...qr,...qrad->...ad", 0.5 * (cov + np.swapaxes(cov, -1, -2)), inner)
+        if offset is not None:
+            L = L + np.asarray(offset) @ S @ np.swapaxes(np.asarray(offset), -1, -2)
+        total = total + np.einsum("...ia,...ab,...ib->...i", P, L, P)
+    return np.atleast_2d(total)
+
+
+class PostureScaleBand:
+    """The x_d band of a given posture model declared up to a stiffness scale (module doc):
+    ``stiffness`` K̄ (dim, dim) N/m the GP uses, ``posture`` a
+    :class:`~impenv.estimators.identification.PostureImpedance` with ``rel_std`` (its K entry
+    is the log-standard deviation ``s`` of the compliance scale c: log-normal, E[c] = 1,
+    E[c²] = e^{s²}, as :meth:`StiffnessMixture.scale`)."""
+
+    def __init__(self, stiffness: np.ndarray, posture: PostureImpedance) -> None:
+        if posture.rel_std is None:
+            raise ValueError("posture needs a declared rel_std (PostureImpedance.fit)")
+        self.stiffness = np.asarray(stiffness, dtype=float)
+        self.posture = posture
+        self.s2 = float(posture.rel_std[2]) ** 2
+
+    def variance(self, x: np.ndarray, dev: np.ndarray, cov: np.ndarray) -> np.ndarray:
+        """Variance (n, dim) m² about the GP's mean at positions ``x`` (n, dim) m, for the GP's
+        deviations ``dev = x̂_d − x`` (n, dim) m and Cartesian covariances ``cov`` (n, dim,
+        dim) m². Quasi-statically the true deviation is ``c A (δ + ν)``, ``A = K̂(x)⁻¹ K̄``,
+        ``ν ~ N(0, cov)``, so the second moment about ``δ`` is ``((A − I) δ)² + (e^{s²} − 1)
+        (A δ)² + e^{s²} diag(A cov Aᵀ)``, exact in ``K̂(x) − K̄``; ``A = I`` gives the scale
+        mixture."""
+        k_local = self.posture.at(x)[2]
+        A = np.linalg.solve(k_local, np.broadcast_to(self.stiffness, k_local.shape))
+        g = float(np.exp(self.s2))
+        ad = np.einsum("nij,nj->ni", A, dev)
+        spread = np.einsum("nia,nab,nib->ni", A, cov, A)
+        return (ad - dev) ** 2 + (g - 1.0) * ad**2 + g * spread
+
+
+class RateMoments:
+    """Running second moments E[ė ėᵀ], E[ë ëᵀ] of the deviation's rate (m/s) and
+    acceleration (m/s²) from the mass-term observer's rows (Cartesian, module doc).
+
+    The observer turns the slow force ``u_s = M ë + D ė + K e`` into ``ũ = D ė + K e``, so
+    ``ë = M⁻¹ (u_s − ũ)`` and, from the change of ũ between consecutive rows
+    (``ũ̇ = K ė + D ë``), ``ė = K⁻¹ (ũ̇ − D ë)``, both midway between the rows (the difference
+    of ũ over the row spacing, the mean of the two rows' ë).
+    :meth:`set_impedance` (the matrices the observer uses, the row spacing) starts afresh.
+    Rows are buffered by :meth:`add` and folded in by :meth:`moments`.
+    """
+
+    def __init__(self, dim: int) -> None:
+        self.dim = int(dim)
+        self._mats: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None
+        self.reset()
+
+    def set_impedance(
+        self, mass_inverse: np.ndarray, damping: np.ndarray, stiffness: np.ndarray, step: float
+    ) -> None:
+        """M⁻¹ (1/kg), D (Ns/m), K (N/m), (dim, dim) each, and the row spacing (s); resets."""
+        self._mats = (mass_inverse, damping, np.linalg.inv(stiffness), float(step))
+        self.reset()
+
+    def reset(self) -> None:
+        """No rows (the observer restarts from rest)."""
+        self._buf: list[tuple[np.ndarray, np.ndarray]] = []
+        self._prev: tuple[np.ndarray, np.ndarray] | None = None  # the last row's ũ and ë
+        self._sums = np.zeros((2, self.dim, self.dim))
+        self.count = 0
+
+    def add(self, slow_force: np.ndarray, massless_force: np.ndarray) -> None:
+        """Consecutive rows (n, dim) N of ``u_s`` and the observer's ``ũ``, in stream order."""
+        self._buf.append((slow_force, massless_force))
+
+    def moments(self) -> tuple[np.ndarray, np.ndarray]:
+        """(E[ė ėᵀ], E[ë ëᵀ]), (dim, dim) each, over the rows since the reset (zeros before
+        two rows)."""
+        if self._buf and self._mats is not None:
+            us = np.concatenate([b[0] for b in self._buf])
+            ut = np.concatenate([b[1] for b in self._buf])
+            self._buf = []
+            minv, damping, kinv, step = self._mats
+            acc = (us - ut) @ minv.T
+            if self._prev is not None:
+                ut, acc = np.vstack([self._prev[0], ut]), np.vstack([self._prev[1], acc])
+            self._prev = (ut[-1].copy(), acc[-1].copy())
+            mid = 0.5 * (acc[1:] + acc[:-1])  # ė and ë midway between rows
+            rate = (np.diff(ut, axis=0) / step - mid @ damping.T) @ kinv.T
+            ok = np.all(np.isfinite(rate) & np.isfinite(mid), axis=1)
+            self._sums[0] += rate[ok].T @ rate[ok]
+            self._sums[1] += mid[ok].T @ mid[ok]
+            self.count += int(ok.sum())
+        if self.count == 0:
+            return np.zeros((self.dim, self.dim)), np.zeros((self.dim, self.dim))
+        return self._sums[0] / self.count, self._sums[1] / self.count
 
 
 def _sym_fn(mats: np.ndarray, fn) -> np.ndarray:

@@ -60,12 +60,19 @@ stiffness on an arm whose stiffness changes along the path: no force innovation 
 error (the GP's x_d(θ) absorbs it). A given impedance declares that spread either as a given
 posture model (``posture_impedance``, e.g. :meth:`PostureImpedance.fit
 <impenv.estimators.identification.PostureImpedance.fit>` of an arm's known K(x) with its
-declared relative uncertainty), which the same local-stiffness band then uses, or, for one
-constant matrix, in ``impedance_rel_std``. Calibration is checked
-(``benchmarks/intention_identified.py``) for the local sparse model with θ = state, the
-configuration the wrapper runs. The exact GPs (θ = state, x or t) are not calibrated
-(``benchmarks/intention_coverage.py``): ρ below 1 narrows their band and the damping and mass
-uncertainty is not in it, so do not read their 2σ as 95 %.
+declared relative uncertainty), whose band is exact in the local stiffness for a declared
+scale (:class:`~impenv.estimators.gp.calibration.PostureScaleBand`; the first-order
+:class:`~impenv.estimators.gp.posture.PostureBand` for a model with a general covariance), or,
+for one constant matrix, in ``impedance_rel_std``. With the mass observer (the slow stream)
+the damping and mass uncertainty is added too: ``−K⁻¹ (ΔD ė + ΔM ë)`` with the stationary
+second moments of the deviation's rate and acceleration from the observer's rows (the same
+for every query; :func:`~impenv.estimators.gp.calibration.dynamic_variance`), ``ΔD``, ``ΔM``
+of the declared scales (given), the identifier's covariance (identified) and a posture
+model's local offsets. Calibration is checked (``benchmarks/intention_identified.py``) for
+the local sparse model with θ = state, the configuration the wrapper runs. The exact GPs
+(θ = state, x or t) are not calibrated (``benchmarks/intention_coverage.py``): ρ below 1
+narrows their band and without the mass observer the damping and mass uncertainty is not in
+it, so do not read their 2σ as 95 %.
 Each axis has its own single-output model; axes with identical covariance share one local
 sparse GP. ``sparse=True``: :class:`~impenv.estimators.gp.sparse.LocalSparseGP` on a grid of
 local models (O(B²) per sample); ``sparse=False``: exact GPs on the ``max_points`` most recent
@@ -93,13 +100,21 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from impenv.estimators._validation import check_choice, check_int, check_positive
-from impenv.estimators.gp.calibration import LongRunVariance, doubling_horizons
+from impenv.estimators.gp.calibration import (
+    LongRunVariance,
+    PostureScaleBand,
+    RateMoments,
+    doubling_horizons,
+    dynamic_variance,
+)
 from impenv.estimators.gp.excited import (
     IMPEDANCE_MODES,
+    MIN_OBSERVER_MASS,
     ExcitationHistory,
     ExcitationSplit,
     ImpedanceSource,
     MassTermObserver,
+    psd,
 )
 from impenv.estimators.gp.learning import (
     DEFAULT_HYPERPRIOR_STD,
@@ -114,7 +129,7 @@ from impenv.estimators.gp.sparse import (
 )
 from impenv.estimators.gp.stream import MAX_RESPLIT_SAMPLES, RESPLIT_MARGIN, StreamMixin
 from impenv.estimators.gp.validation import hyperprior, impedance_matrix, principal_axes
-from impenv.estimators.identification import PostureImpedance
+from impenv.estimators.identification import PostureImpedance, vech_indices
 
 __all__ = ["MODELS", "THETAS", "AxisParameters", "IntentionEstimator", "principal_axes"]
 
@@ -146,7 +161,8 @@ class IntentionEstimator(StreamMixin):
             ``impedance="identify"`` they are the identifier's prior.
         impedance: ``"given"`` or ``"identify"`` (see the module docstring).
         impedance_rel_std: ``"given"``: relative standard deviation (>= 0) of the given
-            impedance, carried into the x_d variance; 0 = exact (the paper's model).
+            impedance (one scale error each for M, D and K), carried into the x_d variance;
+            0 = exact (the paper's model).
         split_excitation: run the GP on the slow stream (excitation response removed); default
             True with ``"identify"``, False with ``"given"``. Needs every sample at period
             ``dt`` in order (``update``/``update_batch``/``fit``) and ``xddot``.
@@ -161,9 +177,10 @@ class IntentionEstimator(StreamMixin):
         identifier_kwargs: extra arguments of ``HandImpedanceIdentifier`` (e.g. ``band``).
         posture_impedance: ``"given"``: a given posture model of M, D, K with its declared
             uncertainty (:class:`~impenv.estimators.identification.PostureImpedance`, e.g.
-            ``PostureImpedance.fit``); with ``local_stiffness`` its band replaces the scale
-            mixture of ``impedance_rel_std``. ``mu_*`` stay the matrices the models run with
-            (e.g. the model's average over the path).
+            ``PostureImpedance.fit``); with ``local_stiffness`` its band (stiffness, and with
+            the mass observer damping and mass) replaces that of ``impedance_rel_std``.
+            ``mu_*`` stay the matrices the models run with (e.g. the model's average over the
+            path).
         local_stiffness: widen the x_d band by how far the posture-local stiffness K(x) at the
             query position may be from the K in use (:mod:`~impenv.estimators.gp.posture`):
             the identified one (``"identify"`` with the identifier's ``posture=True``) or
@@ -300,6 +317,7 @@ class IntentionEstimator(StreamMixin):
             raise ValueError("mass_observer needs split_excitation (the slow stream)")
         self.mass_observer = observer
         self._observer = MassTermObserver(d) if observer else None
+        self._rates = RateMoments(d) if observer else None
         self.calibrate = bool(calibrate) and model == "impedance"
         blocks = check_int("calibration_blocks", calibration_blocks, 1)
         self._cal = LongRunVariance(d, doubling_horizons(blocks)) if self.calibrate else None
@@ -406,6 +424,8 @@ class IntentionEstimator(StreamMixin):
             self._split.set_impedance(mass, damping, stiffness)
         if self._observer is not None:  # the models carry no mass term: the observer removes it
             self._observer.set_impedance(mass, damping, stiffness, self.gp_every * self.dt)
+            minv = np.linalg.inv(psd(mass, MIN_OBSERVER_MASS))
+            self._rates.set_impedance(minv, damping, stiffness, self.gp_every * self.dt)
             self.mu_m = np.zeros(self.dim)
         self._matrices = (mass, damping, stiffness)
         self._s2 = self._source.stiffness_rel_var(self.rotation)
@@ -426,6 +446,7 @@ class IntentionEstimator(StreamMixin):
             self._split.reset()
         if self._observer is not None:
             self._observer.reset()
+            self._rates.reset()
         if self._ehist is not None:
             self._ehist.reset()
         self._hist = (
@@ -565,6 +586,9 @@ class IntentionEstimator(StreamMixin):
                 var_c = band.variance(Zk[:, : self.dim] @ R, dev, cov)
             else:
                 var_c = self._mixture.variance(cov, dev)
+        dynamic = self._dynamic_variance(Zk[:, : self.dim] @ self.rotation)
+        if dynamic is not None:
+            var_c = var_c + dynamic
         if every:
             return mean_c, var_c
         mean = np.full((Z.shape[0], self.dim), np.nan)
@@ -599,8 +623,58 @@ class IntentionEstimator(StreamMixin):
         k = self._matrices[2]
         kept = self._posture
         if kept is None or kept[0] is not model or kept[1] is not k:
-            kept = self._posture = (model, k, PostureBand(k, model))
+            declared = model is self.posture_impedance and model.rel_std is not None
+            band = PostureScaleBand(k, model) if declared else PostureBand(k, model)
+            kept = self._posture = (model, k, band)
         return kept[2]
+
+    def _local_model(self) -> PostureImpedance | None:
+        """The posture model of the local matrices (``local_stiffness``): the given
+        ``posture_impedance`` or the valid identification's fit, else None."""
+        if not self.local_stiffness:
+            return None
+        if self.posture_impedance is not None:
+            return self.posture_impedance
+        est = self._source.estimate if self._source.valid else None
+        return None if est is None or not est.valid else est.posture
+
+    def _dynamic_variance(self, x: np.ndarray) -> np.ndarray | None:
+        """x_d variance (n or 1, dim) m² from damping and mass uncertainty at Cartesian
+        positions ``x`` (n, dim) m (:func:`~impenv.estimators.gp.calibration.dynamic_variance`
+        with the stream's rate moments), or None: no mass observer, no rows yet, or a given
+        impedance declared exact. Given: the declared scales (and a posture model's local
+        offsets), times E[c²] of the stiffness scale; identified: the identifier's D and M
+        covariance (and its posture fit's offsets)."""
+        rates = self._rates
+        given = self._source.mode == "given"
+        exact = given and self._source.rel_std == 0 and self.posture_impedance is None
+        if rates is None or exact:
+            return None
+        rate, accel = rates.moments()
+        if rates.count == 0:
+            return None
+        mass, damping, stiffness = self._matrices
+        q = self.dim * (self.dim + 1) // 2
+        model = self._local_model()
+        if model is not None:
+            m_x, d_x, k_x = model.at(x)
+            cov = model.covariance_at(x)
+            out = dynamic_variance(
+                np.linalg.inv(k_x), rate, accel, cov[:, q : 2 * q, q : 2 * q], cov[:, :q, :q],
+                d_x - damping, m_x - mass,
+            )  # fmt: skip
+            return out * (np.exp(model.rel_std[2] ** 2) if model.rel_std is not None else 1.0)
+        kinv = np.linalg.inv(stiffness)
+        if given:
+            s2 = self._source.rel_std**2
+            vd, vm = (
+                np.array([a[i, j] for i, j in vech_indices(self.dim)]) for a in (damping, mass)
+            )
+            out = dynamic_variance(kinv, rate, accel, s2 * np.outer(vd, vd), s2 * np.outer(vm, vm))
+            return out * np.exp(s2)
+        est = self._source.estimate or self._source.identifier.estimate()
+        cov = est.covariance
+        return dynamic_variance(kinv, rate, accel, cov[q : 2 * q, q : 2 * q], cov[:q, :q])
 
     def _slow_force(self, U: np.ndarray, F: np.ndarray) -> np.ndarray:
         """The GP's force for slow rows (consecutive GP rows, in stream order): u_s, and with
@@ -609,7 +683,11 @@ class IntentionEstimator(StreamMixin):
         if U.shape[0] == 0:
             return np.empty((0, self.dim))
         us = super()._slow_force(U, F)
-        return us if self._observer is None else self._observer.run(us)
+        if self._observer is None:
+            return us
+        massless = self._observer.run(us)
+        self._rates.add(us, massless)
+        return massless
 
 
 def _check_posture(

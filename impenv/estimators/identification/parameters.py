@@ -69,7 +69,8 @@ class PostureImpedance:
     ``[vech M_j, vech D_j, vech K_j]`` of feature ``j`` (:func:`vech_indices`), ``groups`` the
     number of features (``1 + dim``, plus ``q`` if quadratic), ``block = 3 q``, ``q = dim (dim +
     1) / 2``; ``covariance`` (groups·block, groups·block) the joint covariance of
-    ``theta.ravel()``.
+    ``theta.ravel()``; ``rel_std`` (3,) the declared relative scale errors of M, D, K when the
+    covariance is that declaration (:meth:`fit`), else None.
     """
 
     center: np.ndarray  # (dim,) m
@@ -77,6 +78,7 @@ class PostureImpedance:
     theta: np.ndarray  # (groups, block)
     covariance: np.ndarray  # (groups * block, groups * block)
     quadratic: bool = False
+    rel_std: np.ndarray | None = None  # (3,) declared scale errors of M, D, K (``fit``)
 
     @classmethod
     def fit(
@@ -143,7 +145,8 @@ class PostureImpedance:
                 "ja,lb->jalb", theta[:, cols], theta[:, cols]
             )
         size = groups * 3 * q
-        return cls(center, float(scale), theta, cov.reshape(size, size), bool(quadratic))
+        cov = cov.reshape(size, size)
+        return cls(center, float(scale), theta, cov, bool(quadratic), rel.copy())
 
     def features(self, x: np.ndarray) -> np.ndarray:
         """``h(x)`` (n, groups) for positions ``x`` (n, dim) m."""

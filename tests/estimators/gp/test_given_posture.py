@@ -78,7 +78,7 @@ def test_given_posture_model_covers_where_one_constant_matrix_does_not(posture_h
         constant, _, m0 = _run(posture_hand, i, impedance_rel_std=0.2)
         given, _, m1 = _run(posture_hand, i, impedance_rel_std=0.2, posture_impedance=post)
         np.testing.assert_array_equal(m0, m1)
-        assert given >= constant + 0.03
+        assert given >= constant + 0.05
         assert 0.85 <= given <= 0.99
 
 

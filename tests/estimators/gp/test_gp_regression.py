@@ -274,8 +274,8 @@ def test_dynamic_variance_is_the_first_order_error_of_uncertain_damping_and_mass
         err = eh - e
         var_k = mix.variance(np.full((t.size, 1, 1), 1e-12), eh[:, None])[:, 0]
         dyn = dynamic_variance(
-            np.array([[kh]]), de[:, None], dde[:, None], np.array([[(s * dh) ** 2]]),
-            np.array([[(s * mh) ** 2]]),
+            np.array([[1.0 / kh]]), de[:, None, None] ** 2, dde[:, None, None] ** 2,
+            np.array([[(s * dh) ** 2]]), np.array([[(s * mh) ** 2]]),
         )[:, 0]  # fmt: skip
         var = var_k + dyn
         hits_full.append(np.abs(err) <= 2 * np.sqrt(var))
@@ -288,30 +288,47 @@ def test_dynamic_variance_is_the_first_order_error_of_uncertain_damping_and_mass
 
 
 def test_dynamic_variance_matrix_form_matches_monte_carlo():
-    """2-D: ``vech ΔD``, ``vech ΔM`` drawn from full covariances; the sample variance of
-    ``K̂⁻¹ (ΔD ė + ΔM ë)`` per axis equals :func:`dynamic_variance` (closed form vs Monte
-    Carlo, 20k draws); a covariance that is not finite is refused."""
+    """2-D: rates ė, ë drawn with full second moments, ``vech ΔD``, ``vech ΔM`` from full
+    covariances around mean offsets; the sample second moment of ``P (ΔD ė + ΔM ë)`` per axis
+    equals :func:`dynamic_variance` (closed form vs Monte Carlo, 200k draws), per row (one
+    rate vector each: its outer product) and for stationary moments; a covariance that is not
+    finite is refused."""
     from impenv.estimators.gp.calibration import dynamic_variance
     from impenv.estimators.identification import unvech as _unvech
 
     rng = np.random.default_rng(7)
     K = np.array([[400.0, 80.0], [80.0, 200.0]])
-    rate, accel = rng.normal(size=(3, 2)) * 0.05, rng.normal(size=(3, 2))
-    covs = []
-    for _ in range(2):
-        a = rng.normal(size=(3, 3))
+    P = np.linalg.inv(K)
+    covs, offs, moms = [], [], []
+    for scale in (1.0, 0.05):
+        a = rng.normal(size=(3, 3)) * scale
         covs.append(a @ a.T)
-    got = dynamic_variance(K, rate, accel, covs[0], covs[1])
-    n = 20000
-    dD = _unvech(rng.multivariate_normal(np.zeros(3), covs[0], n), 2)
-    dM = _unvech(rng.multivariate_normal(np.zeros(3), covs[1], n), 2)
-    kinv = np.linalg.inv(K)
-    shift = np.einsum("ij,mjk,nk->mni", kinv, dD, rate) + np.einsum(
-        "ij,mjk,nk->mni", kinv, dM, accel
+        offs.append(_unvech(rng.normal(size=(1, 3)) * scale, 2)[0])
+        b = rng.normal(size=(2, 2)) * (0.05 if scale == 1.0 else 1.0)
+        moms.append(b @ b.T)
+    n = 200_000
+    dD = _unvech(rng.multivariate_normal(np.zeros(3), covs[0], n), 2) + offs[0]
+    dM = _unvech(rng.multivariate_normal(np.zeros(3), covs[1], n), 2) + offs[1]
+    rate = rng.multivariate_normal(np.zeros(2), moms[0], n)
+    accel = rng.multivariate_normal(np.zeros(2), moms[1], n)
+    shift = np.einsum("ij,njk,nk->ni", P, dD, rate) + np.einsum("ij,njk,nk->ni", P, dM, accel)
+    got = dynamic_variance(P, moms[0], moms[1], covs[0], covs[1], offs[0], offs[1])
+    assert got.shape == (1, 2)
+    np.testing.assert_allclose(got[0], np.mean(shift**2, axis=0), rtol=0.02)
+    without = dynamic_variance(P, moms[0], moms[1], covs[0], covs[1])  # broken: offsets left out
+    assert without.sum() < 0.8 * np.mean(shift**2, axis=0).sum()
+    rows = rng.normal(size=(3, 2)) * 0.05, rng.normal(size=(3, 2))  # one rate per row
+    per_row = dynamic_variance(
+        np.broadcast_to(P, (3, 2, 2)), np.einsum("ni,nj->nij", rows[0], rows[0]),
+        np.einsum("ni,nj->nij", rows[1], rows[1]), covs[0], covs[1],
+    )  # fmt: skip
+    dD0, dM0 = dD - offs[0], dM - offs[1]
+    mc = np.einsum("ij,mjk,nk->mni", P, dD0[:20_000], rows[0]) + np.einsum(
+        "ij,mjk,nk->mni", P, dM0[:20_000], rows[1]
     )
-    np.testing.assert_allclose(got, shift.var(axis=0), rtol=0.05)
+    np.testing.assert_allclose(per_row, mc.var(axis=0), rtol=0.05)
     with pytest.raises(ValueError, match="finite"):
-        dynamic_variance(K, rate, accel, np.full((3, 3), np.nan), covs[1])
+        dynamic_variance(P, moms[0], moms[1], np.full((3, 3), np.nan), covs[1])
 
 
 def test_whitened_window_is_the_prequential_one_step_ahead_innovations():
