@@ -821,7 +821,8 @@ def _desired_one(
     out = np.empty((rows.shape[0], lead._qca.shape[1]))
     r = 0
     for gp in gps:
-        if gp.projected:
+        ready = gp._ready
+        if gp.projected and not all(ready[l_] for l_ in il):
             gp._prepare(idx)  # Q of models without data (their C is 0)
         stacks = gp._stacks
         for l_ in il:

@@ -278,9 +278,8 @@ class StreamMixin:
         if self.uses_time:
             raise ValueError("theta='time' needs the sample times t (s)")
         X = x[None]
-        zero = np.zeros_like(X)
-        A = zero if xddot is None else xddot[None]
-        E = zero if excitation is None else excitation[None]
+        A = np.zeros_like(X) if xddot is None else xddot[None]
+        E = np.zeros_like(X) if excitation is None else excitation[None]
         T = np.array([self._calls * self.dt]) if self.split_excitation else np.zeros(1)
         return X, xdot[None], A, u[None], E, T
 
