@@ -308,7 +308,7 @@ class LocalSparseGP:
         self._prior_matrices()
         self.n_updates = np.zeros(L, dtype=np.int64)
         #: the last fast update's input key and the x_d posterior there: the mean minus the
-        #: prior mean (P,) and the variance (the local models combined)
+        #: prior mean (P floats) and the variance (the local models combined)
         self._cache: tuple | None = None
         self.record_innovations = False
         self.reset()
@@ -395,7 +395,7 @@ class LocalSparseGP:
         self._qca[:, self.inducing.shape[1] :] = 0.0  # C and α
         self.n_updates[:] = 0
         self._cache = None
-        self._innov: list[np.ndarray] = []
+        self._innov: list[np.ndarray | list] = []  # (n, P) rows, concatenated when popped
         self.n_pending_innovations = 0
 
     def pop_innovations(self) -> np.ndarray:
@@ -526,7 +526,7 @@ class LocalSparseGP:
             C += v[:, None] * (v / s)
         self.n_updates[idx] += 1
 
-    def _record(self, z: np.ndarray) -> None:
+    def _record(self, z: np.ndarray | list) -> None:
         self._innov.append(z)
         self.n_pending_innovations += 1
 
@@ -587,7 +587,7 @@ class LocalSparseGP:
         s = self.noise_var + max(kzz - kck, 0.0)
         e = [a - b for a, b in zip(yl, ak, strict=True)]  # y − E[y | past] of this model
         if nearest:
-            self._record(np.array([[a / math.sqrt(s) for a in e]]))
+            self._record([[a / math.sqrt(s) for a in e]])
         f = (cqk - cck) / s  # cᵀv / s
         means.append([a + f * b for a, b in zip(ac, e, strict=True)])
         quad = ccc + f * (cqk - cck)  # cᵀCc after the update
@@ -608,7 +608,7 @@ class LocalSparseGP:
         else:
             self.n_updates[idx] += 1
         mbar, var = self._mix(wl, means, varis)
-        self._cache = (key, np.array(mbar), var)
+        self._cache = (key, mbar, var)
 
     def _mix(self, wl: list[float], means: list, varis: list[float]) -> tuple[list, float]:
         """The x_d posterior at one input from its used models' means (nt lists of P, minus
@@ -965,7 +965,7 @@ class FusedLocalGPs:
         row = z[0].tolist()
         gps = self.gps
         if all(gp._cache is not None and gp._cache[0] == key for gp in gps):
-            post = [(gp._cache[1].tolist(), gp._cache[2]) for gp in gps]
+            post = [gp._cache[1:] for gp in gps]
         else:
             post = _desired_one(gps, self._stacked, z[0])
         for gp, ax, (dev, v) in zip(gps, axes, post, strict=True):
