@@ -59,6 +59,9 @@ acceleration zeroed and deterministic impedance); models that return None use th
 ``cov``/``diag``/``cross_xd``. Several GPs on one grid that differ only in their impedance
 (one per model axis once the impedance is not isotropic) are updated and queried together by
 :class:`FusedLocalGPs`: one weight pass, one kernel geometry and one product for all their rows.
+An x_d query at a state that is not the last update's input is served the same way for all GPs
+on the grid (one or several): one weight pass and one geometry for their cross rows ``c``, then
+per GP and used model one product ``S c`` and its quadratic forms.
 """
 
 from __future__ import annotations
