@@ -69,6 +69,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from operator import mul
 from typing import Any, Protocol
 
 import numpy as np
@@ -620,20 +621,15 @@ class LocalSparseGP:
         if len(wl) == 1:
             mb, var = list(means[0]), varis[0]
         else:
-            wsum = var = 0.0
-            mb = [0.0] * self.n_outputs
-            for a, m, v in zip(wl, means, varis, strict=True):
-                wsum += a
-                var += a * v
-                for p, mp in enumerate(m):
-                    mb[p] += a * mp
-            mb = [b / wsum for b in mb]
-            var /= wsum
+            wsum = sum(wl)
+            cols = list(zip(*means, strict=True))  # per output: the models' means
+            mb = [sum(map(mul, wl, col)) / wsum for col in cols]
+            var = sum(map(mul, wl, varis)) / wsum
             if self.projected:  # the local models as a mixture
-                spread = 0.0
-                for a, m in zip(wl, means, strict=True):
-                    for mp, bp in zip(m, mb, strict=True):
-                        spread += a * (mp - bp) ** 2
+                spread = sum(
+                    sum(map(mul, wl, [(m - b) ** 2 for m in col]))
+                    for col, b in zip(cols, mb, strict=True)
+                )  # fmt: skip
                 var += spread / (self.n_outputs * wsum)
         return mb, max(var, 1e-12 * max(self._fast.var, 1e-300))
 
