@@ -8,6 +8,7 @@ changes; plus the frames, input validation and state properties the public metho
 
 from __future__ import annotations
 
+from operator import le
 from typing import Any
 
 import numpy as np
@@ -360,7 +361,7 @@ class StreamMixin:
         one comparison."""
         d = self.dim
         row = np.concatenate((X[0], V[0], A[0], U[0], T, E[0]))
-        good = [abs(a) <= b for a, b in zip(row.tolist(), self._limits_list(), strict=True)]
+        good = list(map(le, map(abs, row.tolist()), self._limits_list()))  # same length
         ok = all(good[: 4 * d + 1])
         if not self.split_excitation:
             if ok:
@@ -556,7 +557,7 @@ class StreamMixin:
         d = self.dim
         row = np.concatenate((x, xdot))  # ẍ, u and t are zero: within their limits
         lim = self._limits_list()  # x, ẋ first
-        ok = np.array([all(abs(a) <= b for a, b in zip(row.tolist(), lim, strict=False))])
+        ok = np.array([all(map(le, map(abs, row.tolist()), lim))])  # x, ẋ: the first limits
         if self.uses_acceleration:
             row = np.concatenate((row, np.zeros(d)))
         return self._rows_to_model(row[None]), ok, x[None]
