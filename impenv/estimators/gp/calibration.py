@@ -61,8 +61,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from impenv.estimators.identification import PostureImpedance, unvech
+from impenv.estimators.identification.parameters import posture_features
 
 __all__ = [
+    "DynamicBand",
     "LongRunVariance",
     "PostureScaleBand",
     "RateMoments",
@@ -71,6 +73,8 @@ __all__ = [
     "dynamic_variance",
 ]
 
+#: rows between refreshes of the deviation's rate moments (they change slowly)
+RATE_REFRESH = 16
 #: samples of S in the stiffness mixture (antithetic pairs)
 MIXTURE_SAMPLES = 512
 #: largest |entry| of the whitened log-stiffness S kept in the mixture (exp(±8) ~ 3e3)
@@ -171,6 +175,25 @@ def _sym_basis(dim: int) -> np.ndarray:
     return out
 
 
+def _sym_inverse(vech: np.ndarray, dim: int) -> np.ndarray:
+    """Inverses (n, dim, dim) of the symmetric matrices with upper triangles ``vech`` (n, q)
+    (closed form for dim 2)."""
+    if dim != 2:
+        return np.linalg.inv(unvech(vech, dim))
+    a, b, c = vech[:, 0], vech[:, 1], vech[:, 2]
+    det = a * c - b * b
+    out = np.empty((vech.shape[0], 2, 2))
+    out[:, 0, 0], out[:, 1, 1] = c / det, a / det
+    out[:, 0, 1] = out[:, 1, 0] = -b / det
+    return out
+
+
+def _unit_products(basis: np.ndarray, moment: np.ndarray) -> np.ndarray:
+    """``E_q S E_r`` (..., q, q, dim, dim) for the symmetric unit matrices ``basis`` (q, dim,
+    dim) and second moments ``S`` (..., dim, dim)."""
+    return np.einsum("qab,...bc,rcd->...qrad", basis, moment, basis)
+
+
 def dynamic_variance(
     compliance: np.ndarray,
     rate_moment: np.ndarray,
@@ -200,7 +223,7 @@ def dynamic_variance(
             raise ValueError("damping_cov and mass_cov must be finite")
         S = np.asarray(moment, dtype=float)
         # L = Σ_qr Σ_qr E_q S E_r + Δ S Δ: the second moment of ΔX v
-        inner = np.einsum("qab,...bc,rcd->...qrad", basis, S, basis)
+        inner = _unit_products(basis, S)
         L = np.einsum("...qr,...qrad->...ad", 0.5 * (cov + np.swapaxes(cov, -1, -2)), inner)
         if offset is not None:
             L = L + np.asarray(offset) @ S @ np.swapaxes(np.asarray(offset), -1, -2)
@@ -221,6 +244,8 @@ class PostureScaleBand:
         self.stiffness = np.asarray(stiffness, dtype=float)
         self.posture = posture
         self.s2 = float(posture.rel_std[2]) ** 2
+        q = posture.theta.shape[1] // 3
+        self._theta_k = posture.theta[:, 2 * q :].copy()
 
     def variance(self, x: np.ndarray, dev: np.ndarray, cov: np.ndarray) -> np.ndarray:
         """Variance (n, dim) m² about the GP's mean at positions ``x`` (n, dim) m, for the GP's
@@ -229,12 +254,84 @@ class PostureScaleBand:
         ``ν ~ N(0, cov)``, so the second moment about ``δ`` is ``((A − I) δ)² + (e^{s²} − 1)
         (A δ)² + e^{s²} diag(A cov Aᵀ)``, exact in ``K̂(x) − K̄``; ``A = I`` gives the scale
         mixture."""
-        k_local = self.posture.at(x)[2]
-        A = np.linalg.solve(k_local, np.broadcast_to(self.stiffness, k_local.shape))
+        post = self.posture
+        h = posture_features(x, post.center, post.scale, post.quadratic)
+        A = _sym_inverse(h @ self._theta_k, x.shape[1]) @ self.stiffness
         g = float(np.exp(self.s2))
         ad = np.einsum("nij,nj->ni", A, dev)
         spread = np.einsum("nia,nab,nib->ni", A, cov, A)
         return (ad - dev) ** 2 + (g - 1.0) * ad**2 + g * spread
+
+
+class DynamicBand:
+    """:func:`dynamic_variance` for one impedance in use, precomputed per update of the rate
+    moments (:meth:`update`), so a query costs a few small products (``factor`` multiplies it,
+    e.g. E[c²] of a declared stiffness scale).
+
+    Constant: ``compliance`` K̄⁻¹ (dim, dim) m/N, ``damping_cov``, ``mass_cov`` (q, q) of vech ΔD,
+    vech ΔM. Posture: ``posture`` a
+    :class:`~impenv.estimators.identification.PostureImpedance` and the ``damping``, ``mass``
+    (dim, dim) in use: per query position the local compliance ``K̂(x)⁻¹``, the offsets
+    ``D̂(x) − D̄``, ``M̂(x) − M̄`` and the covariances ``h(x)ᵀ Σ h(x)`` of the model, i.e.
+    ``L(x) = Σ_jl h_j h_l Λ_jl`` with ``Λ`` precomputed from the model's blocks.
+    """
+
+    def __init__(
+        self,
+        *,
+        compliance: np.ndarray | None = None,
+        damping_cov: np.ndarray | None = None,
+        mass_cov: np.ndarray | None = None,
+        posture: PostureImpedance | None = None,
+        damping: np.ndarray | None = None,
+        mass: np.ndarray | None = None,
+        factor: float = 1.0,
+    ) -> None:
+        self.factor = float(factor)
+        self.posture = posture
+        self.count = -1  # rows of the moments last used (:meth:`update`)
+        self._out: np.ndarray | None = None
+        if posture is None:
+            self._const = (np.asarray(compliance, dtype=float), damping_cov, mass_cov)
+            return
+        dim = posture.center.shape[0]
+        groups, block = posture.theta.shape
+        q = block // 3
+        th = posture.theta
+        self._theta_k = th[:, 2 * q :].copy()
+        cov = posture.covariance.reshape(groups, block, groups, block)
+        self._parts = []
+        for cols, mean in ((slice(q, 2 * q), damping), (slice(0, q), mass)):  # D, M
+            mats = unvech(th[:, cols], dim)
+            mats[0] -= mean  # offsets: Σ_j h_j X_j − X̄ (h_0 = 1)
+            c = cov[:, cols][:, :, :, cols]  # (G, q, G, q)
+            self._parts.append((mats, 0.5 * (c + c.transpose(2, 3, 0, 1))))
+        self._basis = _sym_basis(dim)
+        self._lam: np.ndarray | None = None
+
+    def update(self, rate_moment: np.ndarray, accel_moment: np.ndarray, count: int) -> None:
+        """New second moments E[ė ėᵀ], E[ë ëᵀ] (dim, dim) over ``count`` rows."""
+        self.count = count
+        if self.posture is None:
+            P, cd, cm = self._const
+            self._out = self.factor * dynamic_variance(P, rate_moment, accel_moment, cd, cm)
+            return
+        lam = 0.0
+        for (mats, cov), S in zip(self._parts, (rate_moment, accel_moment), strict=True):
+            lam = lam + np.einsum("jab,bc,ldc->jlad", mats, S, mats)
+            lam = lam + np.einsum("jqlr,qrad->jlad", cov, _unit_products(self._basis, S))
+        self._lam = lam  # (G, G, dim, dim)
+
+    def variance(self, x: np.ndarray) -> np.ndarray:
+        """Variance (n, dim) m² at positions ``x`` (n, dim) m ((1, dim) for a constant
+        impedance: the same for every row)."""
+        if self.posture is None:
+            return self._out
+        post = self.posture
+        h = posture_features(x, post.center, post.scale, post.quadratic)
+        P = _sym_inverse(h @ self._theta_k, x.shape[1])
+        L = np.einsum("nj,jlad,nl->nad", h, self._lam, h)
+        return self.factor * np.einsum("nia,nab,nib->ni", P, L, P)
 
 
 class RateMoments:
@@ -266,33 +363,43 @@ class RateMoments:
         self._buf: list[tuple[np.ndarray, np.ndarray]] = []
         self._prev: tuple[np.ndarray, np.ndarray] | None = None  # the last row's ũ and ë
         self._sums = np.zeros((2, self.dim, self.dim))
-        self.count = 0
+        self.count = self._pending = 0
+        zero = np.zeros((self.dim, self.dim))
+        self._moments = (zero, zero.copy())
 
     def add(self, slow_force: np.ndarray, massless_force: np.ndarray) -> None:
         """Consecutive rows (n, dim) N of ``u_s`` and the observer's ``ũ``, in stream order."""
         self._buf.append((slow_force, massless_force))
+        self._pending += slow_force.shape[0]
 
     def moments(self) -> tuple[np.ndarray, np.ndarray]:
-        """(E[ė ėᵀ], E[ë ëᵀ]), (dim, dim) each, over the rows since the reset (zeros before
-        two rows)."""
-        if self._buf and self._mats is not None:
-            us = np.concatenate([b[0] for b in self._buf])
-            ut = np.concatenate([b[1] for b in self._buf])
-            self._buf = []
-            minv, damping, kinv, step = self._mats
-            acc = (us - ut) @ minv.T
-            if self._prev is not None:
-                ut, acc = np.vstack([self._prev[0], ut]), np.vstack([self._prev[1], acc])
-            self._prev = (ut[-1].copy(), acc[-1].copy())
-            mid = 0.5 * (acc[1:] + acc[:-1])  # ė and ë midway between rows
-            rate = (np.diff(ut, axis=0) / step - mid @ damping.T) @ kinv.T
-            ok = np.all(np.isfinite(rate) & np.isfinite(mid), axis=1)
-            self._sums[0] += rate[ok].T @ rate[ok]
-            self._sums[1] += mid[ok].T @ mid[ok]
-            self.count += int(ok.sum())
-        if self.count == 0:
-            return np.zeros((self.dim, self.dim)), np.zeros((self.dim, self.dim))
-        return self._sums[0] / self.count, self._sums[1] / self.count
+        """(E[ė ėᵀ], E[ë ëᵀ]), (dim, dim) each, over the rows folded in so far (every
+        ``RATE_REFRESH`` rows, and the first ones at once; zeros before two rows);
+        :attr:`count` rows."""
+        early = self.count < RATE_REFRESH
+        if self._buf and self._mats is not None and (early or self._pending >= RATE_REFRESH):
+            self._fold()
+        return self._moments
+
+    def _fold(self) -> None:
+        """Fold the buffered rows into the sums."""
+        us = np.concatenate([b[0] for b in self._buf])
+        ut = np.concatenate([b[1] for b in self._buf])
+        self._buf = []
+        minv, damping, kinv, step = self._mats
+        acc = (us - ut) @ minv.T
+        if self._prev is not None:
+            ut, acc = np.vstack([self._prev[0], ut]), np.vstack([self._prev[1], acc])
+        self._prev = (ut[-1].copy(), acc[-1].copy())
+        mid = 0.5 * (acc[1:] + acc[:-1])  # ė and ë midway between rows
+        rate = (np.diff(ut, axis=0) / step - mid @ damping.T) @ kinv.T
+        ok = np.all(np.isfinite(rate) & np.isfinite(mid), axis=1)
+        self._sums[0] += rate[ok].T @ rate[ok]
+        self._sums[1] += mid[ok].T @ mid[ok]
+        self.count += int(ok.sum())
+        self._pending = 0
+        if self.count:
+            self._moments = (self._sums[0] / self.count, self._sums[1] / self.count)
 
 
 def _sym_fn(mats: np.ndarray, fn) -> np.ndarray:

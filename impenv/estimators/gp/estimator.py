@@ -101,11 +101,11 @@ from numpy.typing import ArrayLike
 
 from impenv.estimators._validation import check_choice, check_int, check_positive
 from impenv.estimators.gp.calibration import (
+    DynamicBand,
     LongRunVariance,
     PostureScaleBand,
     RateMoments,
     doubling_horizons,
-    dynamic_variance,
 )
 from impenv.estimators.gp.excited import (
     IMPEDANCE_MODES,
@@ -318,6 +318,7 @@ class IntentionEstimator(StreamMixin):
         self.mass_observer = observer
         self._observer = MassTermObserver(d) if observer else None
         self._rates = RateMoments(d) if observer else None
+        self._dyn: tuple[tuple, DynamicBand] | None = None
         self.calibrate = bool(calibrate) and model == "impedance"
         blocks = check_int("calibration_blocks", calibration_blocks, 1)
         self._cal = LongRunVariance(d, doubling_horizons(blocks)) if self.calibrate else None
@@ -640,41 +641,57 @@ class IntentionEstimator(StreamMixin):
 
     def _dynamic_variance(self, x: np.ndarray) -> np.ndarray | None:
         """x_d variance (n or 1, dim) m² from damping and mass uncertainty at Cartesian
-        positions ``x`` (n, dim) m (:func:`~impenv.estimators.gp.calibration.dynamic_variance`
+        positions ``x`` (n, dim) m (:class:`~impenv.estimators.gp.calibration.DynamicBand`
         with the stream's rate moments), or None: no mass observer, no rows yet, or a given
-        impedance declared exact. Given: the declared scales (and a posture model's local
-        offsets), times E[c²] of the stiffness scale; identified: the identifier's D and M
-        covariance (and its posture fit's offsets)."""
+        impedance declared exact."""
         rates = self._rates
-        given = self._source.mode == "given"
-        exact = given and self._source.rel_std == 0 and self.posture_impedance is None
-        if rates is None or exact:
+        if rates is None:
             return None
+        if self._source.mode == "given" and not self._source.rel_std:
+            if self.posture_impedance is None:
+                return None
         rate, accel = rates.moments()
         if rates.count == 0:
             return None
+        band = self._dynamic_band()
+        if band.count != rates.count:
+            band.update(rate, accel, rates.count)
+        return band.variance(x)
+
+    def _dynamic_band(self) -> DynamicBand:
+        """The damping and mass band of the impedance in use, rebuilt when it changes. Given:
+        the declared scales (and a posture model's local offsets), times E[c²] of the
+        stiffness scale; identified: the identifier's D and M covariance (and its posture
+        fit's offsets)."""
+        model = self._local_model()
+        est = self._source.estimate
+        key = (model, self._matrices, est)
+        kept = self._dyn
+        if kept is not None and all(a is b for a, b in zip(kept[0], key, strict=True)):
+            return kept[1]
         mass, damping, stiffness = self._matrices
         q = self.dim * (self.dim + 1) // 2
-        model = self._local_model()
         if model is not None:
-            m_x, d_x, k_x = model.at(x)
-            cov = model.covariance_at(x)
-            out = dynamic_variance(
-                np.linalg.inv(k_x), rate, accel, cov[:, q : 2 * q, q : 2 * q], cov[:, :q, :q],
-                d_x - damping, m_x - mass,
-            )  # fmt: skip
-            return out * (np.exp(model.rel_std[2] ** 2) if model.rel_std is not None else 1.0)
-        kinv = np.linalg.inv(stiffness)
-        if given:
+            declared = model.rel_std
+            factor = 1.0 if declared is None else float(np.exp(declared[2] ** 2))
+            band = DynamicBand(posture=model, damping=damping, mass=mass, factor=factor)
+        elif self._source.mode == "given":
             s2 = self._source.rel_std**2
             vd, vm = (
                 np.array([a[i, j] for i, j in vech_indices(self.dim)]) for a in (damping, mass)
             )
-            out = dynamic_variance(kinv, rate, accel, s2 * np.outer(vd, vd), s2 * np.outer(vm, vm))
-            return out * np.exp(s2)
-        est = self._source.estimate or self._source.identifier.estimate()
-        cov = est.covariance
-        return dynamic_variance(kinv, rate, accel, cov[q : 2 * q, q : 2 * q], cov[:q, :q])
+            band = DynamicBand(
+                compliance=np.linalg.inv(stiffness), damping_cov=s2 * np.outer(vd, vd),
+                mass_cov=s2 * np.outer(vm, vm), factor=float(np.exp(s2)),
+            )  # fmt: skip
+        else:
+            cov = (est or self._source.identifier.estimate()).covariance
+            band = DynamicBand(
+                compliance=np.linalg.inv(stiffness), damping_cov=cov[q : 2 * q, q : 2 * q],
+                mass_cov=cov[:q, :q],
+            )  # fmt: skip
+        self._dyn = (key, band)
+        return band
 
     def _slow_force(self, U: np.ndarray, F: np.ndarray) -> np.ndarray:
         """The GP's force for slow rows (consecutive GP rows, in stream order): u_s, and with

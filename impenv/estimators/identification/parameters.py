@@ -51,11 +51,24 @@ def posture_features(
     """Posture features (n, groups) of positions ``x`` (n, dim) m (see
     :class:`PostureImpedance`)."""
     r = (x - center) / scale
-    cols = [np.ones((len(x), 1)), r]
+    n, dim = r.shape
+    i, j = _triu(dim) if quadratic else ((), ())
+    out = np.empty((n, 1 + dim + len(i)))
+    out[:, 0] = 1.0
+    out[:, 1 : 1 + dim] = r
     if quadratic:
-        i, j = np.array(vech_indices(x.shape[1])).T
-        cols.append(r[:, i] * r[:, j])
-    return np.hstack(cols)
+        out[:, 1 + dim :] = r[:, i] * r[:, j]
+    return out
+
+
+_TRIU: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _triu(dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(dim)`` (the :func:`vech_indices` order), kept per ``dim``."""
+    if dim not in _TRIU:
+        _TRIU[dim] = np.triu_indices(dim)
+    return _TRIU[dim]
 
 
 @dataclass(frozen=True)

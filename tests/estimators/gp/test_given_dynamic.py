@@ -116,3 +116,41 @@ def test_posture_scale_band_is_the_exact_second_moment():
     )
     first = PostureBand(k_bar, post).variance(q, dev, cov)
     assert np.all(first[0] < 0.8 * got[0])
+
+
+def test_dynamic_band_precomputation_is_the_formula_at_every_position():
+    """DynamicBand (Λ precomputed per moment update, the closed-form 2-D inverse) equals
+    :func:`dynamic_variance` evaluated with the posture model's local compliance, offsets and
+    covariances at each query position (a model with a full random covariance, quadratic K),
+    and its constant form equals the formula with the given covariances."""
+    from impenv.estimators.gp.calibration import DynamicBand
+
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-0.05, 0.05, size=(300, 2))
+    s = 5.0 * x.sum(axis=1)[:, None, None]
+    mats = (HAND_M * (1 + 0.5 * s), HAND_D * (1 + s), HAND_K * (1 + s + 30 * s**2))
+    fit = PostureImpedance.fit(x, *mats)
+    a = rng.normal(size=(54, 54)) * 0.3
+    post = PostureImpedance(fit.center, fit.scale, fit.theta, a @ a.T, True)
+    moments = []
+    for scale in (0.05, 1.0):
+        b = rng.normal(size=(2, 2)) * scale
+        moments.append(b @ b.T)
+    d_bar, m_bar = HAND_D * 1.1, HAND_M * 0.9
+    band = DynamicBand(posture=post, damping=d_bar, mass=m_bar, factor=1.3)
+    band.update(*moments, count=10)
+    q = rng.uniform(-0.05, 0.05, size=(4, 2))
+    m_x, d_x, k_x = post.at(q)
+    cov = post.covariance_at(q)
+    want = 1.3 * dynamic_variance(
+        np.linalg.inv(k_x), *moments, cov[:, 3:6, 3:6], cov[:, :3, :3], d_x - d_bar, m_x - m_bar
+    )
+    np.testing.assert_allclose(band.variance(q), want, rtol=1e-10)
+    const = DynamicBand(compliance=np.linalg.inv(HAND_K), damping_cov=cov[0, 3:6, 3:6],
+                        mass_cov=cov[0, :3, :3])  # fmt: skip
+    const.update(*moments, count=10)
+    np.testing.assert_allclose(
+        const.variance(q),
+        dynamic_variance(np.linalg.inv(HAND_K), *moments, cov[0, 3:6, 3:6], cov[0, :3, :3]),
+        rtol=1e-12,
+    )
