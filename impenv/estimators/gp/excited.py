@@ -99,8 +99,7 @@ class ExcitationSplit:
 
     def reset(self) -> None:
         """Zero response (the excitation has not started)."""
-        self._x = np.zeros(self.dim)
-        self._v = np.zeros(self.dim)
+        self._sv = np.zeros(3 * self.dim)  # [x_f, ẋ_f, the excitation of the next step]
 
     def set_impedance(self, mass: np.ndarray, damping: np.ndarray, stiffness: np.ndarray) -> None:
         """Use hand matrices (dim, dim) (kg, Ns/m, N/m) from the next sample on."""
@@ -121,7 +120,9 @@ class ExcitationSplit:
 
     def run(self, excitation: np.ndarray) -> np.ndarray:
         """``excitation`` (n, dim) N -> (n, 3, dim): x_f (m), ẋ_f (m/s), ẍ_f (m/s²)."""
-        out, self._x, self._v = self._simulate(excitation, self._x, self._v)
+        d = self.dim
+        out, x, v = self._simulate(excitation, self._sv[:d], self._sv[d : 2 * d])
+        self._sv[:d], self._sv[d : 2 * d] = x, v
         return out
 
     def run_one(self, excitation: np.ndarray) -> np.ndarray:
@@ -130,18 +131,21 @@ class ExcitationSplit:
         d = self.dim
         if not self.stable:
             return np.zeros((1, 3, d))
-        sv = np.concatenate((self._x, self._v, excitation))
+        sv = self._sv
+        sv[2 * d :] = excitation
         y = self._step @ sv  # [ẍ_f, x_f', ẋ_f']
         out = np.concatenate((sv[: 2 * d], y[:d])).reshape(1, 3, d)
-        self._x, self._v = y[d : 2 * d], y[2 * d :]
+        sv[: 2 * d] = y[d:]
         return out
 
     def restart(self, excitation: np.ndarray) -> np.ndarray:
         """Re-run from rest over ``excitation`` (n, dim) N (the excitation since a time when
         the response had decayed) with the current impedance: the responses (n, 3, dim) as
         :meth:`run` gives them, and the state continues from the end of this run."""
-        zero = np.zeros(self.dim)
-        out, self._x, self._v = self._simulate(excitation, zero, zero.copy())
+        d = self.dim
+        zero = np.zeros(d)
+        out, x, v = self._simulate(excitation, zero, zero.copy())
+        self._sv[:d], self._sv[d : 2 * d] = x, v
         return out
 
     def _simulate(

@@ -32,9 +32,13 @@ RESPLIT_MARGIN = 2.0
 MAX_RESPLIT_SAMPLES = 200_000
 
 
+_F64 = np.dtype(np.float64)
+
+
 def _is_row(value: Any, dim: int) -> bool:
-    """Whether ``value`` is already one float64 sample of shape (dim,) (no conversion)."""
-    return type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (dim,)
+    """Whether ``value`` is already one native float64 sample of shape (dim,) (no
+    conversion; another byte order takes the converting path)."""
+    return type(value) is np.ndarray and value.dtype is _F64 and value.shape == (dim,)
 
 
 class RowLog:
