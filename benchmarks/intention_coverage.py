@@ -16,10 +16,12 @@ estimator documents:
   ``--max-points`` most recent GP rows;
 
 × impedance knowledge: ``true`` (the episode-mean truth matrices, ``impedance_rel_std=0``)
-and ``given ±20 %`` (the truth × (1.2, 0.8, 1.2), ``impedance_rel_std=0.2``) on the episode
-without excitation; ``identified`` (``impedance="identify"``) on the episode with the periodic
-1 N rms excitation. x̂_d is predicted every ``--stride`` 10 ms steps at the estimator's slow
-state (every mode on the same steps) and scored from ``max(T / 3, t_valid)`` to the end
+and ``given ±20 %`` (the truth × (1.2, 0.8, 1.2), ``impedance_rel_std=0.2``) and ``given
+posture ±20 %`` (``PostureImpedance.fit`` of the per-step truth × the same factors, declared
+0.2, as in ``intention_identified``) on the episode without excitation; ``identified``
+(``impedance="identify"``) on the episode with the periodic 1 N rms excitation. x̂_d is
+predicted every ``--stride`` 10 ms steps at the estimator's slow state (every mode on the
+same steps) and scored from ``max(T / 3, t_valid)`` to the end
 (``t_valid``: the first step with a valid identification on that human's excited episode).
 Target (yes/no): 2σ coverage in [0.85, 0.99] for the given and identified rows; the true rows
 are the reference (the two-link arm's impedance varies with posture: its episode mean is not
@@ -65,7 +67,7 @@ MODES: dict[str, tuple[str, bool, dict[str, Any]]] = {
     "exact-position": ("position", False, {}),
     "exact-time": ("time", False, {}),
 }
-KNOWLEDGE = ("true", "given ±20 %", "identified")
+KNOWLEDGE = ("true", "given ±20 %", "given posture ±20 %", "identified")
 COVERAGE = (0.85, 0.99)
 
 
@@ -186,6 +188,23 @@ def main() -> None:
         f"{args.max_points} rows = {args.max_points / 100:g} s)",
         header,
         rows,
+    )
+    summary = []
+    for hp in args.humans:
+        for mode in args.modes:
+            for know in KNOWLEDGE:
+                sel = [r for r in rows if r[0] == hp and r[2] == mode and r[3] == know]
+                cov, rat = [float(r[6]) for r in sel], [float(r[5]) for r in sel]
+                n_in = sum(r[8] == "yes" for r in sel)
+                summary.append(
+                    [hp, mode, know, f"{min(cov):.3f}-{max(cov):.3f}",
+                     f"{min(rat):.3f}-{max(rat):.3f}",
+                     "-" if know == "true" else f"{n_in}/{len(sel)}"]
+                )  # fmt: skip
+    table(
+        "Summary over the seeds",
+        ["human", "mode", "impedance", "2sigma cov", "RMSE/trivial", "in [0.85, 0.99]"],
+        summary,
     )
     judged = [r for r in rows if r[8] != "(reference)"]
     n_ok = sum(r[8] == "yes" for r in judged)
