@@ -188,6 +188,21 @@ def _sym_inverse(vech: np.ndarray, dim: int) -> np.ndarray:
     return out
 
 
+def _features_one(x: Sequence[float], center: list[float], scale: float, pairs) -> list[float]:
+    """:func:`~impenv.estimators.identification.parameters.posture_features` of one position
+    ``x`` (dim,) m as floats (``center`` as floats, ``pairs`` the quadratic ``(i, j)``, or
+    none)."""
+    r = [(a - c) / scale for a, c in zip(x, center, strict=True)]
+    return [1.0, *r, *(r[a] * r[b] for a, b in pairs)]
+
+
+def _posture_one(posture: PostureImpedance) -> tuple[list[float], float, list]:
+    """(center as floats, scale, quadratic pairs) of ``posture`` for :func:`_features_one`."""
+    dim = posture.center.shape[0]
+    pairs = [(i, j) for i in range(dim) for j in range(i, dim)] if posture.quadratic else []
+    return np.asarray(posture.center, dtype=float).tolist(), float(posture.scale), pairs
+
+
 def _unit_products(basis: np.ndarray, moment: np.ndarray) -> np.ndarray:
     """``E_q S E_r`` (..., q, q, dim, dim) for the symmetric unit matrices ``basis`` (q, dim,
     dim) and second moments ``S`` (..., dim, dim)."""
@@ -246,6 +261,39 @@ class PostureScaleBand:
         self.s2 = float(posture.rel_std[2]) ** 2
         q = posture.theta.shape[1] // 3
         self._theta_k = posture.theta[:, 2 * q :].copy()
+        self._one = _posture_one(posture)
+        self._g = float(np.exp(self.s2))
+        self._k_list = self.stiffness.tolist()
+
+    def variance_one(
+        self, x: Sequence[float], dev: Sequence[float], cov: Sequence[Sequence[float]]
+    ) -> list[float]:
+        """:meth:`variance` of one row as floats: position ``x`` (dim,) m, deviation ``dev``
+        (dim,) m, covariance ``cov`` (dim × dim) m²; (dim,) m². For dim 2 the closed-form
+        inverse of K̂(x), no arrays beyond the features' product."""
+        h = _features_one(x, *self._one)
+        kv = np.dot(h, self._theta_k).tolist()
+        g = self._g
+        if len(kv) != 3:  # dim != 2
+            A = np.linalg.inv(unvech(np.array([kv]), len(x))[0]) @ self.stiffness
+            ad, dv = A @ np.asarray(dev), np.asarray(dev)
+            spread = np.sum((A @ np.asarray(cov)) * A, axis=1)
+            return ((ad - dv) ** 2 + (g - 1.0) * ad**2 + g * spread).tolist()
+        a, b, c = kv
+        det = a * c - b * b
+        (k00, k01), (k10, k11) = self._k_list
+        # A = K̂(x)⁻¹ K̄ with K̂(x)⁻¹ = [[c, −b], [−b, a]] / det
+        a00, a01 = (c * k00 - b * k10) / det, (c * k01 - b * k11) / det
+        a10, a11 = (a * k10 - b * k00) / det, (a * k11 - b * k01) / det
+        d0, d1 = dev
+        (s00, s01), (s10, s11) = cov
+        ad0, ad1 = a00 * d0 + a01 * d1, a10 * d0 + a11 * d1
+        sp0 = a00 * (a00 * s00 + a01 * s10) + a01 * (a00 * s01 + a01 * s11)
+        sp1 = a10 * (a10 * s00 + a11 * s10) + a11 * (a10 * s01 + a11 * s11)
+        return [
+            (ad0 - d0) ** 2 + (g - 1.0) * ad0 * ad0 + g * sp0,
+            (ad1 - d1) ** 2 + (g - 1.0) * ad1 * ad1 + g * sp1,
+        ]
 
     def variance(self, x: np.ndarray, dev: np.ndarray, cov: np.ndarray) -> np.ndarray:
         """Variance (n, dim) m² about the GP's mean at positions ``x`` (n, dim) m, for the GP's
@@ -291,6 +339,7 @@ class DynamicBand:
         self.posture = posture
         self.count = -1  # rows of the moments last used (:meth:`update`)
         self._out: np.ndarray | None = None
+        self._out_one: list[float] = []
         if posture is None:
             self._const = (np.asarray(compliance, dtype=float), damping_cov, mass_cov)
             return
@@ -308,6 +357,9 @@ class DynamicBand:
             self._parts.append((mats, 0.5 * (c + c.transpose(2, 3, 0, 1))))
         self._basis = _sym_basis(dim)
         self._lam: np.ndarray | None = None
+        self._joint: np.ndarray | None = None  # (G², 2q): θ_K and vech Λ, one row
+        self._one = _posture_one(posture)
+        self._iu = np.triu_indices(dim)
 
     def update(self, rate_moment: np.ndarray, accel_moment: np.ndarray, count: int) -> None:
         """New second moments E[ė ėᵀ], E[ë ëᵀ] (dim, dim) over ``count`` rows."""
@@ -315,12 +367,18 @@ class DynamicBand:
         if self.posture is None:
             P, cd, cm = self._const
             self._out = self.factor * dynamic_variance(P, rate_moment, accel_moment, cd, cm)
+            self._out_one = self._out[0].tolist()
             return
         lam = 0.0
         for (mats, cov), S in zip(self._parts, (rate_moment, accel_moment), strict=True):
             lam = lam + np.einsum("jab,bc,ldc->jlad", mats, S, mats)
             lam = lam + np.einsum("jqlr,qrad->jlad", cov, _unit_products(self._basis, S))
         self._lam = lam  # (G, G, dim, dim)
+        groups, q = lam.shape[0], self._theta_k.shape[1]
+        joint = np.zeros((groups, groups, 2 * q))  # rows (j, l) of h_j h_l
+        joint[0, :, :q] = self._theta_k  # h_0 h_l = h_l: vech K̂(x) = Σ_l h_l θ_K,l
+        joint[:, :, q:] = lam[:, :, self._iu[0], self._iu[1]]
+        self._joint = joint.reshape(groups * groups, 2 * q)
 
     def variance(self, x: np.ndarray) -> np.ndarray:
         """Variance (n, dim) m² at positions ``x`` (n, dim) m ((1, dim) for a constant
@@ -332,6 +390,30 @@ class DynamicBand:
         P = _sym_inverse(h @ self._theta_k, x.shape[1])
         L = np.einsum("nj,jlad,nl->nad", h, self._lam, h)
         return self.factor * np.einsum("nia,nab,nib->ni", P, L, P)
+
+    def variance_one(self, x: Sequence[float]) -> list[float]:
+        """:meth:`variance` of one position ``x`` (dim,) m as floats: (dim,) m². One product
+        of the features' outer product with the precomputed ``[θ_K, Λ]`` (h_0 = 1: its first
+        row is h) gives vech K̂(x) and vech L(x); for dim 2 the rest in floats (the
+        closed-form inverse of K̂(x))."""
+        if self.posture is None:
+            return self._out_one
+        h = np.array(_features_one(x, *self._one))
+        kl = np.dot(np.multiply.outer(h, h).ravel(), self._joint).tolist()
+        q = len(kl) // 2
+        kv, lv = kl[:q], kl[q:]
+        if q != 3:  # dim != 2
+            dim = len(x)
+            P = np.linalg.inv(unvech(np.array([kv]), dim)[0])
+            L = unvech(np.array([lv]), dim)[0]
+            return (self.factor * np.sum((P @ L) * P, axis=1)).tolist()
+        a, b, c = kv
+        l00, l01, l11 = lv
+        f = self.factor / (a * c - b * b) ** 2  # P = [[c, −b], [−b, a]] / det
+        return [
+            f * (c * c * l00 - 2.0 * c * b * l01 + b * b * l11),
+            f * (b * b * l00 - 2.0 * a * b * l01 + a * a * l11),
+        ]
 
 
 class RateMoments:

@@ -94,6 +94,7 @@ are skipped and counted in ``n_skipped``; prediction rows like that give NaN.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from operator import add, mul, sub
 from typing import Any
 
 import numpy as np
@@ -407,6 +408,8 @@ class IntentionEstimator(StreamMixin):
         """Model axes, per-axis μ's and models for (dim, dim) matrices (kg, Ns/m, N/m)."""
         self.rotation = principal_axes(stiffness)
         self.rotated = not np.array_equal(self.rotation, np.eye(self.dim))
+        self._rotation_columns = self.rotation.T.tolist()  # one-row paths (_desired_one)
+        self._rotation_squares = (self.rotation**2).T.tolist()
         R = self.rotation
         self.mu_m, self.mu_d, self.mu_k = (
             np.diag(R @ m @ R.T).copy() for m in (mass, damping, stiffness)
@@ -567,6 +570,8 @@ class IntentionEstimator(StreamMixin):
         if not self.has_intention:
             raise ValueError("model='naive' has no desired trajectory; use model='impedance'")
         Z, ok, _ = self._query(x, xdot, None, t)
+        if Z.shape[0] == 1 and ok[0]:
+            return self._desired_one(Z)
         every = bool(ok.all())  # the usual case: no masking
         if not every and not ok.any():
             mean = np.full((Z.shape[0], self.dim), np.nan)
@@ -596,6 +601,40 @@ class IntentionEstimator(StreamMixin):
         var = mean.copy()
         mean[ok], var[ok] = mean_c, var_c
         return mean, var
+
+    def _desired_one(self, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict_desired` of one valid model-frame row ``Z`` (1, ncols): the same
+        formulas on floats (the rotation and the Cartesian covariance ``Rᵀ diag(v) R``), the
+        bands' one-row paths."""
+        m, v = self._set.predict(Z, True, self.n_samples)
+        if self._cal is not None:
+            v = v * self.model_error_scale
+        ml, vl, zl = m[0].tolist(), v[0].tolist(), Z[0, : self.dim].tolist()
+        if self.rotated:  # vector @ R: the columns of R
+            cols = self._rotation_columns
+            mean = [sum(map(mul, ml, c)) for c in cols]
+            xc = [sum(map(mul, zl, c)) for c in cols]
+        else:
+            mean, xc = ml, zl
+        band = self._posture_band()
+        if band is None and self._mixture.moments is None:
+            var = [sum(map(mul, vl, c2)) for c2 in self._rotation_squares] if self.rotated else vl
+        else:
+            dev = list(map(sub, mean, xc))
+            if self.rotated:
+                cols = self._rotation_columns
+                vc = [list(map(mul, vl, c)) for c in cols]
+                cov = [[sum(map(mul, a, c)) for c in cols] for a in vc]
+            else:
+                cov = [[w if i == j else 0.0 for j in range(self.dim)] for i, w in enumerate(vl)]
+            if band is not None:
+                var = band.variance_one(xc, dev, cov)
+            else:
+                var = self._mixture.variance(np.array([cov]), np.array([dev]))[0].tolist()
+        dynamic = self._dynamic_variance(xc)
+        if dynamic is not None:
+            var = list(map(add, var, dynamic))
+        return np.array([mean]), np.array([var])
 
     @property
     def sparse_groups(self) -> list[tuple[np.ndarray, LocalSparseGP]]:
@@ -639,11 +678,12 @@ class IntentionEstimator(StreamMixin):
         est = self._source.estimate if self._source.valid else None
         return None if est is None or not est.valid else est.posture
 
-    def _dynamic_variance(self, x: np.ndarray) -> np.ndarray | None:
+    def _dynamic_variance(self, x: np.ndarray | list[float]) -> np.ndarray | list[float] | None:
         """x_d variance (n or 1, dim) m² from damping and mass uncertainty at Cartesian
-        positions ``x`` (n, dim) m (:class:`~impenv.estimators.gp.calibration.DynamicBand`
-        with the stream's rate moments), or None: no mass observer, no rows yet, or a given
-        impedance declared exact."""
+        positions ``x`` (n, dim) m, or (dim,) floats at one position ``x`` (dim,) floats
+        (:class:`~impenv.estimators.gp.calibration.DynamicBand` with the stream's rate
+        moments), or None: no mass observer, no rows yet, or a given impedance declared
+        exact."""
         rates = self._rates
         if rates is None:
             return None
@@ -656,7 +696,7 @@ class IntentionEstimator(StreamMixin):
         band = self._dynamic_band()
         if band.count != rates.count:
             band.update(rate, accel, rates.count)
-        return band.variance(x)
+        return band.variance(x) if isinstance(x, np.ndarray) else band.variance_one(x)
 
     def _dynamic_band(self) -> DynamicBand:
         """The damping and mass band of the impedance in use, rebuilt when it changes. Given:

@@ -20,6 +20,8 @@ where the fit is young or the arm's stiffness is not captured by the fit
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from impenv.estimators.identification import PostureImpedance, vech_indices
@@ -66,21 +68,24 @@ class PostureBand:
         self._center = np.asarray(posture.center, dtype=float).tolist()
         self._scale = float(posture.scale)
 
-    def variance_one(self, x: np.ndarray, dev: np.ndarray, cov: np.ndarray) -> np.ndarray:
-        """:meth:`variance` of one row: position ``x`` (dim,) m, deviation ``dev`` (dim,) m,
-        covariance ``cov`` (dim, dim) m²; (dim,) m². The features as floats and one
-        precomputed quadratic form per axis."""
-        r = [(a - c) / self._scale for a, c in zip(x.tolist(), self._center, strict=True)]
+    def variance_one(
+        self, x: Sequence[float], dev: Sequence[float], cov: Sequence[Sequence[float]]
+    ) -> list[float]:
+        """:meth:`variance` of one row as floats: position ``x`` (dim,) m, deviation ``dev``
+        (dim,) m, covariance ``cov`` (dim × dim) m²; (dim,) m². The features as floats and
+        one precomputed quadratic form per axis in ``h ⊗ δ``."""
+        r = [(a - c) / self._scale for a, c in zip(x, self._center, strict=True)]
         h = [1.0, *r, *(r[a] * r[b] for a, b in self._pairs)]
-        u = np.multiply.outer(h, dev).ravel()
-        return np.diagonal(cov) + (self._quad @ u) @ u
+        u = np.array([hj * d for hj in h for d in dev])
+        extra = np.dot(np.dot(self._quad, u), u).tolist()
+        return [cov[i][i] + e for i, e in enumerate(extra)]
 
     def variance(self, x: np.ndarray, dev: np.ndarray, cov: np.ndarray) -> np.ndarray:
         """Variance (n, dim) m² at positions ``x`` (n, dim) m, for the GP's deviations
         ``dev = x̂_d − x`` (n, dim) m and Cartesian covariances ``cov`` (n, dim, dim) m²
         (one row: :meth:`variance_one`)."""
         if x.shape[0] == 1:
-            return self.variance_one(x[0], dev[0], cov[0])[None]
+            return np.array([self.variance_one(x[0].tolist(), dev[0].tolist(), cov[0].tolist())])
         h = self.posture.features(x)  # (n, G)
         delta = h @ self._theta_k  # (n, q) vech of K̂(x) − K̄
         sigma = np.einsum("nj,jalb,nl->nab", h, self._cov_k, h)

@@ -35,7 +35,7 @@ def test_one_row_band_equals_the_batch_formula(dim, quadratic):
     extra = batch - np.einsum("nii->ni", cov)
     assert np.all(extra > 0)  # the band adds something: the comparison is not of diagonals
     for i in range(n):
-        one = band.variance_one(x[i], dev[i], cov[i])
+        one = band.variance_one(x[i].tolist(), dev[i].tolist(), cov[i].tolist())
         np.testing.assert_allclose(one, batch[i], rtol=1e-10)
         np.testing.assert_allclose(band.variance(x[i : i + 1], dev[i : i + 1], cov[i : i + 1]),
                                    batch[i : i + 1], rtol=1e-10)  # fmt: skip
