@@ -357,7 +357,7 @@ class DynamicBand:
             self._parts.append((mats, 0.5 * (c + c.transpose(2, 3, 0, 1))))
         self._basis = _sym_basis(dim)
         self._lam: np.ndarray | None = None
-        self._joint: np.ndarray | None = None  # (G², 2q): θ_K and vech Λ, one row
+        self._joint: np.ndarray | None = None  # (G, G·2q): θ_K and vech Λ, one row
         self._one = _posture_one(posture)
         self._iu = np.triu_indices(dim)
 
@@ -378,7 +378,7 @@ class DynamicBand:
         joint = np.zeros((groups, groups, 2 * q))  # rows (j, l) of h_j h_l
         joint[0, :, :q] = self._theta_k  # h_0 h_l = h_l: vech K̂(x) = Σ_l h_l θ_K,l
         joint[:, :, q:] = lam[:, :, self._iu[0], self._iu[1]]
-        self._joint = joint.reshape(groups * groups, 2 * q)
+        self._joint = joint.reshape(groups, groups * 2 * q)
 
     def variance(self, x: np.ndarray) -> np.ndarray:
         """Variance (n, dim) m² at positions ``x`` (n, dim) m ((1, dim) for a constant
@@ -392,14 +392,14 @@ class DynamicBand:
         return self.factor * np.einsum("nia,nab,nib->ni", P, L, P)
 
     def variance_one(self, x: Sequence[float]) -> list[float]:
-        """:meth:`variance` of one position ``x`` (dim,) m as floats: (dim,) m². One product
-        of the features' outer product with the precomputed ``[θ_K, Λ]`` (h_0 = 1: its first
-        row is h) gives vech K̂(x) and vech L(x); for dim 2 the rest in floats (the
-        closed-form inverse of K̂(x))."""
+        """:meth:`variance` of one position ``x`` (dim,) m as floats: (dim,) m². Two products
+        of the features with the precomputed ``[θ_K, Λ]`` (``Σ_jl h_j h_l``; h_0 = 1 carries
+        θ_K) give vech K̂(x) and vech L(x); for dim 2 the rest in floats (the closed-form
+        inverse of K̂(x))."""
         if self.posture is None:
             return self._out_one
         h = np.array(_features_one(x, *self._one))
-        kl = np.dot(np.multiply.outer(h, h).ravel(), self._joint).tolist()
+        kl = np.dot(h, np.dot(h, self._joint).reshape(h.shape[0], -1)).tolist()
         q = len(kl) // 2
         kv, lv = kl[:q], kl[q:]
         if q != 3:  # dim != 2

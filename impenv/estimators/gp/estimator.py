@@ -106,6 +106,7 @@ from impenv.estimators.gp.calibration import (
     LongRunVariance,
     PostureScaleBand,
     RateMoments,
+    StiffnessMixture,
     doubling_horizons,
 )
 from impenv.estimators.gp.excited import (
@@ -433,7 +434,8 @@ class IntentionEstimator(StreamMixin):
             self.mu_m = np.zeros(self.dim)
         self._matrices = (mass, damping, stiffness)
         self._s2 = self._source.stiffness_rel_var(self.rotation)
-        self._mixture = self._source.mixture()
+        self._mixture: StiffnessMixture | None = None  # built when a query needs it
+        self._mixture_of = self._source.deferred_mixture()
         self._set_models(self._default_models())
 
     def reset(self) -> None:
@@ -581,7 +583,7 @@ class IntentionEstimator(StreamMixin):
         if self._cal is not None:
             v = v * self.model_error_scale
         band = self._posture_band()
-        if band is None and self._mixture.moments is None:
+        if band is None and self._stiffness_mixture().moments is None:
             mean_c, var_c = self._to_cartesian(m, v)
         else:  # the impedance uncertainty acts on the Cartesian covariance and deviation
             R = self.rotation  # model frame -> Cartesian (rows of R are the model axes)
@@ -617,7 +619,7 @@ class IntentionEstimator(StreamMixin):
         else:
             mean, xc = ml, zl
         band = self._posture_band()
-        if band is None and self._mixture.moments is None:
+        if band is None and self._stiffness_mixture().moments is None:
             var = [sum(map(mul, vl, c2)) for c2 in self._rotation_squares] if self.rotated else vl
         else:
             dev = list(map(sub, mean, xc))
@@ -667,6 +669,13 @@ class IntentionEstimator(StreamMixin):
             band = PostureScaleBand(k, model) if declared else PostureBand(k, model)
             kept = self._posture = (model, k, band)
         return kept[2]
+
+    def _stiffness_mixture(self) -> StiffnessMixture:
+        """The stiffness mixture of the impedance in use, built at the first query after the
+        impedance or its estimate changed."""
+        if self._mixture is None:
+            self._mixture = self._mixture_of()
+        return self._mixture
 
     def _local_model(self) -> PostureImpedance | None:
         """The posture model of the local matrices (``local_stiffness``): the given

@@ -42,6 +42,8 @@ The shape of the impedance (ratios D/K, M/K, the principal axes) is taken at its
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -340,16 +342,17 @@ class ImpedanceSource:
             return True
         return False
 
-    def mixture(self) -> StiffnessMixture:
-        """The stiffness mixture of the x_d band (:mod:`~impenv.estimators.gp.calibration`):
+    def deferred_mixture(self) -> Callable[[], StiffnessMixture]:
+        """The stiffness mixture of the x_d band (:mod:`~impenv.estimators.gp.calibration`) of
+        the current estimate and stiffness, built when called (a query may never need it):
         the declared scale uncertainty when given; the identifier's full covariance of vech K
         around the stiffness in use otherwise (its vague prior's while it is not valid)."""
         if self.identifier is None:
-            return StiffnessMixture.scale(self.rel_std**2, self.prior[2].shape[0])
+            return partial(StiffnessMixture.scale, self.rel_std**2, self.prior[2].shape[0])
         est = self.estimate if self.estimate is not None else self.identifier.estimate()
         self.estimate = est
         q = len(vech_indices(est.stiffness.shape[0]))
-        return StiffnessMixture.matrix(self.matrices[2], est.covariance[2 * q :, 2 * q :])
+        return partial(StiffnessMixture.matrix, self.matrices[2], est.covariance[2 * q :, 2 * q :])
 
     def stiffness_rel_var(self, rotation: np.ndarray) -> np.ndarray:
         """Relative variance s² (dim,) of the stiffness along each model axis (rows of

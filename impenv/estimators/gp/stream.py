@@ -331,7 +331,7 @@ class StreamMixin:
                 self._rebuild()
             elif self._calls % self._check_every == 0:
                 self._s2 = self._source.stiffness_rel_var(self.rotation)
-                self._mixture = self._source.mixture()
+                self._mixture, self._mixture_of = None, self._source.deferred_mixture()
             start = end
         return int(ok.sum())
 
@@ -395,7 +395,7 @@ class StreamMixin:
                 self._rebuild()
             else:
                 self._s2 = self._source.stiffness_rel_var(self.rotation)
-                self._mixture = self._source.mixture()
+                self._mixture, self._mixture_of = None, self._source.deferred_mixture()
         return int(ok)
 
     def _absorb_one(self, Z: np.ndarray, U: np.ndarray, F: np.ndarray, pos: int) -> None:

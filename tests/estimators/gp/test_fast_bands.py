@@ -68,7 +68,7 @@ def test_dynamic_band_one_row_equals_batch(dim, quadratic):
     q = dim * (dim + 1) // 2
     joint = band._joint.reshape(groups, groups, 2 * q).copy()
     joint[:, :, q:] *= np.eye(groups)[:, :, None]  # broken: Λ_jl for j = l only
-    band._joint = joint.reshape(groups * groups, 2 * q)
+    band._joint = joint.reshape(groups, groups * 2 * q)
     broken = np.array([band.variance_one(r.tolist()) for r in x])
     assert not np.allclose(broken, batch, rtol=1e-3)
     cd, cm = (a @ a.T for a in rng.normal(size=(2, q, q)))
