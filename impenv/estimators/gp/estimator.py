@@ -609,9 +609,9 @@ class IntentionEstimator(StreamMixin):
         formulas on floats (the rotation and the Cartesian covariance ``Rᵀ diag(v) R``), the
         bands' one-row paths."""
         m, v = self._set.predict(Z, True, self.n_samples)
-        if self._cal is not None:
-            v = v * self.model_error_scale
         ml, vl, zl = m[0].tolist(), v[0].tolist(), Z[0, : self.dim].tolist()
+        if self._cal is not None:
+            vl = list(map(mul, vl, self.model_error_scale.tolist()))
         if self.rotated:  # vector @ R: the columns of R
             cols = self._rotation_columns
             mean = [sum(map(mul, ml, c)) for c in cols]
@@ -714,10 +714,12 @@ class IntentionEstimator(StreamMixin):
         fit's offsets)."""
         model = self._local_model()
         est = self._source.estimate
-        key = (model, self._matrices, est)
         kept = self._dyn
-        if kept is not None and all(a is b for a, b in zip(kept[0], key, strict=True)):
-            return kept[1]
+        if kept is not None:
+            m0, mats0, est0 = kept[0]
+            if m0 is model and mats0 is self._matrices and est0 is est:
+                return kept[1]
+        key = (model, self._matrices, est)
         mass, damping, stiffness = self._matrices
         q = self.dim * (self.dim + 1) // 2
         if model is not None:
