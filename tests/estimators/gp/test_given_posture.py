@@ -20,20 +20,15 @@ from impenv.estimators.gp import IntentionEstimator
 from impenv.estimators.identification import PostureImpedance
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "identification"))
-from closed_loop import HAND_D, HAND_K, HAND_M, simulate
+from closed_loop import HAND_D, HAND_K, HAND_M, POSTURE_SLOPE, simulate_posture_hand
 
-SLOPE = 5.0  # 1/m: X(x) = X (1 + SLOPE (x_0 + x_1)) for K and D
+SLOPE = POSTURE_SLOPE  # 1/m: X(x) = X (1 + SLOPE (x_0 + x_1)) for K and D
 FACTORS = (1.2, 0.8, 1.2)  # given M, D, K relative to the truth
 
 
 @pytest.fixture(scope="module")
 def posture_hand():
-    return simulate(
-        HAND_M, HAND_D, HAND_K, seconds=30.0, seeds=2, seed=11, noise_std=0.1,
-        band=(2.0, 8.0), path_amplitude=0.05,
-        stiffness_slope=np.stack([SLOPE * HAND_K] * 2),
-        damping_slope=np.stack([SLOPE * HAND_D] * 2),
-    )  # fmt: skip
+    return simulate_posture_hand()
 
 
 def _given(x: np.ndarray, rel_std: float = 0.2) -> PostureImpedance:

@@ -13,7 +13,7 @@ from impenv.estimators.gp.posture import PostureBand
 from impenv.estimators.identification import PostureImpedance
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "identification"))
-from closed_loop import HAND_D, HAND_K, HAND_M, simulate
+from closed_loop import simulate_posture_hand
 
 K_BAR = np.array([[300.0, -120.0], [-120.0, 360.0]])
 
@@ -67,13 +67,7 @@ def test_band_adds_the_covariance_of_the_local_stiffness():
 @pytest.fixture(scope="module")
 def posture_hand():
     """Closed-loop runs of a hand whose K and D change ±25 % over the path (posture)."""
-    slope = 5.0  # 1/m: X(x) = X (1 + 5 (x_0 + x_1))
-    return simulate(
-        HAND_M, HAND_D, HAND_K, seconds=30.0, seeds=2, seed=11, noise_std=0.1,
-        band=(2.0, 8.0), path_amplitude=0.05,
-        stiffness_slope=np.stack([slope * HAND_K] * 2),
-        damping_slope=np.stack([slope * HAND_D] * 2),
-    )  # fmt: skip
+    return simulate_posture_hand()
 
 
 def _coverage(rec, i: int, local: bool) -> tuple[float, np.ndarray]:

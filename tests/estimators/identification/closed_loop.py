@@ -173,6 +173,21 @@ def simulate(
     return Record(X, V, A, U, e, xd)
 
 
+#: 1/m: the posture hand's K(x) = K (1 + POSTURE_SLOPE (x_0 + x_1)), the same for D
+POSTURE_SLOPE = 5.0
+
+
+def simulate_posture_hand():
+    """Closed-loop runs (2 seeds, 30 s) of the hand whose K and D change ±25 % over the path
+    (a posture-dependent impedance, :data:`POSTURE_SLOPE`)."""
+    return simulate(
+        HAND_M, HAND_D, HAND_K, seconds=30.0, seeds=2, seed=11, noise_std=0.1,
+        band=(2.0, 8.0), path_amplitude=0.05,
+        stiffness_slope=np.stack([POSTURE_SLOPE * HAND_K] * 2),
+        damping_slope=np.stack([POSTURE_SLOPE * HAND_D] * 2),
+    )  # fmt: skip
+
+
 def check_calibrated(
     estimates: list,
     truth: np.ndarray,
