@@ -39,6 +39,11 @@ verdict or None).
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: timings on one core
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import argparse
 import time
 from collections.abc import Callable
