@@ -61,7 +61,11 @@ from collections.abc import Sequence
 import numpy as np
 
 from impenv.estimators.identification import PostureImpedance, unvech
-from impenv.estimators.identification.parameters import posture_features
+from impenv.estimators.identification.parameters import (
+    posture_features,
+    posture_features_one,
+    sym_basis,
+)
 
 __all__ = [
     "DynamicBand",
@@ -166,15 +170,6 @@ class LongRunVariance:
         return self._ratio.copy()
 
 
-def _sym_basis(dim: int) -> np.ndarray:
-    """(q, dim, dim) symmetric unit matrices ``E_q`` of the vech entries (``vech_indices``)."""
-    iu = np.triu_indices(dim)
-    out = np.zeros((len(iu[0]), dim, dim))
-    for q, (a, b) in enumerate(zip(*iu, strict=True)):
-        out[q, a, b] = out[q, b, a] = 1.0
-    return out
-
-
 def _sym_inverse(vech: np.ndarray, dim: int) -> np.ndarray:
     """Inverses (n, dim, dim) of the symmetric matrices with upper triangles ``vech`` (n, q)
     (closed form for dim 2)."""
@@ -186,21 +181,6 @@ def _sym_inverse(vech: np.ndarray, dim: int) -> np.ndarray:
     out[:, 0, 0], out[:, 1, 1] = c / det, a / det
     out[:, 0, 1] = out[:, 1, 0] = -b / det
     return out
-
-
-def _features_one(x: Sequence[float], center: list[float], scale: float, pairs) -> list[float]:
-    """:func:`~impenv.estimators.identification.parameters.posture_features` of one position
-    ``x`` (dim,) m as floats (``center`` as floats, ``pairs`` the quadratic ``(i, j)``, or
-    none)."""
-    r = [(a - c) / scale for a, c in zip(x, center, strict=True)]
-    return [1.0, *r, *(r[a] * r[b] for a, b in pairs)]
-
-
-def _posture_one(posture: PostureImpedance) -> tuple[list[float], float, list]:
-    """(center as floats, scale, quadratic pairs) of ``posture`` for :func:`_features_one`."""
-    dim = posture.center.shape[0]
-    pairs = [(i, j) for i in range(dim) for j in range(i, dim)] if posture.quadratic else []
-    return np.asarray(posture.center, dtype=float).tolist(), float(posture.scale), pairs
 
 
 def _unit_products(basis: np.ndarray, moment: np.ndarray) -> np.ndarray:
@@ -229,7 +209,7 @@ def dynamic_variance(
     stationary deviation). A relative scale ``s`` of a given D̂ is ``s² vech D̂ vech D̂ᵀ``."""
     P = np.asarray(compliance, dtype=float)
     dim = P.shape[-1]
-    basis = _sym_basis(dim)
+    basis = sym_basis(dim)
     total = 0.0
     parts = ((rate_moment, damping_cov, damping_offset), (accel_moment, mass_cov, mass_offset))
     for moment, cov, offset in parts:
@@ -261,7 +241,7 @@ class PostureScaleBand:
         self.s2 = float(posture.rel_std[2]) ** 2
         q = posture.theta.shape[1] // 3
         self._theta_k = posture.theta[:, 2 * q :].copy()
-        self._one = _posture_one(posture)
+        self._one = posture.row_layout()
         self._g = float(np.exp(self.s2))
         self._k_list = self.stiffness.tolist()
 
@@ -271,7 +251,7 @@ class PostureScaleBand:
         """:meth:`variance` of one row as floats: position ``x`` (dim,) m, deviation ``dev``
         (dim,) m, covariance ``cov`` (dim × dim) m²; (dim,) m². For dim 2 the closed-form
         inverse of K̂(x), no arrays beyond the features' product."""
-        h = _features_one(x, *self._one)
+        h = posture_features_one(x, *self._one)
         kv = np.dot(h, self._theta_k).tolist()
         g = self._g
         if len(kv) != 3:  # dim != 2
@@ -305,7 +285,7 @@ class PostureScaleBand:
         post = self.posture
         h = posture_features(x, post.center, post.scale, post.quadratic)
         A = _sym_inverse(h @ self._theta_k, x.shape[1]) @ self.stiffness
-        g = float(np.exp(self.s2))
+        g = self._g
         ad = np.einsum("nij,nj->ni", A, dev)
         spread = np.einsum("nia,nab,nib->ni", A, cov, A)
         return (ad - dev) ** 2 + (g - 1.0) * ad**2 + g * spread
@@ -355,10 +335,10 @@ class DynamicBand:
             mats[0] -= mean  # offsets: Σ_j h_j X_j − X̄ (h_0 = 1)
             c = cov[:, cols][:, :, :, cols]  # (G, q, G, q)
             self._parts.append((mats, 0.5 * (c + c.transpose(2, 3, 0, 1))))
-        self._basis = _sym_basis(dim)
+        self._basis = sym_basis(dim)
         self._lam: np.ndarray | None = None
         self._joint: np.ndarray | None = None  # (G, G·2q): θ_K and vech Λ, one row
-        self._one = _posture_one(posture)
+        self._one = posture.row_layout()
         self._iu = np.triu_indices(dim)
 
     def update(self, rate_moment: np.ndarray, accel_moment: np.ndarray, count: int) -> None:
@@ -398,7 +378,7 @@ class DynamicBand:
         inverse of K̂(x))."""
         if self.posture is None:
             return self._out_one
-        h = np.array(_features_one(x, *self._one))
+        h = np.array(posture_features_one(x, *self._one))
         kl = np.dot(h, np.dot(h, self._joint).reshape(h.shape[0], -1)).tolist()
         q = len(kl) // 2
         kv, lv = kl[:q], kl[q:]

@@ -25,6 +25,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from impenv.estimators.identification import PostureImpedance, vech_indices
+from impenv.estimators.identification.parameters import posture_features_one, sym_basis
 
 __all__ = ["PostureBand"]
 
@@ -50,10 +51,7 @@ class PostureBand:
         self._theta_k[0] -= kv  # ΔK̂ = h(x) · θ_K − vech K̄ (h_0 = 1)
         cov = posture.covariance.reshape(groups, 3 * q, groups, 3 * q)
         self._cov_k = np.ascontiguousarray(cov[:, k_cols][:, :, :, k_cols])  # (G, q, G, q)
-        # E_q δ = sel[q] @ δ: E_q = e_a e_bᵀ + e_b e_aᵀ (a ≠ b), e_a e_aᵀ (a = b)
-        sel = np.zeros((q, d, d))
-        for k, (a, b) in enumerate(idx):
-            sel[k, a, b] = sel[k, b, a] = 1.0
+        sel = sym_basis(d)  # E_q δ = sel[q] @ δ
         # J = −K̄⁻¹ [E_q δ]_q: (d, d·q) applied to δ through the selectors
         self._neg_inv_sel = -np.einsum("ia,kab->ibk", np.linalg.inv(self.stiffness), sel)
         # one row (:meth:`variance_one`): J_i = N_i δ with N_i = _neg_inv_sel[i] (d, q), so
@@ -64,9 +62,7 @@ class PostureBand:
         m = np.einsum("iak,jk->ija", N, self._theta_k)
         T += m[:, :, :, None, None] * m[:, None, None, :, :]
         self._quad = T.reshape(d, groups * d, groups * d)
-        self._pairs = idx if posture.quadratic else []
-        self._center = np.asarray(posture.center, dtype=float).tolist()
-        self._scale = float(posture.scale)
+        self._layout = posture.row_layout()
 
     def variance_one(
         self, x: Sequence[float], dev: Sequence[float], cov: Sequence[Sequence[float]]
@@ -74,8 +70,7 @@ class PostureBand:
         """:meth:`variance` of one row as floats: position ``x`` (dim,) m, deviation ``dev``
         (dim,) m, covariance ``cov`` (dim × dim) m²; (dim,) m². The features as floats and
         one precomputed quadratic form per axis in ``h ⊗ δ``."""
-        r = [(a - c) / self._scale for a, c in zip(x, self._center, strict=True)]
-        h = [1.0, *r, *(r[a] * r[b] for a, b in self._pairs)]
+        h = posture_features_one(x, *self._layout)
         u = np.array([hj * d for hj in h for d in dev])
         extra = np.dot(np.dot(self._quad, u), u).tolist()
         return [cov[i][i] + e for i, e in enumerate(extra)]

@@ -24,6 +24,8 @@ __all__ = [
     "ParameterLayout",
     "PostureImpedance",
     "posture_features",
+    "posture_features_one",
+    "sym_basis",
     "unvech",
     "vech_indices",
 ]
@@ -58,6 +60,26 @@ def posture_features(
     out[:, 1 : 1 + dim] = r
     if quadratic:
         out[:, 1 + dim :] = r[:, i] * r[:, j]
+    return out
+
+
+def posture_features_one(
+    x: Sequence[float], center: Sequence[float], scale: float, pairs: Sequence[tuple[int, int]]
+) -> list[float]:
+    """:func:`posture_features` of one position ``x`` (dim,) m as floats (``pairs`` the
+    quadratic features' ``(i, j)``, :func:`vech_indices`, or none for the affine ones; see
+    :meth:`PostureImpedance.row_layout`)."""
+    r = [(a - c) / scale for a, c in zip(x, center, strict=True)]
+    return [1.0, *r, *(r[a] * r[b] for a, b in pairs)]
+
+
+def sym_basis(dim: int) -> np.ndarray:
+    """(q, dim, dim) symmetric unit matrices ``E_q`` of the vech entries (:func:`vech_indices`):
+    ``E_q = e_a e_bᵀ + e_b e_aᵀ`` (a ≠ b), ``e_a e_aᵀ`` (a = b)."""
+    idx = vech_indices(dim)
+    out = np.zeros((len(idx), dim, dim))
+    for q, (a, b) in enumerate(idx):
+        out[q, a, b] = out[q, b, a] = 1.0
     return out
 
 
@@ -160,6 +182,13 @@ class PostureImpedance:
         size = groups * 3 * q
         cov = cov.reshape(size, size)
         return cls(center, float(scale), theta, cov, bool(quadratic), rel.copy())
+
+    def row_layout(self) -> tuple[list[float], float, list[tuple[int, int]]]:
+        """(center as floats, scale, quadratic pairs): the arguments after ``x`` of
+        :func:`posture_features_one` for this model."""
+        dim = self.center.shape[0]
+        pairs = vech_indices(dim) if self.quadratic else []
+        return np.asarray(self.center, dtype=float).tolist(), float(self.scale), pairs
 
     def features(self, x: np.ndarray) -> np.ndarray:
         """``h(x)`` (n, groups) for positions ``x`` (n, dim) m."""

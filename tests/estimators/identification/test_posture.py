@@ -28,17 +28,18 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
+def _sloped(seeds: int, **extra):
+    """Closed-loop runs (20 s) of the hand whose K changes by ``SLOPE`` over the path; ``extra``
+    further :func:`simulate` arguments."""
+    return simulate(
+        seeds=seeds, seconds=20.0, seed=3, noise_std=0.1, band=BAND,
+        stiffness_slope=np.stack([SLOPE * HAND_K] * 2), **extra,
+    )  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def varying():
-    return simulate(
-        seeds=3,
-        seconds=20.0,
-        seed=3,
-        noise_std=0.1,
-        band=BAND,
-        stiffness_slope=np.stack([SLOPE * HAND_K] * 2),
-        damping_slope=np.stack([SLOPE * HAND_D] * 2),
-    )
+    return _sloped(3, damping_slope=np.stack([SLOPE * HAND_D] * 2))
 
 
 def test_posture_model_returns_the_time_average_where_the_constant_fit_is_biased(varying):
@@ -218,15 +219,7 @@ def test_posture_fit_pickles_and_checks_its_positions(varying):
 def test_quadratic_stiffness_recovers_a_curved_stiffness_that_the_affine_fit_misses():
     curvature = np.zeros((2, 2, 2, 2))
     curvature[0, 0] = curvature[1, 1] = 60.0 * HAND_K  # K(x) += 60 |x|² K (per m²)
-    rec = simulate(
-        seeds=4,
-        seconds=20.0,
-        seed=3,
-        noise_std=0.1,
-        band=BAND,
-        stiffness_slope=np.stack([SLOPE * HAND_K] * 2),
-        stiffness_curvature=curvature,
-    )
+    rec = _sloped(4, stiffness_curvature=curvature)
     errors = {True: [], "quadratic": []}
     for i in range(4):
         mean = rec.x[i].mean(axis=0, keepdims=True)
