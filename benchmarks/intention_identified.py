@@ -17,8 +17,9 @@ per axis, whole episode) and off. Excitation designs (``--designs``):
 - ``legacy``: the earlier design, 2–15 Hz, random lines, no differencing.
 
 Every 1 kHz sensor sample (with ``SensorBatch.excitation``) goes to an
-:class:`IntentionEstimator` with the excitation split on (the GP absorbs every 10th sample, as
-the wrapper does); x̂_d is evaluated every 10 ms step at the estimator's slow state.
+:class:`IntentionEstimator` with the excitation split on (the GP absorbs every 10th sample, the
+estimator's default ``gp_every`` at 1 kHz and the wrapper's; ``--gp-every`` changes it);
+x̂_d is evaluated every 10 ms step at the estimator's slow state.
 
 What is scored: the window starts at the first step at which the identifier's estimate is
 valid on that human's excited episode of that design (``t_valid``, what a user of the
@@ -179,7 +180,6 @@ def estimator(mode: str, ep: Episode, ident: dict[str, Any], **options: Any) -> 
     common = {
         **OPTIONS,
         **options,
-        "gp_every": 10,
         "dt": cfg["physics_dt"],
         "robot_mass": cfg["robot_mass"],
         "robot_damping": cfg["robot_damping"],
@@ -361,6 +361,10 @@ def main() -> None:
         choices=[f"{h}/{p}" for h, p in HUMANS],
     )  # fmt: skip
     parser.add_argument(
+        "--gp-every", type=int, default=None,
+        help="GP rows every n-th 1 kHz sample (default: the estimator's, 10 ms)",
+    )  # fmt: skip
+    parser.add_argument(
         "--given-std", type=float, default=GIVEN["rel_std"],
         help="impedance_rel_std of the given rows (priors off by FACTORS either way)",
     )  # fmt: skip
@@ -368,6 +372,7 @@ def main() -> None:
     GIVEN["rel_std"] = args.given_std
     OPTIONS["desired_variance"] = args.desired_variance
     OPTIONS["local_stiffness"] = not args.no_local_stiffness
+    OPTIONS["gp_every"] = args.gp_every
     seconds = 20.0 if args.quick else args.seconds
     t_all = time.perf_counter()
     header = [

@@ -7,18 +7,17 @@ paper path, seed 0) with the periodic excitation of ``benchmarks/intention_ident
 (1 N rms multisine, 2–8 Hz, 12 lines per axis, lines between the path's harmonics), 25 s of
 1 kHz samples. Estimators (one BLAS thread, CPU time per sample):
 
-- strict, prior: ``impedance="identify"``, the GP absorbs every sample and x_d is predicted
-  after every sample at the slow state, timed from 1 s (the identifier's isotropic prior:
-  one model group);
-- strict, identified: the same estimator after 20 s of the episode (valid identification,
-  a non-isotropic impedance: one sparse GP per model axis, updated and queried together by
-  ``FusedLocalGPs``);
-- deployed, prior / identified: GP every 10th sample, x_d once per 10 samples (as
-  ``HumanIntention`` runs it), timed from 1 s and from 20 s;
-- deployed, x_d every sample, prior / identified: GP every 10th sample as deployed, but
-  ``update`` and ``predict_desired`` after every sample (the configuration
+- deployed, prior / identified: ``IntentionEstimator(impedance="identify")`` with its default
+  ``gp_every`` (the slow stream's GP rows every 10 ms: every 10th sample), x_d once per 10
+  samples (as ``HumanIntention`` runs it), timed from 1 s (the identifier's isotropic prior:
+  one model group) and from 20 s (valid identification, a non-isotropic impedance: one sparse
+  GP per model axis, updated and queried together by ``FusedLocalGPs``);
+- deployed, x_d every sample, prior / identified: the default estimator, ``update`` and
+  ``predict_desired`` after every sample (the configuration
   ``benchmarks/intention_identified.py`` scores): nine of ten x_d queries are at a state the
   GP has not just absorbed, so they cannot reuse the update's rows;
+- strict, prior / identified: ``gp_every=1`` (not the default), the GP absorbs every sample
+  and x_d is predicted after every sample;
 - reference: the given-impedance strict path (``IntentionEstimator(mu_*=truth)``, no split),
   the reference of ``intention_identified.py``'s timing section.
 
@@ -133,31 +132,37 @@ def cases(s: Stream) -> dict[str, Case]:
     ident = s.ident
     return {
         "strict, prior": Case(
-            IntentionEstimator(impedance="identify", identifier_kwargs=ident), s, WARM_PRIOR, 1
+            IntentionEstimator(impedance="identify", identifier_kwargs=ident, gp_every=1),
+            s,
+            WARM_PRIOR,
+            1,
         ),
         "strict, identified": Case(
-            IntentionEstimator(impedance="identify", identifier_kwargs=ident), s, WARM_VALID, 1
+            IntentionEstimator(impedance="identify", identifier_kwargs=ident, gp_every=1),
+            s,
+            WARM_VALID,
+            1,
         ),
         "deployed, prior": Case(
-            IntentionEstimator(impedance="identify", identifier_kwargs=ident, gp_every=10),
+            IntentionEstimator(impedance="identify", identifier_kwargs=ident),
             s,
             WARM_PRIOR,
             10,
         ),
         "deployed, identified": Case(
-            IntentionEstimator(impedance="identify", identifier_kwargs=ident, gp_every=10),
+            IntentionEstimator(impedance="identify", identifier_kwargs=ident),
             s,
             WARM_VALID,
             10,
         ),
         "deployed, x_d every sample, prior": Case(
-            IntentionEstimator(impedance="identify", identifier_kwargs=ident, gp_every=10),
+            IntentionEstimator(impedance="identify", identifier_kwargs=ident),
             s,
             WARM_PRIOR,
             1,
         ),
         "deployed, x_d every sample, identified": Case(
-            IntentionEstimator(impedance="identify", identifier_kwargs=ident, gp_every=10),
+            IntentionEstimator(impedance="identify", identifier_kwargs=ident),
             s,
             WARM_VALID,
             1,

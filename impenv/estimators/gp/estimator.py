@@ -144,6 +144,8 @@ _DEFAULT_XD = {  # (variance m² (None: from force_scale), length scales: m / m/
 }
 #: largest sparse grid (L · B², local models × inducing inputs²) built at construction
 MAX_SPARSE_SIZE = 2_000_000
+#: period (s) of the slow-stream rows the GP absorbs by default (``gp_every=None``)
+GP_PERIOD = 0.01
 
 
 class IntentionEstimator(StreamMixin):
@@ -172,7 +174,11 @@ class IntentionEstimator(StreamMixin):
         robot_mass, robot_damping: the handle's admittance M_r (kg), D_r (Ns/m), scalar or per
             axis, for the split.
         gp_every: with ``split_excitation``: the GP absorbs every ``gp_every``-th sample (the
-            split and the identifier see all).
+            split and the identifier see all); None: the slow stream at
+            :data:`GP_PERIOD` (``round(GP_PERIOD / dt)``, at least 1). The intention lives
+            below the excitation band (θ length scales of 0.1 s and more), so the GP needs no
+            more rows than the agent rate gives; every 1 kHz row costs ten times the update
+            time for the same x_d (``benchmarks/intention_identified.py --gp-every 1``).
         mass_observer: with ``split_excitation`` (default True there): remove the hand's mass
             term from the slow force and run the models with ``μ_m = 0`` (module docstring);
             the models' ``mu_m`` then reads 0, :attr:`impedance_matrices` keeps the M in use.
@@ -248,7 +254,7 @@ class IntentionEstimator(StreamMixin):
         dt: float = 1e-3,
         robot_mass: float | Sequence[float] = 2.0,
         robot_damping: float | Sequence[float] = 6.0,
-        gp_every: int = 1,
+        gp_every: int | None = None,
         mass_observer: bool | None = None,
         identifier_kwargs: dict[str, Any] | None = None,
         posture_impedance: PostureImpedance | None = None,
@@ -304,6 +310,8 @@ class IntentionEstimator(StreamMixin):
             raise ValueError("split_excitation and impedance='identify' need model='impedance'")
         self.split_excitation = split
         self.dt = check_positive("dt", dt)
+        if gp_every is None:
+            gp_every = max(1, round(GP_PERIOD / self.dt)) if split else 1
         self.gp_every = check_int("gp_every", gp_every, 1)
         rm, rd = (np.broadcast_to(np.asarray(v, float), (d,)) for v in (robot_mass, robot_damping))
         if not (np.all(np.isfinite(rm) & (rm > 0)) and np.all(np.isfinite(rd) & (rd >= 0))):

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from simulated_human import multisine, simulate_human
 
 from impenv.estimators.gp import IntentionEstimator
+from impenv.estimators.gp.estimator import GP_PERIOD
 from impenv.estimators.gp.validation import SAMPLE_LIMITS
 
 HUMAN = (np.array([1.5, 1.5]), np.array([10.0, 12.0]), np.array([120.0, 150.0]))
@@ -174,6 +175,16 @@ def test_non_numbers_are_type_errors_naming_the_parameter(kwargs, name):
         IntentionEstimator(**kwargs)
     with pytest.raises(ValueError, match=name):
         IntentionEstimator(**kwargs)
+
+
+def test_default_gp_rows_are_the_slow_stream_at_its_period():
+    """gp_every=None: GP rows every GP_PERIOD of the slow stream (10 at 1 kHz, 5 at 500 Hz),
+    every sample without the split (where gp_every does not apply)."""
+    assert IntentionEstimator(impedance="identify").gp_every == round(GP_PERIOD / 1e-3) == 10
+    assert IntentionEstimator(impedance="identify", dt=2e-3).gp_every == 5
+    assert IntentionEstimator(split_excitation=True, dt=0.05).gp_every == 1
+    assert IntentionEstimator().gp_every == 1
+    assert IntentionEstimator(impedance="identify", gp_every=1).gp_every == 1
 
 
 def test_integral_floats_are_integers_and_fractions_are_not():
