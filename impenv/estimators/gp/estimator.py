@@ -122,7 +122,7 @@ from impenv.estimators.gp.learning import (
     DEFAULT_HYPERPRIOR_STD,
 )
 from impenv.estimators.gp.modelset import AxisParameters
-from impenv.estimators.gp.posture import PostureBand
+from impenv.estimators.gp.posture import LocalStiffnessBand
 from impenv.estimators.gp.sparse import (
     DESIRED_VARIANCES,
     LocalSparseGP,
@@ -395,7 +395,7 @@ class IntentionEstimator(StreamMixin):
             raise ValueError(f"local_stiffness must be True or False, got {local_stiffness!r}")
         self.local_stiffness = local_stiffness
         self.posture_impedance = _check_posture(posture_impedance, d, impedance)
-        self._posture: tuple[Any, np.ndarray, PostureBand] | None = None
+        self._posture: tuple[Any, np.ndarray, LocalStiffnessBand | PostureScaleBand] | None = None
         self.max_points = check_int("max_points", max_points, 1)
         self.optimize_points = check_int("optimize_points", optimize_points, 2)
         self.n_restarts = check_int("n_restarts", n_restarts, 0)
@@ -658,7 +658,7 @@ class IntentionEstimator(StreamMixin):
         None: its ``horizons`` and ``prior_blocks``."""
         return self._cal
 
-    def _posture_band(self) -> PostureBand | None:
+    def _posture_band(self) -> LocalStiffnessBand | PostureScaleBand | None:
         """The local-stiffness band of the current valid identification with a posture fit
         (``local_stiffness``) or of the given ``posture_impedance``, else None; rebuilt when
         the posture model or the K in use changes."""
@@ -674,7 +674,7 @@ class IntentionEstimator(StreamMixin):
         kept = self._posture
         if kept is None or kept[0] is not model or kept[1] is not k:
             declared = model is self.posture_impedance and model.rel_std is not None
-            band = PostureScaleBand(k, model) if declared else PostureBand(k, model)
+            band = PostureScaleBand(k, model) if declared else LocalStiffnessBand(k, model)
             kept = self._posture = (model, k, band)
         return kept[2]
 

@@ -16,6 +16,19 @@ stiffness about K̄; it replaces the stiffness mixture of the average K̄ (whose
 ``Σ_K`` includes). The mean is kept: moving it through ``K̂(x)⁻¹ K̄`` made the x_d error larger
 where the fit is young or the arm's stiffness is not captured by the fit
 (``benchmarks/intention_identified.py``, ``--no-local-stiffness``).
+
+That first-order band (:class:`PostureBand`) understates the error where the arm is more
+compliant than K̄ (``(1 − r)⁻¹ − 1 > r``) and drops the curvature of ``K ↦ K⁻¹`` over the
+fit's spread. :class:`LocalStiffnessBand`, the one the estimator uses, is exact in the mean
+offset and integrates the spread by a Gaussian cubature: with ``vech K(x) ~ N(vech K̂(x),
+Σ_K(x))`` and the true deviation ``K(x)⁻¹ K̄ (δ + ν)`` (``ν ~ N(0, cov)`` the GP's posterior),
+the band is the second moment about the GP's mean, ``E_K[((A − I) δ)² + diag(A cov Aᵀ)]``,
+``A = K(x)⁻¹ K̄``, taken over the points ``vech K̂(x) + L ξ_s`` (``L Lᵀ = Σ_K(x)``, Cholesky) of
+the fully symmetric degree-5 rule for N(0, I_q) (``2 q² + 1`` points, exact for polynomials
+in ξ up to degree 5; positive weights for q <= 4, i.e. dim 2) or, for dim 3, of the degree-3
+rule (``2 q`` points at ``±√q``). A stiffness outside the positive definite cone has no
+compliance: such points are left out and the weights renormalised (no point left: infinite
+variance, the fit does not bound the local compliance).
 """
 
 from __future__ import annotations
@@ -24,14 +37,23 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from impenv.estimators.identification import PostureImpedance, vech_indices
-from impenv.estimators.identification.parameters import posture_features_one, sym_basis
+from impenv.estimators._validation import check_int
+from impenv.estimators.identification import PostureImpedance, unvech, vech_indices
+from impenv.estimators.identification.parameters import (
+    posture_features,
+    posture_features_one,
+    sym_basis,
+)
 
-__all__ = ["PostureBand"]
+__all__ = ["LocalStiffnessBand", "PostureBand", "gaussian_rule"]
+
+#: pivots of Σ_K(x) below this fraction of its largest diagonal entry are taken as zero
+PIVOT_TOL = 1e-12
 
 
 class PostureBand:
-    """The x_d variance under the identified posture-local stiffness (module doc).
+    """The first-order x_d variance under the identified posture-local stiffness (module doc;
+    the linear reference of :class:`LocalStiffnessBand`).
 
     ``stiffness``: K̄ (dim, dim) N/m, the stiffness the GP models use; ``posture``: the
     identifier's posture fit. The stiffness blocks of the fit and their covariance are taken
@@ -88,3 +110,160 @@ class PostureBand:
         J = np.einsum("ibk,nb->nik", self._neg_inv_sel, dev)  # (n, d, q)
         extra = np.einsum("nik,nkl,nil->ni", J, second, J)
         return np.einsum("nii->ni", cov) + extra
+
+
+def gaussian_rule(q: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points (s, q) and positive weights (s,) of a fully symmetric rule for ``E f(ξ)``,
+    ``ξ ~ N(0, I_q)`` (module doc): degree 5 (centre, ``±√3 e_i``, ``±√3 e_i ± √3 e_j``) for
+    ``q <= 4``, else degree 3 (``±√q e_i``)."""
+    q = check_int("q", q, 1)
+    eye = np.eye(q)
+    if q > 4:
+        return np.sqrt(q) * np.concatenate([eye, -eye]), np.full(2 * q, 1.0 / (2 * q))
+    r = np.sqrt(3.0)
+    pairs = [
+        r * (si * eye[i] + sj * eye[j])
+        for i in range(q) for j in range(i + 1, q) for si in (1, -1) for sj in (1, -1)
+    ]  # fmt: skip
+    points = np.vstack([np.zeros((1, q)), r * eye, -r * eye, *pairs])
+    weights = np.concatenate(
+        [
+            [1.0 + (q * q - 7 * q) / 18.0],
+            np.full(2 * q, (4 - q) / 18.0),
+            np.full(len(pairs), 1 / 36),
+        ]
+    )
+    return points, weights
+
+
+def _cholesky(S: np.ndarray) -> np.ndarray:
+    """Lower factors (n, q, q) of symmetric positive semi-definite ``S`` (n, q, q): pivots below
+    :data:`PIVOT_TOL` of the largest diagonal entry (and negative ones from rounding) are zero,
+    with their column."""
+    q = S.shape[1]
+    L = np.zeros_like(S)
+    tol = PIVOT_TOL * np.max(np.abs(np.einsum("nii->ni", S)), axis=1)
+    for j in range(q):
+        d = S[:, j, j] - np.sum(L[:, j, :j] ** 2, axis=1)
+        ok = d > tol
+        piv = np.sqrt(np.where(ok, d, 1.0))
+        L[:, j, j] = np.where(ok, piv, 0.0)
+        col = S[:, j + 1 :, j] - np.einsum("nik,nk->ni", L[:, j + 1 :, :j], L[:, j, :j])
+        L[:, j + 1 :, j] = np.where(ok[:, None], col / piv[:, None], 0.0)
+    return L
+
+
+def _cholesky3(s: list[float]) -> tuple[float, ...]:
+    """:func:`_cholesky` of one 3 × 3 matrix (row-major floats ``s``): (l00, l10, l11, l20,
+    l21, l22)."""
+    s00, s10, s11, s20, s21, s22 = s[0], s[3], s[4], s[6], s[7], s[8]
+    tol = PIVOT_TOL * max(abs(s00), abs(s11), abs(s22))
+    l00 = l10 = l20 = l11 = l21 = l22 = 0.0
+    if s00 > tol:
+        l00 = s00**0.5
+        l10, l20 = s10 / l00, s20 / l00
+    d = s11 - l10 * l10
+    if d > tol:
+        l11 = d**0.5
+        l21 = (s21 - l20 * l10) / l11
+    d = s22 - l20 * l20 - l21 * l21
+    if d > tol:
+        l22 = d**0.5
+    return l00, l10, l11, l20, l21, l22
+
+
+class LocalStiffnessBand:
+    """The x_d variance under the identified posture-local stiffness, exact in the mean offset
+    and by a Gaussian cubature over the fit's spread (module doc).
+
+    ``stiffness``: K̄ (dim, dim) N/m, the stiffness the GP models use; ``posture``: the
+    identifier's posture fit (a general covariance). Per query: vech K̂(x) and Σ_K(x) from one
+    product of the features with the precomputed ``[θ_K, Σ_K]``, the factor of Σ_K(x), the
+    inverses of the rule's stiffness points and their first and second moments.
+    """
+
+    def __init__(self, stiffness: np.ndarray, posture: PostureImpedance) -> None:
+        self.stiffness = np.asarray(stiffness, dtype=float)
+        self.posture = posture
+        self.dim = self.stiffness.shape[0]
+        groups, block = posture.theta.shape
+        q = block // 3
+        self._theta_k = posture.theta[:, 2 * q :].copy()  # (G, q)
+        cov = posture.covariance.reshape(groups, block, groups, block)[:, 2 * q :][:, :, :, 2 * q :]
+        self._cov_k = 0.5 * (cov + cov.transpose(2, 3, 0, 1))  # (G, q, G, q)
+        joint = np.zeros((groups, groups, q + q * q))  # rows (j, l) of h_j h_l
+        joint[0, :, :q] = self._theta_k  # h_0 = 1
+        joint[:, :, q:] = self._cov_k.transpose(0, 2, 1, 3).reshape(groups, groups, q * q)
+        self._joint = joint.reshape(groups, -1)
+        self._points, self._weights = gaussian_rule(q)
+        self._points_t = np.vstack([np.ones(len(self._weights)), self._points.T])  # [1, ξ]
+        self._layout = posture.row_layout()
+        self._k_list = self.stiffness.tolist()
+
+    def variance(self, x: np.ndarray, dev: np.ndarray, cov: np.ndarray) -> np.ndarray:
+        """Variance (n, dim) m² about the GP's mean at positions ``x`` (n, dim) m, for the GP's
+        deviations ``dev = x̂_d − x`` (n, dim) m and Cartesian covariances ``cov`` (n, dim,
+        dim) m² (one row: :meth:`variance_one`)."""
+        post, d = self.posture, self.dim
+        h = posture_features(x, post.center, post.scale, post.quadratic)
+        kv = h @ self._theta_k
+        S = np.einsum("nj,jalb,nl->nab", h, self._cov_k, h)
+        pts = kv[:, None, :] + np.einsum("nab,sb->nsa", _cholesky(S), self._points)
+        n, s, q = pts.shape
+        K = unvech(pts.reshape(n * s, q), d).reshape(n, s, d, d)
+        ok = np.all(np.linalg.eigvalsh(K) > 0, axis=-1)
+        inv = np.linalg.inv(np.where(ok[:, :, None, None], K, np.eye(d)))
+        w = self._weights * ok
+        total = w.sum(axis=1)
+        w = w / np.where(total > 0, total, 1.0)[:, None]
+        g = dev @ self.stiffness  # K̄ δ (K̄ symmetric)
+        G = g[:, :, None] * g[:, None, :] + self.stiffness @ cov @ self.stiffness
+        second = np.einsum("ns,nsic,nsid->nicd", w, inv, inv)
+        mean = np.einsum("ns,nsic,nc->ni", w, inv, g)  # E[A] δ
+        out = np.einsum("nicd,ncd->ni", second, G) - 2.0 * dev * mean + dev * dev
+        return np.where(total[:, None] > 0, out, np.inf)
+
+    def variance_one(
+        self, x: Sequence[float], dev: Sequence[float], cov: Sequence[Sequence[float]]
+    ) -> list[float]:
+        """:meth:`variance` of one row as floats: position ``x`` (dim,) m, deviation ``dev``
+        (dim,) m, covariance ``cov`` (dim × dim) m²; (dim,) m². For dim 2 the factor, the
+        closed-form inverses and the moments on floats and (s,)-vectors."""
+        if self.dim != 2:
+            one = self.variance(np.array([x], float), np.array([dev], float), np.array([cov]))
+            return one[0].tolist()
+        h = np.array(posture_features_one(x, *self._layout))
+        kl = np.dot(h, np.dot(h, self._joint).reshape(h.shape[0], -1)).tolist()
+        ka, kb, kc = kl[:3]
+        l00, l10, l11, l20, l21, l22 = _cholesky3(kl[3:])
+        # rows [c, −b, a] of the points [1, ξ_s] (K⁻¹ = [[c, −b], [−b, a]] / det)
+        rows = [[kc, l20, l21, l22], [-kb, -l10, -l11, 0.0], [ka, l00, 0.0, 0.0]]
+        V = np.dot(rows, self._points_t)
+        det = V[0] * V[2] - V[1] * V[1]
+        w = self._weights
+        if not (det.min() > 0.0 and V[2].min() > 0.0):
+            ok = (V[2] > 0) & (det > 0)
+            w = w * ok
+            total = w.sum()
+            if total <= 0:
+                return [np.inf, np.inf]
+            w, det = w / total, np.where(ok, det, 1.0)
+        wd = w / det
+        e1 = np.dot(V, wd).tolist()  # E[vech K⁻¹] as (p0, p1, p2)
+        e2 = np.dot(V * (wd / det), V.T).tolist()
+        (k00, k01), (k10, k11) = self._k_list
+        d0, d1 = dev
+        (s00, s01), (s10, s11) = cov
+        g0, g1 = k00 * d0 + k01 * d1, k10 * d0 + k11 * d1
+        # G = g gᵀ + K̄ cov K̄
+        t00, t01 = s00 * k00 + s01 * k10, s00 * k01 + s01 * k11
+        t10, t11 = s10 * k00 + s11 * k10, s10 * k01 + s11 * k11
+        G00 = g0 * g0 + k00 * t00 + k10 * t10
+        G01 = g0 * g1 + k00 * t01 + k10 * t11
+        G11 = g1 * g1 + k01 * t01 + k11 * t11
+        (e00, e01, _), (_, e11, e12), (_, _, e22) = e2
+        p0, p1, p2 = e1
+        return [
+            e00 * G00 + 2.0 * e01 * G01 + e11 * G11 - 2.0 * d0 * (p0 * g0 + p1 * g1) + d0 * d0,
+            e11 * G00 + 2.0 * e12 * G01 + e22 * G11 - 2.0 * d1 * (p1 * g0 + p2 * g1) + d1 * d1,
+        ]
