@@ -25,7 +25,12 @@ same steps) and scored from ``max(T / 3, t_valid)`` to the end
 (``t_valid``: the first step with a valid identification on that human's excited episode).
 Target (yes/no): 2σ coverage in [0.85, 0.99] for the given and identified rows; the true rows
 are the reference (the two-link arm's impedance varies with posture: its episode mean is not
-exact). ``z rms`` is the RMS of the standardised errors (1 for a calibrated Gaussian band).
+exact). The ``sparse-state fitc`` rows are marked "(paper's bound)" instead: the paper's FITC
+x_d variance keeps the local conditional's data-independent residual, a floor of the sparse
+approximation that the estimator documents as too wide wherever the impedance model is right
+(:mod:`impenv.estimators.gp.sparse`); it is kept for comparison with the paper, not as a
+calibrated band, so it is not judged. ``z rms`` is the RMS of the standardised errors (1 for a
+calibrated Gaussian band).
 """
 
 from __future__ import annotations
@@ -69,6 +74,8 @@ MODES: dict[str, tuple[str, bool, dict[str, Any]]] = {
 }
 KNOWLEDGE = ("true", "given ±20 %", "given posture ±20 %", "identified")
 COVERAGE = (0.85, 0.99)
+#: modes whose x_d variance is the paper's conservative bound (module doc): not judged
+BOUND_MODES = ("sparse-state fitc",)
 
 
 def build(
@@ -145,6 +152,8 @@ def human_rows(
         ratio, cover, zrms = score(r, lo)
         if know == "true":
             verdict = "(reference)"
+        elif mode in BOUND_MODES:
+            verdict = "(paper's bound)"
         else:
             ok = COVERAGE[0] <= cover <= COVERAGE[1]
             verdict = "yes" if ok else "NO"
@@ -199,16 +208,19 @@ def main() -> None:
                 summary.append(
                     [hp, mode, know, f"{min(cov):.3f}-{max(cov):.3f}",
                      f"{min(rat):.3f}-{max(rat):.3f}",
-                     "-" if know == "true" else f"{n_in}/{len(sel)}"]
+                     "-" if know == "true" or mode in BOUND_MODES else f"{n_in}/{len(sel)}"]
                 )  # fmt: skip
     table(
         "Summary over the seeds",
         ["human", "mode", "impedance", "2sigma cov", "RMSE/trivial", "in [0.85, 0.99]"],
         summary,
     )
-    judged = [r for r in rows if r[8] != "(reference)"]
+    judged = [r for r in rows if r[8] in ("yes", "NO")]
     n_ok = sum(r[8] == "yes" for r in judged)
-    print(f"\ncoverage in [0.85, 0.99]: {n_ok} of {len(judged)} given/identified rows")
+    print(
+        f"\ncoverage in [0.85, 0.99]: {n_ok} of {len(judged)} given/identified rows "
+        "(the paper's FITC bound not judged)"
+    )
     print(f"\ntotal runtime {time.perf_counter() - t_all:.1f} s")
 
 
