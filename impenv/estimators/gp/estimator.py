@@ -54,25 +54,35 @@ innovations, which covers coloured noise and misfit that leaves force unexplaine
 impedance then widens it by a stiffness mixture (a scale mixture for ``impedance_rel_std``, the
 identifier's full covariance of vech K, i.e. every direction of the matrix, with
 ``"identify"``); with ``"identify"`` and the identifier's posture model (``posture=True``, as
-the wrapper runs it) by the second moment of the identified posture-local stiffness about the
-K in use (``local_stiffness``), which covers the x_d error of a GP run with the average
-stiffness on an arm whose stiffness changes along the path: no force innovation shows that
-error (the GP's x_d(θ) absorbs it). A given impedance declares that spread either as a given
-posture model (``posture_impedance``, e.g. :meth:`PostureImpedance.fit
+the wrapper runs it) by the second moment of the x_d error under the identified posture-local
+stiffness (``local_stiffness``; :class:`~impenv.estimators.gp.posture.LocalStiffnessBand`:
+exact in the offset of K̂(x) from the K in use, the fit's Gaussian spread of K(x) integrated
+by a cubature rule), which covers the x_d error of a GP run with the average stiffness on an
+arm whose stiffness changes along the path: no force innovation shows that error (the GP's
+x_d(θ) absorbs it). A given impedance declares that spread either as a given posture model
+(``posture_impedance``, e.g. :meth:`PostureImpedance.fit
 <impenv.estimators.identification.PostureImpedance.fit>` of an arm's known K(x) with its
 declared relative uncertainty), whose band is exact in the local stiffness for a declared
-scale (:class:`~impenv.estimators.gp.calibration.PostureScaleBand`; the first-order
-:class:`~impenv.estimators.gp.posture.PostureBand` for a model with a general covariance), or,
-for one constant matrix, in ``impedance_rel_std``. With the mass observer (the slow stream)
-the damping and mass uncertainty is added too: ``−K⁻¹ (ΔD ė + ΔM ë)`` with the stationary
-second moments of the deviation's rate and acceleration from the observer's rows (the same
-for every query; :func:`~impenv.estimators.gp.calibration.dynamic_variance`), ``ΔD``, ``ΔM``
-of the declared scales (given), the identifier's covariance (identified) and a posture
-model's local offsets. Calibration is checked (``benchmarks/intention_identified.py``) for
-the local sparse model with θ = state, the configuration the wrapper runs. The exact GPs
-(θ = state, x or t) are not calibrated (``benchmarks/intention_coverage.py``): ρ below 1
-narrows their band and without the mass observer the damping and mass uncertainty is not in
-it, so do not read their 2σ as 95 %.
+scale (:class:`~impenv.estimators.gp.calibration.PostureScaleBand`; the
+:class:`~impenv.estimators.gp.posture.LocalStiffnessBand` for a model with a general
+covariance), or, for one constant matrix, in ``impedance_rel_std``. With the mass observer
+(the slow stream) the damping and mass uncertainty is added too: ``−K⁻¹ (ΔD ė + ΔM ë)`` with
+the stationary second moments of the deviation's rate and acceleration from the observer's
+rows (the same for every query; :func:`~impenv.estimators.gp.calibration.dynamic_variance`),
+``ΔD``, ``ΔM`` of the declared scales (given), the identifier's covariance (identified) and a
+posture model's local offsets. Calibration is measured on the slow stream with the mass
+observer (``benchmarks/intention_coverage.py``, ``benchmarks/intention_identified.py``) for
+the local sparse model (θ = state, ``"projected"``) and the exact GPs (θ = state, x, t): the
+2σ band covers the truth at about its nominal rate with the identified impedance and its
+posture fit, and with a given impedance whose declared spread covers the hand's (a given
+posture model on an arm whose impedance changes with posture, ``impedance_rel_std`` on a hand
+whose impedance does not). Not covered: one constant given matrix on an arm whose impedance
+changes with posture (``impedance_rel_std`` is a scale, not the posture change), a given
+impedance declared exact that is not, and the band without the mass observer (it has no
+damping and mass term). A declared scale error is one draw per episode and its x_d error is
+a deterministic function of the path (it follows the deviation), so within one episode the
+errors are not Gaussian: the band's standardised errors can have an RMS of one while it covers
+nearly every sample (the nominal rate is over scale errors, not over the samples of one).
 Each axis has its own single-output model; axes with identical covariance share one local
 sparse GP. ``sparse=True``: :class:`~impenv.estimators.gp.sparse.LocalSparseGP` on a grid of
 local models (O(B²) per sample); ``sparse=False``: exact GPs on the ``max_points`` most recent
