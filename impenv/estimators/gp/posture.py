@@ -199,6 +199,8 @@ class LocalStiffnessBand:
         self._points_t = np.vstack([np.ones(len(self._weights)), self._points.T])  # [1, ξ]
         self._layout = posture.row_layout()
         self._k_list = self.stiffness.tolist()
+        self._buf = np.empty((4, len(self._weights)))  # one row's [c, −b, a, det] per point
+        self._views = tuple(self._buf)
 
     def variance(self, x: np.ndarray, dev: np.ndarray, cov: np.ndarray) -> np.ndarray:
         """Variance (n, dim) m² about the GP's mean at positions ``x`` (n, dim) m, for the GP's
@@ -236,21 +238,24 @@ class LocalStiffnessBand:
         kl = np.dot(h, np.dot(h, self._joint).reshape(h.shape[0], -1)).tolist()
         ka, kb, kc = kl[:3]
         l00, l10, l11, l20, l21, l22 = _cholesky3(kl[3:])
-        # rows [c, −b, a] of the points [1, ξ_s] (K⁻¹ = [[c, −b], [−b, a]] / det)
+        # rows [c, −b, a] of the points [1, ξ_s] (K⁻¹ = [[c, −b], [−b, a]] / det), then det
         rows = [[kc, l20, l21, l22], [-kb, -l10, -l11, 0.0], [ka, l00, 0.0, 0.0]]
-        V = np.dot(rows, self._points_t)
-        det = V[0] * V[2] - V[1] * V[1]
+        buf, (v0, v1, v2, det) = self._buf, self._views
+        np.dot(rows, self._points_t, out=buf[:3])
+        np.multiply(v0, v2, out=det)
+        det -= v1 * v1
         w = self._weights
-        if not (det.min() > 0.0 and V[2].min() > 0.0):
-            ok = (V[2] > 0) & (det > 0)
+        if not self._buf[2:].min() > 0.0:  # a > 0 and det > 0: every point positive definite
+            ok = (v2 > 0) & (det > 0)
             w = w * ok
             total = w.sum()
             if total <= 0:
                 return [np.inf, np.inf]
-            w, det = w / total, np.where(ok, det, 1.0)
-        wd = w / det
-        e1 = np.dot(V, wd).tolist()  # E[vech K⁻¹] as (p0, p1, p2)
-        e2 = np.dot(V * (wd / det), V.T).tolist()
+            w = w / total
+            det[~ok] = 1.0
+        # Σ_s w_s/det_s² [v_s; det_s][v_s; det_s]ᵀ: E[vech K⁻¹ vech K⁻¹ᵀ] and E[vech K⁻¹]
+        m = np.dot(buf * (w / (det * det)), buf.T).tolist()
+        (e00, e01, _, p0), (_, e11, e12, p1), (_, _, e22, p2) = m[:3]
         (k00, k01), (k10, k11) = self._k_list
         d0, d1 = dev
         (s00, s01), (s10, s11) = cov
@@ -261,8 +266,6 @@ class LocalStiffnessBand:
         G00 = g0 * g0 + k00 * t00 + k10 * t10
         G01 = g0 * g1 + k00 * t01 + k10 * t11
         G11 = g1 * g1 + k01 * t01 + k11 * t11
-        (e00, e01, _), (_, e11, e12), (_, _, e22) = e2
-        p0, p1, p2 = e1
         return [
             e00 * G00 + 2.0 * e01 * G01 + e11 * G11 - 2.0 * d0 * (p0 * g0 + p1 * g1) + d0 * d0,
             e11 * G00 + 2.0 * e12 * G01 + e22 * G11 - 2.0 * d1 * (p1 * g0 + p2 * g1) + d1 * d1,

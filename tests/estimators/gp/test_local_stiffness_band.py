@@ -11,6 +11,7 @@ import math
 import numpy as np
 import pytest
 
+from impenv.estimators.gp import posture
 from impenv.estimators.gp.posture import LocalStiffnessBand, PostureBand, gaussian_rule
 from impenv.estimators.identification import PostureImpedance
 
@@ -182,7 +183,7 @@ def _random_band(rng, dim: int, quadratic: bool, spread: float) -> LocalStiffnes
 @pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize("quadratic", [False, True])
 @pytest.mark.parametrize("spread", [0.0, 10.0, 120.0])
-def test_one_row_band_equals_the_batch_formula(dim, quadratic, spread):
+def test_one_row_band_equals_the_batch_formula(dim, quadratic, spread, monkeypatch):
     """variance_one equals variance at rtol 1e-9 (no spread, a moderate and a wide one); the
     one-row path with the degree-3 rule (broken) does not."""
     rng = np.random.default_rng(dim + 10 * quadratic + int(spread))
@@ -197,10 +198,11 @@ def test_one_row_band_equals_the_batch_formula(dim, quadratic, spread):
     for i in range(n):
         one = band.variance_one(x[i].tolist(), dev[i].tolist(), cov[i].tolist())
         np.testing.assert_allclose(one, batch[i], rtol=1e-9)
-    if dim == 2 and spread > 0:
-        eye = np.eye(3)  # the degree-3 rule of q = 3 in the one-row path only
-        band._points_t = np.vstack([np.ones(6), np.sqrt(3.0) * np.hstack([eye, -eye])])
-        band._weights = np.full(6, 1 / 6)
-        broken = [band.variance_one(x[i].tolist(), dev[i].tolist(), cov[i].tolist())
-                  for i in range(n)]  # fmt: skip
-        assert not np.allclose(broken, batch, rtol=1e-6, atol=0.0)
+    if dim == 2 and spread > 0:  # the one-row path with the degree-3 rule of q = 3 (broken)
+        eye = np.eye(3)
+        degree3 = (np.sqrt(3.0) * np.vstack([eye, -eye]), np.full(6, 1 / 6))
+        monkeypatch.setattr(posture, "gaussian_rule", lambda q: degree3)
+        broken = LocalStiffnessBand(band.stiffness, band.posture)
+        rows = [broken.variance_one(x[i].tolist(), dev[i].tolist(), cov[i].tolist())
+                for i in range(n)]  # fmt: skip
+        assert not np.allclose(rows, batch, rtol=1e-6, atol=0.0)
