@@ -136,6 +136,25 @@ def gaussian_rule(q: int) -> tuple[np.ndarray, np.ndarray]:
     return points, weights
 
 
+def _monomial_form(
+    joint: np.ndarray, posture: PostureImpedance
+) -> tuple[tuple[list[float], float, list[tuple[int, int]]], np.ndarray]:
+    """``Σ_jl h_j h_l J_jl`` of a dim-2 posture model as ``Σ_m μ_m C_m`` over the monomials
+    ``μ = r0^a r1^b`` of the features' products: ((center, scale, [(a, b)]), C (monomials,
+    columns)) for ``joint`` (G, G·columns)."""
+    center, scale, pairs = posture.row_layout()
+    exps = [(0, 0), (1, 0), (0, 1)] + [((i == 0) + (j == 0), (i == 1) + (j == 1)) for i, j in pairs]
+    groups = len(exps)
+    J = joint.reshape(groups, groups, -1)
+    prods = sorted({(a + c, b + d) for a, b in exps for c, d in exps})
+    index = {e: m for m, e in enumerate(prods)}
+    coef = np.zeros((len(prods), J.shape[2]))
+    for j, (a, b) in enumerate(exps):
+        for k, (c, d) in enumerate(exps):
+            coef[index[a + c, b + d]] += J[j, k]
+    return (center, scale, prods), coef
+
+
 def _cholesky(S: np.ndarray) -> np.ndarray:
     """Lower factors (n, q, q) of symmetric positive semi-definite ``S`` (n, q, q): pivots below
     :data:`PIVOT_TOL` of the largest diagonal entry (and negative ones from rounding) are zero,
@@ -199,6 +218,8 @@ class LocalStiffnessBand:
         self._points_t = np.vstack([np.ones(len(self._weights)), self._points.T])  # [1, ξ]
         self._layout = posture.row_layout()
         self._k_list = self.stiffness.tolist()
+        if self.dim == 2:  # h_j h_l as monomials r0^a r1^b (degree <= 4): one product per row
+            self._mono, self._mono_coef = _monomial_form(self._joint, posture)
         self._buf = np.empty((4, len(self._weights)))  # one row's [c, −b, a, det] per point
         self._views = tuple(self._buf)
 
@@ -234,8 +255,12 @@ class LocalStiffnessBand:
         if self.dim != 2:
             one = self.variance(np.array([x], float), np.array([dev], float), np.array([cov]))
             return one[0].tolist()
-        h = np.array(posture_features_one(x, *self._layout))
-        kl = np.dot(h, np.dot(h, self._joint).reshape(h.shape[0], -1)).tolist()
+        center, scale, exps = self._mono
+        r0, r1 = (x[0] - center[0]) / scale, (x[1] - center[1]) / scale
+        p0, p1 = [1.0, r0, r0 * r0], [1.0, r1, r1 * r1]
+        p0 += [p0[2] * r0, p0[2] * p0[2]]
+        p1 += [p1[2] * r1, p1[2] * p1[2]]
+        kl = np.dot([p0[a] * p1[b] for a, b in exps], self._mono_coef).tolist()
         ka, kb, kc = kl[:3]
         l00, l10, l11, l20, l21, l22 = _cholesky3(kl[3:])
         # rows [c, −b, a] of the points [1, ξ_s] (K⁻¹ = [[c, −b], [−b, a]] / det), then det
@@ -245,7 +270,12 @@ class LocalStiffnessBand:
         np.multiply(v0, v2, out=det)
         det -= v1 * v1
         w = self._weights
-        if not self._buf[2:].min() > 0.0:  # a > 0 and det > 0: every point positive definite
+        # every point is positive definite if λ_min(K̂(x)) exceeds the largest ‖L ξ_s‖_F
+        # (|ξ_s|² <= 6); otherwise check each (a > 0, det > 0)
+        half = 0.5 * (ka - kc)
+        low = 0.5 * (ka + kc) - (half * half + kb * kb) ** 0.5
+        spread = l00 * l00 + 2.0 * (l10 * l10 + l11 * l11) + l20 * l20 + l21 * l21 + l22 * l22
+        if not (low > 0.0 and low * low > 6.0 * spread) and not buf[2:].min() > 0.0:
             ok = (v2 > 0) & (det > 0)
             w = w * ok
             total = w.sum()
@@ -253,8 +283,9 @@ class LocalStiffnessBand:
                 return [np.inf, np.inf]
             w = w / total
             det[~ok] = 1.0
-        # Σ_s w_s/det_s² [v_s; det_s][v_s; det_s]ᵀ: E[vech K⁻¹ vech K⁻¹ᵀ] and E[vech K⁻¹]
-        m = np.dot(buf * (w / (det * det)), buf.T).tolist()
+        np.divide(buf, det, out=buf)  # [vech K⁻¹; 1] per point
+        # Σ_s w_s [vech K⁻¹; 1][vech K⁻¹; 1]ᵀ: E[vech K⁻¹ vech K⁻¹ᵀ] and E[vech K⁻¹]
+        m = np.dot(buf * w, buf.T).tolist()
         (e00, e01, _, p0), (_, e11, e12, p1), (_, _, e22, p2) = m[:3]
         (k00, k01), (k10, k11) = self._k_list
         d0, d1 = dev

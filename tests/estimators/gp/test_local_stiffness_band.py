@@ -156,6 +156,8 @@ def test_points_outside_the_positive_definite_cone():
     assert np.any(pts[:, 0] * pts[:, 2] - pts[:, 1] ** 2 <= 0)  # some points leave the cone
     got = band.variance(x, dev, cov)
     assert np.all(np.isfinite(got))
+    one = band.variance_one(x[0].tolist(), dev[0].tolist(), cov[0].tolist())
+    np.testing.assert_allclose(one, got[0], rtol=1e-9)  # the one-row path's per-point check
     assert np.all(got > LocalStiffnessBand(K_BAR, _posture()).variance(x, dev, cov))
     inverted = _posture(1e-6 * np.eye(9), slope=-3.0 * KV)  # K̂(0.05) = −0.5 K̄
     assert np.all(np.isinf(LocalStiffnessBand(K_BAR, inverted).variance(x, dev, cov)))
