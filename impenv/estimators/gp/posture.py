@@ -216,7 +216,6 @@ class LocalStiffnessBand:
         self._joint = joint.reshape(groups, -1)
         self._points, self._weights = gaussian_rule(q)
         self._points_t = np.vstack([np.ones(len(self._weights)), self._points.T])  # [1, ξ]
-        self._layout = posture.row_layout()
         self._k_list = self.stiffness.tolist()
         if self.dim == 2:  # h_j h_l as monomials r0^a r1^b (degree <= 4): one product per row
             self._mono, self._mono_coef = _monomial_form(self._joint, posture)
