@@ -8,11 +8,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from first_order_band import first_order_variance
 
 from impenv.estimators.gp import IntentionEstimator
 from impenv.estimators.gp.calibration import PostureScaleBand, RateMoments, dynamic_variance
 from impenv.estimators.gp.excited import MassTermObserver, scale_mixture_variance
-from impenv.estimators.gp.posture import PostureBand
 from impenv.estimators.identification import PostureImpedance
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "identification"))
@@ -87,7 +87,7 @@ def test_damping_and_mass_band_is_the_formula_with_the_true_deviation_rates(monk
 def test_posture_scale_band_is_the_exact_second_moment():
     """Monte Carlo over the declared compliance scale c (log-normal, mean 1) and the GP's
     posterior ν: the second moment of ``c A (δ + ν) − δ``, ``A = K̂(x)⁻¹ K̄``, equals the band;
-    with K̂(x) = K̄ it is the scale mixture; the first-order band (PostureBand, the broken
+    with K̂(x) = K̄ it is the scale mixture; the first-order band (first_order_band.py, the broken
     variant for a large ΔK) understates it where the arm is more compliant than K̄."""
     rng = np.random.default_rng(1)
     x = rng.uniform(-0.05, 0.05, size=(200, 2))
@@ -114,7 +114,7 @@ def test_posture_scale_band_is_the_exact_second_moment():
         scale_mixture_variance(np.diag(cov[0])[None], dev, 0.04),
         rtol=1e-9,
     )
-    first = PostureBand(k_bar, post).variance(q, dev, cov)
+    first = first_order_variance(k_bar, post, q, dev, cov)
     assert np.all(first[0] < 0.8 * got[0])
 
 

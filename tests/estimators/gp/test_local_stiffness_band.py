@@ -1,7 +1,8 @@
 """LocalStiffnessBand (impenv.estimators.gp.posture): the x_d band under an identified posture fit
 of the stiffness with a general covariance, against independent truth: Gaussian moments for the
 rule, the exact error of a known local stiffness, a Monte Carlo over the fit's Gaussian and a
-one-dimensional Gauss-Hermite reference; the first-order PostureBand is the broken variant."""
+one-dimensional Gauss-Hermite reference; the first-order band
+(first_order_band.py) is the broken variant."""
 
 from __future__ import annotations
 
@@ -10,9 +11,10 @@ import math
 
 import numpy as np
 import pytest
+from first_order_band import first_order_variance
 
 from impenv.estimators.gp import posture
-from impenv.estimators.gp.posture import LocalStiffnessBand, PostureBand, gaussian_rule
+from impenv.estimators.gp.posture import LocalStiffnessBand, gaussian_rule
 from impenv.estimators.identification import PostureImpedance
 
 K_BAR = np.array([[300.0, -120.0], [-120.0, 360.0]])
@@ -85,7 +87,7 @@ def test_exact_fit_gives_the_exact_error_of_the_local_stiffness():
     for r in range(3):
         np.testing.assert_allclose(got[r], _exact(k[r], dev[r], cov[r]), rtol=1e-10)
     np.testing.assert_allclose(got[2], [4e-8, 9e-8], rtol=1e-10)
-    first = PostureBand(K_BAR, post).variance(x, dev, cov)
+    first = first_order_variance(K_BAR, post, x, dev, cov)
     assert np.all(first[0] < 0.8 * got[0])
 
 
@@ -100,7 +102,7 @@ def test_band_matches_a_monte_carlo_over_the_fit_gaussian():
     cov = np.broadcast_to(np.diag([4e-8, 9e-8]), (2, 2, 2)).copy()
     got = LocalStiffnessBand(K_BAR, post).variance(x, dev, cov)
     no_spread = LocalStiffnessBand(K_BAR, _posture()).variance(x, dev, cov)
-    first = PostureBand(K_BAR, post).variance(x, dev, cov)
+    first = first_order_variance(K_BAR, post, x, dev, cov)
     kv, sigma = post.vector_at(x)[:, 6:], post.stiffness_covariance_at(x)
     n = 400_000
     for r in range(2):
