@@ -26,9 +26,15 @@ the band is the second moment about the GP's mean, ``E_K[((A − I) δ)² + diag
 ``A = K(x)⁻¹ K̄``, taken over the points ``vech K̂(x) + L ξ_s`` (``L Lᵀ = Σ_K(x)``, Cholesky) of
 the fully symmetric degree-5 rule for N(0, I_q) (``2 q² + 1`` points, exact for polynomials
 in ξ up to degree 5; positive weights for q <= 4, i.e. dim 2) or, for dim 3, of the degree-3
-rule (``2 q`` points at ``±√q``). A stiffness outside the positive definite cone has no
-compliance: such points are left out and the weights renormalised (no point left: infinite
-variance, the fit does not bound the local compliance).
+rule (``2 q`` points at ``±√q``). A Gaussian stiffness puts mass near singular matrices, where
+the compliance has no finite moments: where the fit's spread is as large as K̂(x) itself (a
+short probing phase, positions far from the probed ones) the rule's points come near the
+cone's boundary and the cubature returns an arbitrarily large band. So the cubature is used
+while every point's smallest eigenvalue keeps :data:`CUBATURE_FLOOR` of λ_min(K̂(x)); beyond
+that the fit's Gaussian is carried to the compliance to first order, ``vech C ~ N(vech K̂⁻¹,
+J Σ_K(x) Jᵀ)`` with ``∂C/∂k_q = −K̂⁻¹ E_q K̂⁻¹``, and the error, linear in C, has the closed-form
+second moment under it. A K̂(x) outside the positive definite cone has no compliance: the
+variance is infinite (the fit does not bound the local compliance there).
 """
 
 from __future__ import annotations
@@ -39,14 +45,15 @@ import numpy as np
 
 from impenv.estimators._validation import check_int
 from impenv.estimators.identification import PostureImpedance, unvech
-from impenv.estimators.identification.parameters import (
-    posture_features,
-)
+from impenv.estimators.identification.parameters import posture_features, sym_basis
 
 __all__ = ["LocalStiffnessBand", "gaussian_rule"]
 
 #: pivots of Σ_K(x) below this fraction of its largest diagonal entry are taken as zero
 PIVOT_TOL = 1e-12
+#: the cubature is used while every rule point's smallest stiffness eigenvalue is at least
+#: this fraction of λ_min(K̂(x)), else the Gaussian compliance (module doc)
+CUBATURE_FLOOR = 0.5
 
 
 def gaussian_rule(q: int) -> tuple[np.ndarray, np.ndarray]:
@@ -90,6 +97,18 @@ def _monomial_form(
         for k, (c, d) in enumerate(exps):
             coef[index[a + c, b + d]] += J[j, k]
     return (center, scale, prods), coef
+
+
+def _compliance_moments(
+    khat: np.ndarray, S: np.ndarray, basis: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """E[C] (n, d, d) and E[C_ic C_ie] (n, d, d, d) of a Gaussian compliance C at ``khat``
+    (n, d, d) N/m: mean K̂⁻¹, covariance of vech-K ``S`` (n, q, q) carried to first order
+    (``∂C/∂k_q = −K̂⁻¹ E_q K̂⁻¹``, ``basis`` the E_q (q, d, d))."""
+    C = np.linalg.inv(khat)
+    J = -np.einsum("nia,qab,nbc->nqic", C, basis, C)
+    cov = np.einsum("nqr,nqic,nrie->nice", S, J, J)
+    return C, C[:, :, :, None] * C[:, :, None, :] + cov
 
 
 def _cholesky(S: np.ndarray) -> np.ndarray:
@@ -152,6 +171,8 @@ class LocalStiffnessBand:
         joint[:, :, q:] = self._cov_k.transpose(0, 2, 1, 3).reshape(groups, groups, q * q)
         self._joint = joint.reshape(groups, -1)
         self._points, self._weights = gaussian_rule(q)
+        self._reach2 = float(np.max(np.sum(self._points**2, axis=1)))  # max_s |ξ_s|²
+        self._basis = sym_basis(self.dim)  # E_q (q, dim, dim)
         self._points_t = np.vstack([np.ones(len(self._weights)), self._points.T])  # [1, ξ]
         self._k_list = self.stiffness.tolist()
         if self.dim == 2:  # h_j h_l as monomials r0^a r1^b (degree <= 4): one product per row
@@ -167,20 +188,29 @@ class LocalStiffnessBand:
         h = posture_features(x, post.center, post.scale, post.quadratic)
         kv = h @ self._theta_k
         S = np.einsum("nj,jalb,nl->nab", h, self._cov_k, h)
-        pts = kv[:, None, :] + np.einsum("nab,sb->nsa", _cholesky(S), self._points)
-        n, s, q = pts.shape
-        K = unvech(pts.reshape(n * s, q), d).reshape(n, s, d, d)
-        ok = np.all(np.linalg.eigvalsh(K) > 0, axis=-1)
-        inv = np.linalg.inv(np.where(ok[:, :, None, None], K, np.eye(d)))
-        w = self._weights * ok
-        total = w.sum(axis=1)
-        w = w / np.where(total > 0, total, 1.0)[:, None]
+        L = _cholesky(S)
+        khat = unvech(kv, d)
+        low = np.linalg.eigvalsh(khat)[:, 0]
+        pts = kv[:, None, :] + np.einsum("nab,sb->nsa", L, self._points)
+        n, s_ = pts.shape[:2]
+        kpts = unvech(pts.reshape(n * s_, -1), d).reshape(n, s_, d, d)
+        floor = np.linalg.eigvalsh(kpts)[:, :, 0].min(axis=1)
+        rule = (low > 0) & (floor >= CUBATURE_FLOOR * low)
+        mean = np.zeros((n, d, d))
+        second = np.zeros((n, d, d, d))
+        if rule.any():
+            inv = np.linalg.inv(kpts[rule])
+            w = self._weights
+            second[rule] = np.einsum("s,nsic,nsid->nicd", w, inv, inv)
+            mean[rule] = np.einsum("s,nsic->nic", w, inv)
+        lin = ~rule & (low > 0)
+        if lin.any():  # Gaussian compliance: the fit's spread carried to K⁻¹ at K̂(x)
+            mean[lin], second[lin] = _compliance_moments(khat[lin], S[lin], self._basis)
         g = dev @ self.stiffness  # K̄ δ (K̄ symmetric)
         G = g[:, :, None] * g[:, None, :] + self.stiffness @ cov @ self.stiffness
-        second = np.einsum("ns,nsic,nsid->nicd", w, inv, inv)
-        mean = np.einsum("ns,nsic,nc->ni", w, inv, g)  # E[A] δ
-        out = np.einsum("nicd,ncd->ni", second, G) - 2.0 * dev * mean + dev * dev
-        return np.where(total[:, None] > 0, out, np.inf)
+        mg = np.einsum("nic,nc->ni", mean, g)  # E[A] δ
+        out = np.einsum("nicd,ncd->ni", second, G) - 2.0 * dev * mg + dev * dev
+        return np.where((low > 0)[:, None], out, np.inf)
 
     def variance_one(
         self, x: Sequence[float], dev: Sequence[float], cov: Sequence[Sequence[float]]
@@ -201,28 +231,38 @@ class LocalStiffnessBand:
         l00, l10, l11, l20, l21, l22 = _cholesky3(kl[3:])
         # rows [c, −b, a] of the points [1, ξ_s] (K⁻¹ = [[c, −b], [−b, a]] / det), then det
         rows = [[kc, l20, l21, l22], [-kb, -l10, -l11, 0.0], [ka, l00, 0.0, 0.0]]
+        half = 0.5 * (ka - kc)
+        low = 0.5 * (ka + kc) - (half * half + kb * kb) ** 0.5  # λ_min(K̂(x))
+        if not low > 0.0:
+            return [np.inf, np.inf]
         buf, (v0, v1, v2, det) = self._buf, self._views
         np.dot(rows, self._points_t, out=buf[:3])
-        np.multiply(v0, v2, out=det)
-        det -= v1 * v1
-        w = self._weights
-        # every point is positive definite if λ_min(K̂(x)) exceeds the largest ‖L ξ_s‖_F
-        # (|ξ_s|² <= 6); otherwise check each (a > 0, det > 0)
-        half = 0.5 * (ka - kc)
-        low = 0.5 * (ka + kc) - (half * half + kb * kb) ** 0.5
+        # every point's λ_min is at least λ_min(K̂(x)) − max_s ‖L ξ_s‖_F (bounded through
+        # max_s |ξ_s|²); only where that bound is not enough each point's λ_min is computed
         spread = l00 * l00 + 2.0 * (l10 * l10 + l11 * l11) + l20 * l20 + l21 * l21 + l22 * l22
-        if not (low > 0.0 and low * low > 6.0 * spread) and not buf[2:].min() > 0.0:
-            ok = (v2 > 0) & (det > 0)
-            w = w * ok
-            total = w.sum()
-            if total <= 0:
-                return [np.inf, np.inf]
-            w = w / total
-            det[~ok] = 1.0
-        np.divide(buf, det, out=buf)  # [vech K⁻¹; 1] per point
-        # Σ_s w_s [vech K⁻¹; 1][vech K⁻¹; 1]ᵀ: E[vech K⁻¹ vech K⁻¹ᵀ] and E[vech K⁻¹]
-        m = np.dot(buf * w, buf.T).tolist()
-        (e00, e01, _, p0), (_, e11, e12, p1), (_, _, e22, p2) = m[:3]
+        margin = (1.0 - CUBATURE_FLOOR) * low
+        rule = margin * margin >= self._reach2 * spread
+        if not rule:
+            half = 0.5 * (v2 - v0)
+            lam = 0.5 * (v2 + v0) - np.sqrt(half * half + v1 * v1)
+            rule = lam.min() >= CUBATURE_FLOOR * low
+        if rule:
+            np.multiply(v0, v2, out=det)
+            det -= v1 * v1
+            np.divide(buf, det, out=buf)  # [vech K⁻¹; 1] per point
+            # Σ_s w_s [vech K⁻¹; 1][vech K⁻¹; 1]ᵀ: E[vech K⁻¹ vech K⁻¹ᵀ] and E[vech K⁻¹]
+            m = np.dot(buf * self._weights, buf.T).tolist()
+            (e00, e01, _, p0), (_, e11, e12, p1), (_, _, e22, p2) = m[:3]
+        else:  # the Gaussian compliance at K̂(x) (vech order c00, c01, c11)
+            det = ka * kc - kb * kb
+            u, w_, z = kc / det, -kb / det, ka / det
+            J = [[-u * u, -2.0 * u * w_, -w_ * w_], [-u * w_, -(u * z + w_ * w_), -w_ * z],
+                 [-w_ * w_, -2.0 * w_ * z, -z * z]]  # fmt: skip
+            sc = np.dot(np.dot(J, np.reshape(kl[3:], (3, 3))), np.transpose(J)).tolist()
+            p0, p1, p2 = u, w_, z
+            e00, e01 = p0 * p0 + sc[0][0], p0 * p1 + sc[0][1]
+            e11, e12 = p1 * p1 + sc[1][1], p1 * p2 + sc[1][2]
+            e22 = p2 * p2 + sc[2][2]
         (k00, k01), (k10, k11) = self._k_list
         d0, d1 = dev
         (s00, s01), (s10, s11) = cov

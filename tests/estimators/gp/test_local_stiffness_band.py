@@ -144,8 +144,8 @@ def test_rank_one_spread_is_the_one_dimensional_gauss_hermite_rule():
 
 
 def test_points_outside_the_positive_definite_cone():
-    """A spread that reaches the cone's boundary: finite, at least the no-spread band; a local
-    stiffness far outside it with a tiny spread: no point has a compliance, infinite."""
+    """A spread that reaches the cone's boundary (the Gaussian compliance, below): finite, at
+    least the no-spread band; a local stiffness K̂(x) outside the cone: infinite."""
     rng = np.random.default_rng(4)
     post = _posture(_k_cov(rng, 200.0))
     x = np.array([[0.05, 0.02]])
@@ -202,7 +202,7 @@ def test_one_row_band_equals_the_batch_formula(dim, quadratic, spread, monkeypat
     for i in range(n):
         one = band.variance_one(x[i].tolist(), dev[i].tolist(), cov[i].tolist())
         np.testing.assert_allclose(one, batch[i], rtol=1e-9)
-    if dim == 2 and spread > 0:  # the one-row path with the degree-3 rule of q = 3 (broken)
+    if dim == 2 and 0 < spread < 100:  # the one-row cubature with the degree-3 rule (broken)
         eye = np.eye(3)
         degree3 = (np.sqrt(3.0) * np.vstack([eye, -eye]), np.full(6, 1 / 6))
         monkeypatch.setattr(posture, "gaussian_rule", lambda q: degree3)
@@ -210,3 +210,40 @@ def test_one_row_band_equals_the_batch_formula(dim, quadratic, spread, monkeypat
         rows = [broken.variance_one(x[i].tolist(), dev[i].tolist(), cov[i].tolist())
                 for i in range(n)]  # fmt: skip
         assert not np.allclose(rows, batch, rtol=1e-6, atol=0.0)
+
+
+def test_wide_spread_is_the_gaussian_compliance_not_a_singular_cubature(monkeypatch):
+    """A fit whose spread of K(x) is as large as K̂(x)'s smallest eigenvalue (a short probing
+    phase, far from the probed positions): the rule's points come near singular stiffness,
+    where a Gaussian K has no finite compliance moments. The band is then the second moment
+    under the fit's Gaussian carried to the compliance (C ~ N(K̂⁻¹, J Σ_K Jᵀ), J_q = −K̂⁻¹ E_q
+    K̂⁻¹): it matches a Monte Carlo over that Gaussian, one row equals the batch, and forcing the
+    cubature there (broken) inflates the band more than tenfold."""
+    rng = np.random.default_rng(11)
+    post = _posture(_k_cov(rng, 150.0))
+    x = np.array([[0.06, 0.01], [-0.05, 0.03]])
+    dev = np.array([[2e-3, -1e-3], [1e-3, 2e-3]])
+    cov = np.broadcast_to(np.diag([4e-8, 9e-8]), (2, 2, 2)).copy()
+    band = LocalStiffnessBand(K_BAR, post)
+    got = band.variance(x, dev, cov)
+    khat, S = post.at(x)[2], post.stiffness_covariance_at(x)
+    n = 400_000
+    for r in range(2):
+        C = np.linalg.inv(khat[r])
+        J = np.stack([(-C @ E @ C)[[0, 0, 1], [0, 1, 1]] for E in _basis()], axis=1)
+        draws = rng.multivariate_normal(C[[0, 0, 1], [0, 1, 1]], J @ S[r] @ J.T, n)
+        Cs = np.stack([draws[:, [0, 1]], draws[:, [1, 2]]], axis=1)
+        nu = rng.multivariate_normal(np.zeros(2), cov[r], n)
+        err = np.einsum("nij,nj->ni", Cs, (dev[r] + nu) @ K_BAR) - dev[r]
+        np.testing.assert_allclose(got[r], np.mean(err**2, axis=0), rtol=0.02)
+        one = band.variance_one(x[r].tolist(), dev[r].tolist(), cov[r].tolist())
+        np.testing.assert_allclose(one, got[r], rtol=1e-9)
+    monkeypatch.setattr(posture, "CUBATURE_FLOOR", -np.inf)
+    forced = LocalStiffnessBand(K_BAR, post).variance(x, dev, cov)
+    assert np.all(forced.max(axis=1) > 10.0 * got.max(axis=1))
+
+
+def _basis() -> list[np.ndarray]:
+    """The symmetric unit matrices E_q of vech order (k00, k01, k11)."""
+    return [np.array([[1.0, 0.0], [0.0, 0.0]]), np.array([[0.0, 1.0], [1.0, 0.0]]),
+            np.array([[0.0, 0.0], [0.0, 1.0]])]  # fmt: skip
