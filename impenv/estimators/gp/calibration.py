@@ -62,6 +62,7 @@ import numpy as np
 
 from impenv.estimators.identification import PostureImpedance, unvech
 from impenv.estimators.identification.parameters import (
+    FeaturePairs,
     posture_features,
     posture_features_one,
     sym_basis,
@@ -239,8 +240,7 @@ class PostureScaleBand:
         self.stiffness = np.asarray(stiffness, dtype=float)
         self.posture = posture
         self.s2 = float(posture.rel_std[2]) ** 2
-        q = posture.theta.shape[1] // 3
-        self._theta_k = posture.theta[:, 2 * q :].copy()
+        self._theta_k = posture.block(2)[0]
         self._one = posture.row_layout()
         self._g = float(np.exp(self.s2))
         self._k_list = self.stiffness.tolist()
@@ -324,21 +324,16 @@ class DynamicBand:
             self._const = (np.asarray(compliance, dtype=float), damping_cov, mass_cov)
             return
         dim = posture.center.shape[0]
-        groups, block = posture.theta.shape
-        q = block // 3
-        th = posture.theta
-        self._theta_k = th[:, 2 * q :].copy()
-        cov = posture.covariance.reshape(groups, block, groups, block)
+        self._theta_k = posture.block(2)[0]
         self._parts = []
-        for cols, mean in ((slice(q, 2 * q), damping), (slice(0, q), mass)):  # D, M
-            mats = unvech(th[:, cols], dim)
+        for j, mean in ((1, damping), (0, mass)):  # D, M
+            coef, cov = posture.block(j)
+            mats = unvech(coef, dim)
             mats[0] -= mean  # offsets: Σ_j h_j X_j − X̄ (h_0 = 1)
-            c = cov[:, cols][:, :, :, cols]  # (G, q, G, q)
-            self._parts.append((mats, 0.5 * (c + c.transpose(2, 3, 0, 1))))
+            self._parts.append((mats, cov))
         self._basis = sym_basis(dim)
         self._lam: np.ndarray | None = None
-        self._joint: np.ndarray | None = None  # (G, G·2q): θ_K and vech Λ, one row
-        self._one = posture.row_layout()
+        self._pairs: FeaturePairs | None = None  # one row's [vech K̂(x), vech L(x)]
         self._iu = np.triu_indices(dim)
 
     def update(self, rate_moment: np.ndarray, accel_moment: np.ndarray, count: int) -> None:
@@ -354,11 +349,7 @@ class DynamicBand:
             lam = lam + np.einsum("jab,bc,ldc->jlad", mats, S, mats)
             lam = lam + np.einsum("jqlr,qrad->jlad", cov, _unit_products(self._basis, S))
         self._lam = lam  # (G, G, dim, dim)
-        groups, q = lam.shape[0], self._theta_k.shape[1]
-        joint = np.zeros((groups, groups, 2 * q))  # rows (j, l) of h_j h_l
-        joint[0, :, :q] = self._theta_k  # h_0 h_l = h_l: vech K̂(x) = Σ_l h_l θ_K,l
-        joint[:, :, q:] = lam[:, :, self._iu[0], self._iu[1]]
-        self._joint = joint.reshape(groups, groups * 2 * q)
+        self._pairs = FeaturePairs(self.posture, self._theta_k, lam[:, :, self._iu[0], self._iu[1]])
 
     def variance(self, x: np.ndarray) -> np.ndarray:
         """Variance (n, dim) m² at positions ``x`` (n, dim) m ((1, dim) for a constant
@@ -372,14 +363,13 @@ class DynamicBand:
         return self.factor * np.einsum("nia,nab,nib->ni", P, L, P)
 
     def variance_one(self, x: Sequence[float]) -> list[float]:
-        """:meth:`variance` of one position ``x`` (dim,) m as floats: (dim,) m². Two products
-        of the features with the precomputed ``[θ_K, Λ]`` (``Σ_jl h_j h_l``; h_0 = 1 carries
-        θ_K) give vech K̂(x) and vech L(x); for dim 2 the rest in floats (the closed-form
-        inverse of K̂(x))."""
+        """:meth:`variance` of one position ``x`` (dim,) m as floats: (dim,) m². One product
+        of the features with the precomputed ``[θ_K, Λ]`` (:class:`~impenv.estimators.
+        identification.parameters.FeaturePairs`) gives vech K̂(x) and vech L(x); for dim 2
+        the rest in floats (the closed-form inverse of K̂(x))."""
         if self.posture is None:
             return self._out_one
-        h = np.array(posture_features_one(x, *self._one))
-        kl = np.dot(h, np.dot(h, self._joint).reshape(h.shape[0], -1)).tolist()
+        kl = self._pairs.at_one(x)
         q = len(kl) // 2
         kv, lv = kl[:q], kl[q:]
         if q != 3:  # dim != 2

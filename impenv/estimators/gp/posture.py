@@ -45,7 +45,11 @@ import numpy as np
 
 from impenv.estimators._validation import check_int
 from impenv.estimators.identification import PostureImpedance, unvech
-from impenv.estimators.identification.parameters import posture_features, sym_basis
+from impenv.estimators.identification.parameters import (
+    FeaturePairs,
+    posture_features,
+    sym_basis,
+)
 
 __all__ = ["LocalStiffnessBand", "gaussian_rule"]
 
@@ -78,25 +82,6 @@ def gaussian_rule(q: int) -> tuple[np.ndarray, np.ndarray]:
         ]
     )
     return points, weights
-
-
-def _monomial_form(
-    joint: np.ndarray, posture: PostureImpedance
-) -> tuple[tuple[list[float], float, list[tuple[int, int]]], np.ndarray]:
-    """``Σ_jl h_j h_l J_jl`` of a dim-2 posture model as ``Σ_m μ_m C_m`` over the monomials
-    ``μ = r0^a r1^b`` of the features' products: ((center, scale, [(a, b)]), C (monomials,
-    columns)) for ``joint`` (G, G·columns)."""
-    center, scale, pairs = posture.row_layout()
-    exps = [(0, 0), (1, 0), (0, 1)] + [((i == 0) + (j == 0), (i == 1) + (j == 1)) for i, j in pairs]
-    groups = len(exps)
-    J = joint.reshape(groups, groups, -1)
-    prods = sorted({(a + c, b + d) for a, b in exps for c, d in exps})
-    index = {e: m for m, e in enumerate(prods)}
-    coef = np.zeros((len(prods), J.shape[2]))
-    for j, (a, b) in enumerate(exps):
-        for k, (c, d) in enumerate(exps):
-            coef[index[a + c, b + d]] += J[j, k]
-    return (center, scale, prods), coef
 
 
 def _compliance_moments(
@@ -149,7 +134,8 @@ def _cholesky3(s: list[float]) -> tuple[float, ...]:
 
 class LocalStiffnessBand:
     """The x_d variance under the identified posture-local stiffness, exact in the mean offset
-    and by a Gaussian cubature over the fit's spread (module doc).
+    and, over the fit's spread, by a Gaussian cubature or (a spread near K̂(x) itself) the
+    Gaussian compliance (module doc).
 
     ``stiffness``: K̄ (dim, dim) N/m, the stiffness the GP models use; ``posture``: the
     identifier's posture fit (a general covariance). Per query: vech K̂(x) and Σ_K(x) from one
@@ -161,22 +147,17 @@ class LocalStiffnessBand:
         self.stiffness = np.asarray(stiffness, dtype=float)
         self.posture = posture
         self.dim = self.stiffness.shape[0]
-        groups, block = posture.theta.shape
-        q = block // 3
-        self._theta_k = posture.theta[:, 2 * q :].copy()  # (G, q)
-        cov = posture.covariance.reshape(groups, block, groups, block)[:, 2 * q :][:, :, :, 2 * q :]
-        self._cov_k = 0.5 * (cov + cov.transpose(2, 3, 0, 1))  # (G, q, G, q)
-        joint = np.zeros((groups, groups, q + q * q))  # rows (j, l) of h_j h_l
-        joint[0, :, :q] = self._theta_k  # h_0 = 1
-        joint[:, :, q:] = self._cov_k.transpose(0, 2, 1, 3).reshape(groups, groups, q * q)
-        self._joint = joint.reshape(groups, -1)
+        self._theta_k, self._cov_k = posture.block(2)  # (G, q), (G, q, G, q)
+        groups, q = self._theta_k.shape
+        #: one row's [vech K̂(x), Σ_K(x) row-major] (:meth:`variance_one`, dim 2)
+        self._pairs = FeaturePairs(
+            posture, self._theta_k, self._cov_k.transpose(0, 2, 1, 3).reshape(groups, groups, -1)
+        )
         self._points, self._weights = gaussian_rule(q)
         self._reach2 = float(np.max(np.sum(self._points**2, axis=1)))  # max_s |ξ_s|²
         self._basis = sym_basis(self.dim)  # E_q (q, dim, dim)
         self._points_t = np.vstack([np.ones(len(self._weights)), self._points.T])  # [1, ξ]
         self._k_list = self.stiffness.tolist()
-        if self.dim == 2:  # h_j h_l as monomials r0^a r1^b (degree <= 4): one product per row
-            self._mono, self._mono_coef = _monomial_form(self._joint, posture)
         self._buf = np.empty((4, len(self._weights)))  # one row's [c, −b, a, det] per point
         self._views = tuple(self._buf)
 
@@ -221,12 +202,7 @@ class LocalStiffnessBand:
         if self.dim != 2:
             one = self.variance(np.array([x], float), np.array([dev], float), np.array([cov]))
             return one[0].tolist()
-        center, scale, exps = self._mono
-        r0, r1 = (x[0] - center[0]) / scale, (x[1] - center[1]) / scale
-        p0, p1 = [1.0, r0, r0 * r0], [1.0, r1, r1 * r1]
-        p0 += [p0[2] * r0, p0[2] * p0[2]]
-        p1 += [p1[2] * r1, p1[2] * p1[2]]
-        kl = np.dot([p0[a] * p1[b] for a, b in exps], self._mono_coef).tolist()
+        kl = self._pairs.at_one(x)
         ka, kb, kc = kl[:3]
         l00, l10, l11, l20, l21, l22 = _cholesky3(kl[3:])
         # rows [c, −b, a] of the points [1, ξ_s] (K⁻¹ = [[c, −b], [−b, a]] / det), then det

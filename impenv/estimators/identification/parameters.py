@@ -20,6 +20,7 @@ import numpy as np
 from impenv.estimators._validation import as_batch, as_real_array, check_positive
 
 __all__ = [
+    "FeaturePairs",
     "HandImpedance",
     "ParameterLayout",
     "PostureImpedance",
@@ -71,6 +72,46 @@ def posture_features_one(
     :meth:`PostureImpedance.row_layout`)."""
     r = [(a - c) / scale for a, c in zip(x, center, strict=True)]
     return [1.0, *r, *(r[a] * r[b] for a, b in pairs)]
+
+
+class FeaturePairs:
+    """``[Σ_l h_l(x) A_l, Σ_jl h_j(x) h_l(x) B_jl]`` of a posture model's features h at one
+    position, as floats: a position's mean (``first`` A (groups, a)) and quadratic form
+    (``pairs`` B (groups, groups, b), e.g. the covariance blocks ``h(x)ᵀ Σ h(x)``) in one
+    product. For dim 2 the products ``h_j h_l`` are taken as the monomials ``r0^a r1^b``
+    (degree <= 4) they are; otherwise as ``h ⊗ h``."""
+
+    def __init__(self, posture: PostureImpedance, first: np.ndarray, pairs: np.ndarray) -> None:
+        groups = first.shape[0]
+        joint = np.zeros((groups, groups, first.shape[1] + pairs.shape[2]))
+        joint[0, :, : first.shape[1]] = first  # h_0 h_l = h_l
+        joint[:, :, first.shape[1] :] = pairs
+        self._layout = posture.row_layout()
+        center, _, quad = self._layout
+        if len(center) != 2:
+            self._joint = joint.reshape(groups, -1)
+            return
+        exps = [(0, 0), (1, 0), (0, 1)] + [
+            ((i == 0) + (j == 0), (i == 1) + (j == 1)) for i, j in quad
+        ]
+        self._exps = sorted({(a + c, b + d) for a, b in exps for c, d in exps})
+        index = {e: m for m, e in enumerate(self._exps)}
+        self._coef = np.zeros((len(self._exps), joint.shape[2]))
+        for j, (a, b) in enumerate(exps):
+            for k, (c, d) in enumerate(exps):
+                self._coef[index[a + c, b + d]] += joint[j, k]
+
+    def at_one(self, x: Sequence[float]) -> list[float]:
+        """The ``a + b`` floats at position ``x`` (dim,) m."""
+        center, scale, pairs = self._layout
+        if len(center) != 2:
+            h = np.array(posture_features_one(x, center, scale, pairs))
+            return np.dot(h, np.dot(h, self._joint).reshape(h.shape[0], -1)).tolist()
+        r0, r1 = (x[0] - center[0]) / scale, (x[1] - center[1]) / scale
+        p0, p1 = [1.0, r0, r0 * r0], [1.0, r1, r1 * r1]
+        p0 += [p0[2] * r0, p0[2] * p0[2]]
+        p1 += [p1[2] * r1, p1[2] * p1[2]]
+        return np.dot([p0[a] * p1[b] for a, b in self._exps], self._coef).tolist()
 
 
 def sym_basis(dim: int) -> np.ndarray:
@@ -215,6 +256,15 @@ class PostureImpedance:
         groups, block = self.theta.shape
         c4 = self.covariance.reshape(groups, block, groups, block)
         return np.einsum("nj,jalb,nl->nab", h, c4, h)
+
+    def block(self, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """The coefficients (groups, q) of matrix ``j`` (0 M, 1 D, 2 K: its vech per feature)
+        and their covariance (groups, q, groups, q), symmetrised."""
+        groups, block = self.theta.shape
+        q = block // 3
+        cols = slice(j * q, (j + 1) * q)
+        c = self.covariance.reshape(groups, block, groups, block)[:, cols][:, :, :, cols]
+        return self.theta[:, cols].copy(), 0.5 * (c + c.transpose(2, 3, 0, 1))
 
     def stiffness_covariance_at(self, x: np.ndarray) -> np.ndarray:
         """Covariance (n, q, q) of vech K (N²/m², :func:`vech_indices` order) at positions

@@ -14,6 +14,7 @@ import pytest
 from impenv.estimators.gp import IntentionEstimator
 from impenv.estimators.gp.calibration import DynamicBand, PostureScaleBand
 from impenv.estimators.identification import PostureImpedance
+from impenv.estimators.identification.parameters import FeaturePairs
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "identification"))
 from closed_loop import HAND_D, HAND_K, HAND_M, simulate
@@ -66,9 +67,9 @@ def test_dynamic_band_one_row_equals_batch(dim, quadratic):
         np.testing.assert_allclose(band.variance_one(x[i].tolist()), batch[i], rtol=1e-10)
     groups = post.theta.shape[0]
     q = dim * (dim + 1) // 2
-    joint = band._joint.reshape(groups, groups, 2 * q).copy()
-    joint[:, :, q:] *= np.eye(groups)[:, :, None]  # broken: Λ_jl for j = l only
-    band._joint = joint.reshape(groups, groups * 2 * q)
+    iu = np.triu_indices(dim)
+    diagonal = band._lam[:, :, iu[0], iu[1]] * np.eye(groups)[:, :, None]
+    band._pairs = FeaturePairs(post, band._theta_k, diagonal)  # broken: Λ_jl for j = l only
     broken = np.array([band.variance_one(r.tolist()) for r in x])
     assert not np.allclose(broken, batch, rtol=1e-3)
     cd, cm = (a @ a.T for a in rng.normal(size=(2, q, q)))
