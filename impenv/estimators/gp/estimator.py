@@ -672,14 +672,9 @@ class IntentionEstimator(StreamMixin):
         """The local-stiffness band of the current valid identification with a posture fit
         (``local_stiffness``) or of the given ``posture_impedance``, else None; rebuilt when
         the posture model or the K in use changes."""
-        if not self.local_stiffness:
-            return None
-        model = self.posture_impedance
+        model = self._local_model()
         if model is None:
-            est = self._source.estimate if self._source.valid else None
-            if est is None or not est.valid or est.posture is None:
-                return None
-            model = est.posture
+            return None
         k = self._matrices[2]
         kept = self._posture
         if kept is None or kept[0] is not model or kept[1] is not k:
